@@ -1,0 +1,49 @@
+# lzbench: `make bench` (the main job) and `make test`. Both build the environment first.
+PY      ?= python3
+VENV    ?= .venv
+BIN     := $(VENV)/bin
+SCALE   ?= quick
+OUT     ?= reports/quick
+STAMP   := $(VENV)/.installed
+export LZBENCH_CACHE ?= $(CURDIR)/.cache/lzbench
+
+.PHONY: setup bench test lint smoke benchmarks baseline clean
+
+setup: $(STAMP)
+
+# Idempotent: re-runs only when pyproject.toml changes. torch==2.13.0 first, so pip takes the CPU
+# wheel on this machine's disk instead of resolving a multi-GB CUDA build.
+$(STAMP): pyproject.toml
+	@if ! ldconfig -p 2>/dev/null | grep -q libusb-1.0; then \
+	  echo "installing Debian's libusb-1.0-0 (open3d needs it)"; \
+	  (apt-get update -qq && apt-get install -y -qq libusb-1.0-0) >/dev/null 2>&1 || \
+	  echo "warning: could not install libusb-1.0-0; open3d may fail to import"; fi
+	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q torch==2.13.0
+	$(BIN)/pip install -q -e '.[dev]'
+	@touch $(STAMP)
+
+bench: $(STAMP)
+	$(BIN)/lzbench run --scale $(SCALE) --out $(OUT) --resume
+	$(BIN)/lzbench report $(OUT) --format md,csv,html
+	@echo "report: $(OUT)/report.md  and  $(OUT)/report.html"
+
+test: $(STAMP)
+	$(BIN)/python -m pytest
+
+lint: $(STAMP)
+	$(BIN)/ruff check lzbench methods datasets tests
+
+# pytest-benchmark micro-benchmarks of the hot paths, saved under reports/benchmarks/.
+benchmarks: $(STAMP)
+	$(BIN)/python -m pytest tests/benchmarks --benchmark-enable --benchmark-only \
+	  --benchmark-storage=reports/benchmarks --benchmark-autosave
+
+# Regenerate the committed smoke-scale baseline that CI compares against.
+baseline: $(STAMP)
+	$(BIN)/lzbench run --scale smoke --datasets holyrood-paradise-sim --out .cache/baseline-run --force
+	cp .cache/baseline-run/results.json reports/baselines/smoke.json
+
+clean:
+	rm -rf .cache reports/quick

@@ -1,0 +1,1 @@
+"""Sub-commands of the `lzbench` CLI, one module each (see lzbench.cli)."""

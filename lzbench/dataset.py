@@ -1,0 +1,94 @@
+"""The Dataset interface, and the SemanticKITTI-layout dataset every concrete dataset builds on.
+
+A dataset gives raw scans with poses per split. Map crops are not the dataset's job: they come
+from the pipeline (`lzbench.pipeline`), the same for every dataset.
+
+Synthetic presets generate their SemanticKITTI tree into the cache on first use
+(`ensure_ready`), then read it back through exactly the code path real data takes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, ClassVar
+
+from lzbench.errors import DataError
+from lzbench.io.semantickitti import SequenceDir
+from lzbench.labels import LabelSchema
+from lzbench.types import Frame
+
+SPLITS = ("train", "val")
+
+
+def cache_dir() -> Path:
+    """Where generated data and checkpoints go: $LZBENCH_CACHE, else ~/.cache/lzbench."""
+    return Path(os.environ.get("LZBENCH_CACHE", Path.home() / ".cache" / "lzbench"))
+
+
+class Dataset:
+    name: ClassVar[str] = ""
+    kind: ClassVar[str] = "real"  # "synthetic" or "real"
+    description: ClassVar[str] = ""
+
+    def __init__(self, root: str | Path | None = None, scale: str = "quick", seed: int = 0,
+                 splits: dict[str, list[str]] | None = None, label_yaml: str | Path | None = None):
+        self.scale = scale
+        self.seed = int(seed)
+        self._root = Path(root) if root is not None else None
+        self._splits = splits
+        self._label_yaml = label_yaml
+
+    # ---- where the data is -------------------------------------------------------------------
+    @property
+    def root(self) -> Path:
+        if self._root is None:
+            raise DataError(None, f"dataset {self.name!r} needs a root folder")
+        return self._root
+
+    def ensure_ready(self, progress: bool = True) -> Path:
+        """Make sure the SemanticKITTI tree exists (synthetic datasets generate it) and return it."""
+        if not (self.root / "sequences").is_dir():
+            raise DataError(self.root, "no sequences/ folder: not a SemanticKITTI dataset")
+        return self.root
+
+    def card(self) -> dict[str, Any]:
+        """dataset.json if the tree has one, else a minimal description."""
+        p = self.ensure_ready(progress=False) / "dataset.json"
+        info = json.loads(p.read_text()) if p.exists() else {}
+        return {"name": self.name, "kind": self.kind, "scale": self.scale, "seed": self.seed, **info}
+
+    @property
+    def schema(self) -> LabelSchema:
+        if self._label_yaml:
+            return LabelSchema.from_yaml(self._label_yaml)
+        p = self.root / "labels.yaml"
+        return LabelSchema.from_yaml(p) if p.exists() else LabelSchema.default()
+
+    @property
+    def material_names(self) -> dict[int, str]:
+        legend = self.card().get("materials", {})
+        return {int(k): (v["name"] if isinstance(v, dict) else str(v)) for k, v in legend.items()}
+
+    # ---- what is in it -----------------------------------------------------------------------
+    def split_sequences(self, split: str) -> list[str]:
+        if split not in SPLITS:
+            raise DataError(None, f"unknown split {split!r}; known: {', '.join(SPLITS)}")
+        splits = self._splits or self.card().get("splits") or {"train": ["00"], "val": ["01"]}
+        return [f"{int(s):02d}" if str(s).isdigit() else str(s) for s in splits[split]]
+
+    def sequences(self, split: str) -> list[SequenceDir]:
+        root = self.ensure_ready()
+        seqs = []
+        for s in self.split_sequences(split):
+            path = root / "sequences" / s
+            if not path.is_dir():
+                raise DataError(path, f"sequence {s} of split {split!r} is missing")
+            seqs.append(SequenceDir(path, self.schema))
+        return seqs
+
+    def frames(self, split: str, labels: bool = True) -> Iterator[Frame]:
+        for seq in self.sequences(split):
+            yield from seq.frames(labels=labels)

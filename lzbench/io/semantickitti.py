@@ -1,0 +1,161 @@
+"""SemanticKITTI layout: sequences/NN/{velodyne/*.bin, labels/*.label, predictions/*.label, poses.txt}.
+
+lzbench adds optional per-point folders beside velodyne/: `times/*.bin` (float64 seconds from the
+scan start), `rings/*.bin` (uint16 ring or line id) and `materials/*.bin` (uint8 material id).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from lzbench.errors import DataError
+from lzbench.fsutil import write_bytes, write_text
+from lzbench.labels import LabelSchema
+from lzbench.types import Frame, PointCloud
+
+EXTRA_FIELDS = {"times": ("time", np.float64), "rings": ("ring", np.uint16), "materials": ("materials", np.uint8)}
+
+
+def read_bin(path: str | Path, mmap: bool = True, validate: bool = True) -> np.ndarray:
+    """(N, 4) float32 x, y, z, intensity; memory-mapped unless `mmap=False`."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+    except OSError as exc:
+        raise DataError(path, f"cannot read scan: {exc.strerror}") from exc
+    if size % 16:
+        raise DataError(path, f"size {size} bytes is not a multiple of 16 (float32 x, y, z, intensity): truncated?")
+    if size == 0:
+        return np.zeros((0, 4), np.float32)
+    data = np.memmap(path, dtype=np.float32, mode="r").reshape(-1, 4) if mmap else np.fromfile(
+        path, dtype=np.float32).reshape(-1, 4)
+    if validate and not np.isfinite(data[:, :3]).all():
+        bad = int((~np.isfinite(data[:, :3]).all(axis=1)).sum())
+        raise DataError(path, f"{bad} points have NaN/inf coordinates")
+    return data
+
+
+def write_bin(path: str | Path, xyz: np.ndarray, intensity: np.ndarray | None = None) -> None:
+    arr = np.zeros((len(xyz), 4), np.float32)
+    arr[:, :3] = xyz
+    if intensity is not None:
+        arr[:, 3] = intensity
+    write_bytes(path, arr.tobytes())
+
+
+def read_label(path: str | Path, n_points: int | None = None, schema: LabelSchema | None = None) -> np.ndarray:
+    """Internal labels (uint8 0/1/2) from a uint32 .label file (semantic id in the low 16 bits)."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+    except OSError as exc:
+        raise DataError(path, f"cannot read labels: {exc.strerror}") from exc
+    if size % 4:
+        raise DataError(path, f"size {size} bytes is not a multiple of 4 (uint32 labels): truncated?")
+    raw = np.fromfile(path, dtype=np.uint32)
+    if n_points is not None and len(raw) != n_points:
+        raise DataError(path, f"{len(raw)} labels for a scan of {n_points} points")
+    return (schema or LabelSchema.default()).to_internal(raw, source=path)
+
+
+def write_label(path: str | Path, internal: np.ndarray, schema: LabelSchema | None = None) -> None:
+    write_bytes(path, (schema or LabelSchema.default()).to_disk(internal).astype(np.uint32).tobytes())
+
+
+def read_extra(path: str | Path, dtype, n_points: int) -> np.ndarray:
+    path = Path(path)
+    item = np.dtype(dtype).itemsize
+    size = path.stat().st_size
+    if size != n_points * item:
+        raise DataError(path, f"{size // item} entries ({size} bytes) for a scan of {n_points} points")
+    return np.fromfile(path, dtype=dtype)
+
+
+def read_poses(path: str | Path) -> np.ndarray:
+    """(M, 4, 4) float64 sensor-to-world poses from KITTI's 12 numbers per line."""
+    path = Path(path)
+    if not path.exists():
+        raise DataError(path, "poses.txt is missing; poses are needed to build a map")
+    rows = []
+    for i, line in enumerate(path.read_text().splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            vals = [float(v) for v in line.split()]
+        except ValueError as exc:
+            raise DataError(path, f"line {i}: not a number ({exc})") from exc
+        if len(vals) != 12:
+            raise DataError(path, f"line {i}: {len(vals)} numbers, a KITTI pose has 12")
+        rows.append(vals)
+    poses = np.tile(np.eye(4), (len(rows), 1, 1))
+    if rows:
+        poses[:, :3, :] = np.asarray(rows).reshape(-1, 3, 4)
+    if not np.isfinite(poses).all():
+        raise DataError(path, "poses contain NaN/inf")
+    return poses
+
+
+def write_poses(path: str | Path, poses: np.ndarray) -> None:
+    lines = [" ".join(f"{v:.9e}" for v in p[:3, :].ravel()) for p in np.asarray(poses)]
+    write_text(path, "\n".join(lines) + ("\n" if lines else ""))
+
+
+class SequenceDir:
+    """One `sequences/NN` folder: scans listed by sorted file name, as the reference parsers do."""
+
+    def __init__(self, path: str | Path, schema: LabelSchema | None = None):
+        self.path = Path(path)
+        self.name = self.path.name
+        self.schema = schema or LabelSchema.default()
+        if not (self.path / "velodyne").is_dir():
+            raise DataError(self.path, "no velodyne/ folder: not a SemanticKITTI sequence")
+        self.scans = sorted((self.path / "velodyne").glob("*.bin"))
+
+    def __len__(self) -> int:
+        return len(self.scans)
+
+    def poses(self) -> np.ndarray:
+        poses = read_poses(self.path / "poses.txt")
+        if len(poses) != len(self.scans):
+            raise DataError(self.path / "poses.txt", f"{len(poses)} poses for {len(self.scans)} scans")
+        return poses
+
+    def cloud(self, i: int, labels: bool = True) -> PointCloud:
+        scan = self.scans[i]
+        data = read_bin(scan)
+        n = len(data)
+        kw = {}
+        label_path = self.path / "labels" / (scan.stem + ".label")
+        if labels and label_path.exists():
+            kw["labels"] = read_label(label_path, n, self.schema)
+        for folder, (field, dtype) in EXTRA_FIELDS.items():
+            p = self.path / folder / scan.name
+            if p.exists():
+                kw[field] = read_extra(p, dtype, n)
+        return PointCloud(xyz=np.asarray(data[:, :3]), intensity=np.asarray(data[:, 3]), **kw)
+
+    def frames(self, labels: bool = True, need_poses: bool = True):
+        poses = self.poses() if need_poses else np.tile(np.eye(4), (len(self.scans), 1, 1))
+        for i in range(len(self.scans)):
+            yield Frame(cloud=self.cloud(i, labels), pose=poses[i], index=i, sequence=self.name,
+                        end_pose=poses[i + 1] if i + 1 < len(poses) else None)
+
+
+def write_frame(seq_dir: str | Path, index: int, cloud: PointCloud, schema: LabelSchema | None = None,
+                labels_folder: str = "labels") -> None:
+    """Write one scan (and whichever per-point fields it has) under `seq_dir`."""
+    seq_dir = Path(seq_dir)
+    stem = f"{index:06d}"
+    write_bin(seq_dir / "velodyne" / f"{stem}.bin", cloud.xyz, cloud.intensity)
+    if cloud.labels is not None:
+        write_label(seq_dir / labels_folder / f"{stem}.label", cloud.labels, schema)
+    for folder, (field, dtype) in EXTRA_FIELDS.items():
+        value = getattr(cloud, field)
+        if value is not None:
+            write_bytes(seq_dir / folder / f"{stem}.bin", np.asarray(value, dtype=dtype).tobytes())
+
+
+def write_predictions(seq_dir: str | Path, index: int, labels: np.ndarray, schema: LabelSchema | None = None) -> None:
+    write_label(Path(seq_dir) / "predictions" / f"{index:06d}.label", labels, schema)

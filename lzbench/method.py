@@ -1,0 +1,95 @@
+"""The Method interface: what every landing-zone detector implements.
+
+Prediction runs in three stages so that timing and backends see the same seams:
+
+    inputs  = method.prepare(cloud)          # projection / sampling          (numpy, CPU)
+    outputs = method.forward(inputs)         # the network: a backend replaces only this stage
+    labels  = method.finish(outputs, inputs, cloud)   # back-projection, KNN  -> (N,) uint8 {1, 2}
+
+`map-crop` methods receive map crops (local frame, float32, z up); `raw-scan` methods receive raw
+scans in the sensor frame. Both receive `PointCloud`s with internal labels 0/1/2 for training.
+
+Learned methods also provide `network()` (a torch.nn.Module without auxiliary heads, for export)
+and `network_inputs(inputs)` (the tuple of arrays that module takes). A backend is handed those two.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from lzbench.errors import DataError
+from lzbench.types import PointCloud
+
+INPUT_KINDS = ("map-crop", "raw-scan")
+
+
+class Method(ABC):
+    name: ClassVar[str] = ""  # set by @register_method
+    input: ClassVar[str] = "map-crop"
+    reference_params: ClassVar[int] = 0  # parameter count at the paper's configuration
+    learned: ClassVar[bool] = False
+    description: ClassVar[str] = ""
+
+    def __init__(self, scale: str = "quick", seed: int = 0, device: str = "cpu", **config: Any):
+        self.scale = scale
+        self.seed = int(seed)
+        self.device = device
+        self.options: dict[str, Any] = dict(config)
+
+    # ---- description -------------------------------------------------------------------------
+    def config(self) -> dict[str, Any]:
+        """Every setting that changes the result (JSON-able); part of the checkpoint cache key."""
+        return {"method": self.name, "scale": self.scale, "seed": self.seed, **self.options}
+
+    def num_params(self) -> int:
+        """Parameters of this instance (which may be at a reduced width)."""
+        net = self.network()
+        return 0 if net is None else sum(p.numel() for p in net.parameters())
+
+    # ---- training ----------------------------------------------------------------------------
+    @abstractmethod
+    def fit(self, train: Sequence[PointCloud], val: Sequence[PointCloud], *, progress: bool = True,
+            workdir: Path | None = None) -> dict[str, Any]:
+        """Train or tune on labelled clouds; return a flat report (epochs, seconds, val mIoU, ...)."""
+
+    # ---- prediction --------------------------------------------------------------------------
+    @abstractmethod
+    def prepare(self, cloud: PointCloud) -> dict[str, Any]: ...
+
+    @abstractmethod
+    def forward(self, inputs: dict[str, Any]) -> Any: ...
+
+    @abstractmethod
+    def finish(self, outputs: Any, inputs: dict[str, Any], cloud: PointCloud) -> np.ndarray: ...
+
+    def predict(self, cloud: PointCloud) -> np.ndarray:
+        """Labels (N,) uint8 in {1 LZ, 2 non-LZ} for every point of `cloud`."""
+        check_cloud(cloud)
+        inputs = self.prepare(cloud)
+        return self.finish(self.forward(inputs), inputs, cloud)
+
+    # ---- deployment --------------------------------------------------------------------------
+    def network(self):
+        """The inference network (torch.nn.Module, auxiliary heads off), or None for heuristics."""
+        return None
+
+    def network_inputs(self, inputs: dict[str, Any]) -> tuple[np.ndarray, ...]:
+        raise NotImplementedError(f"{self.name} has no network to hand to a backend")
+
+    # ---- checkpoints -------------------------------------------------------------------------
+    @abstractmethod
+    def state_dict(self) -> dict[str, Any]: ...
+
+    @abstractmethod
+    def load_state_dict(self, state: dict[str, Any]) -> None: ...
+
+
+def check_cloud(cloud: PointCloud, source: str | None = None) -> None:
+    if len(cloud) == 0:
+        raise DataError(source, "empty point cloud: nothing to label")
+    cloud.validate(source)
