@@ -3,17 +3,37 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
+from lzbench.errors import LzbenchError
+
+
+class BackendUnavailableError(LzbenchError):
+    """The backend's runtime is not installed or finds no device here (e.g. TensorRT on a CPU box)."""
+
+    def __init__(self, backend: str, reason: str):
+        self.backend, self.reason = backend, reason
+        super().__init__(f"backend {backend!r} is unavailable here: {reason}")
+
 
 class Backend(ABC):
     name: str = ""
+    precision: str = "fp32"
+    wants_calibration: bool = False  # True: the runner fills `calibration` before `load`
 
     def __init__(self, threads: int | None = None, device: str = "cpu"):
         self.threads = threads
         self.device = device
+        # Frames for backends that calibrate (static int8); the runner passes training frames.
+        self.calibration: Sequence[tuple[np.ndarray, ...]] = ()
+
+    @classmethod
+    def unavailable_reason(cls) -> str | None:
+        """None when this backend can run here, else why not (checked before a run starts)."""
+        return None
 
     @abstractmethod
     def load(self, network: Any, example_inputs: tuple[np.ndarray, ...]) -> None:
@@ -25,7 +45,9 @@ class Backend(ABC):
 
     def describe(self) -> dict[str, Any]:
         """Provider, precision, threads: recorded in results.json."""
-        return {"backend": self.name, "threads": self.threads, "device": self.device}
+        return {"backend": self.name, "precision": self.precision, "threads": self.threads,
+                "device": self.device}
 
     def synchronize(self) -> None:
         """Wait for queued device work (CUDA); timing calls this around every measured step."""
+        return None  # CPU backends run synchronously

@@ -1,0 +1,70 @@
+"""Write the report of one or several runs: the paper's Tables I-VI, safety tables, radar charts and
+top-down figures, as report.md, a self-contained report.html, tables/*.csv|*.tex and figures/*.png.
+
+Reads only results.json files (several are merged, timing-only records from `lzbench time` too) and,
+for the qualitative figures, each run folder's eval/ and predictions/ files. The report goes into
+the first RUN_DIR unless --out says otherwise; a folder holding the report of other results is not
+overwritten without --force.
+
+  lzbench report reports/quick
+  lzbench report reports/quick jetson/results.json --out reports/merged --format md,html
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run folders or results.json files (merged)")
+    p.add_argument(
+        "--format", default="md,csv,tex,html", help="comma-separated: md, csv, tex, html (default: all)"
+    )
+    p.add_argument("--out", default=None, help="folder for the report (default: the first RUN_DIR)")
+    p.add_argument(
+        "--crops",
+        default=None,
+        help="comma-separated crop indices for the qualitative figures (default: first and middle)",
+    )
+    p.add_argument(
+        "--vehicle",
+        default=None,
+        help="vehicle whose landing sites the figures draw (default: the dataset's own: m600, bell412, m300)",
+    )
+    p.add_argument("--no-figures", action="store_true", help="tables only")
+    p.add_argument("--force", action="store_true", help="overwrite a report of other results in --out")
+
+
+def run(args: argparse.Namespace) -> int:
+    from lzbench.errors import DataError
+    from lzbench.report.build import build_report
+
+    crops = None
+    if args.crops:
+        try:
+            crops = [int(c) for c in args.crops.split(",") if c.strip()]
+        except ValueError as exc:
+            raise DataError(None, f"--crops takes comma-separated integers, got {args.crops!r}") from exc
+    out = build_report(
+        args.runs,
+        args.out,
+        args.format,
+        force=args.force,
+        crops=crops,
+        vehicle=args.vehicle,
+        figures=not args.no_figures,
+    )
+    rs = out.results
+    data = ", ".join(v for v in rs.values("data") if v != "—")
+    scales = ", ".join(v for v in rs.values("scale") if v != "—")
+    print(
+        f"{len(rs.benchmark)} benchmark record(s), {len(rs.timing_only)} timing-only, from "
+        f"{len(rs.sources)} file(s); data {data or '—'}; scale {scales or '—'}"
+    )
+    for note in out.notes + rs.warnings:
+        print(f"note: {note}")
+    print(f"wrote {len(out.written)} file(s) under {out.out_dir}")
+    for name in ("report.md", "report.html"):
+        if (out.out_dir / name).exists():
+            print(f"  {out.out_dir / name}")
+    return 0

@@ -1,0 +1,337 @@
+"""LAS/LAZ reading (laspy with lazrs) and the ASPRS-class rule that turns classified airborne LiDAR
+into landing-zone ground truth.
+
+Reading is chunked (`laspy.open(...).chunk_iterator`), so a large file is decompressed piece by piece
+into compact arrays (float32 local x, y, z, intensity, class: 17 bytes per point) rather than into
+laspy's full record with every dimension. Coordinates are shifted to a local origin before the cast
+to float32: UTM/Lambert coordinates (7e5, 6e6 m) would keep only ~0.5 m in float32. The float64
+origin is `PointCloud.origin` (world = local + origin) and the importer records it in dataset.json.
+
+The ASPRS rule (`AsprsLabelRule`, defaults from the reference's suggested mapping, LAS 1.4 R15 codes):
+
+- **LZ** only where the class is a landable surface, ground (2) or road surface (11), AND the point
+  is geometrically safe: `lzbench.pipeline.prelabel.prelabel` (the paper's Section III-C rule:
+  3 x 3 m patches, std(z) < 0.5 m, max z deviation < 6 m, > 15 points, slope < 5 deg) calls its patch
+  LZ. Ground in a patch that also holds a tree, a wall or a steep bank is therefore non-LZ.
+- Vegetation (3, 4, 5) lower than `low_vegetation_m` (0.3 m) above the local ground is treated like
+  ground (short grass classified as vegetation); taller vegetation is non-LZ.
+- **Non-LZ**: everything else, notably water (9, a flat but unlandable surface, and one the
+  geometric rule misses: the paper's reason for manual correction), buildings (6) even when flat
+  (a flat roof passes the geometric rule), rail (10), wires (13, 14), towers (15), connectors (16),
+  bridge decks (17), reserved (19-63) and user-defined codes (64+: structures, vehicles), and
+  never-classified / unassigned points (0, 1), whose surface is not known.
+- **Ignored** (label 0): noise, low point (7) and high noise (18). IGN LiDAR HD's artefacts (65) and
+  virtual points (66) can be added with `ignore_classes`.
+- A landable-class point whose patch is empty or sparse (prelabel's "unknown") is non-LZ by default
+  (`unknown="non-lz"`: unknown is not safe), or ignored with `unknown="ignore"`.
+
+Patches are evaluated on all non-ignored points together, so noise does not spoil a patch but every
+real object in it does.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lzbench.errors import DataError
+from lzbench.types import LZ, NON_LZ, UNLABELED, PointCloud
+
+# ASPRS LAS 1.4 R15 standard classes (codes 19-63 reserved, 64-255 user definable).
+ASPRS_CLASSES: dict[int, str] = {
+    0: "never classified", 1: "unassigned", 2: "ground", 3: "low vegetation", 4: "medium vegetation",
+    5: "high vegetation", 6: "building", 7: "low point (noise)", 8: "reserved (model key)", 9: "water",
+    10: "rail", 11: "road surface", 12: "reserved (overlap)", 13: "wire, guard", 14: "wire, conductor",
+    15: "transmission tower", 16: "wire-structure connector", 17: "bridge deck", 18: "high noise",
+}
+
+# LAS intensity is "normalised to a 16-bit unsigned value" (LAS 1.4 spec), so 65535 maps it to [0, 1].
+LAS_INTENSITY_MAX = 65535.0
+
+_READ_ERRORS: tuple[type[BaseException], ...] = (OSError, ValueError, RuntimeError, EOFError)
+
+
+def asprs_name(code: int) -> str:
+    if code in ASPRS_CLASSES:
+        return ASPRS_CLASSES[code]
+    return "reserved" if code < 64 else "user defined"
+
+
+@dataclass
+class AsprsLabelRule:
+    """ASPRS class + geometry -> internal labels (0 ignored, 1 LZ, 2 non-LZ); see the module doc."""
+
+    landable_classes: tuple[int, ...] = (2, 11)
+    vegetation_classes: tuple[int, ...] = (3, 4, 5)
+    low_vegetation_m: float = 0.3
+    ignore_classes: tuple[int, ...] = (7, 18)
+    unknown: str = "non-lz"  # a landable point in an empty/sparse patch: "non-lz" or "ignore"
+    ground_cell_m: float = 1.0  # grid cell of the ground surface used for height above ground
+    prelabel: dict[str, float] = field(default_factory=dict)  # overrides of prelabel()'s parameters
+
+    def __post_init__(self) -> None:
+        self.landable_classes = tuple(int(c) for c in self.landable_classes)
+        self.vegetation_classes = tuple(int(c) for c in self.vegetation_classes)
+        self.ignore_classes = tuple(int(c) for c in self.ignore_classes)
+        if self.unknown not in ("non-lz", "ignore"):
+            raise DataError(None, f"unknown={self.unknown!r}: expected 'non-lz' or 'ignore'")
+        if not self.ground_cell_m > 0:
+            raise DataError(None, f"ground_cell_m must be positive, got {self.ground_cell_m}")
+        both = set(self.landable_classes) & set(self.ignore_classes)
+        if both:
+            raise DataError(None, f"classes {sorted(both)} are both landable and ignored")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["rule"] = "asprs"
+        d["description"] = ("LZ = class in landable_classes (or vegetation under low_vegetation_m above "
+                            "ground) AND prelabel() calls its 3 x 3 m patch LZ; ignore_classes -> 0; "
+                            "every other class (water, buildings, structures, unclassified) -> non-LZ")
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> AsprsLabelRule:
+        keys = {"landable_classes", "vegetation_classes", "low_vegetation_m", "ignore_classes", "unknown",
+                "ground_cell_m", "prelabel"}
+        return cls(**{k: v for k, v in d.items() if k in keys})
+
+    def candidates(self, xyz: np.ndarray, classes: np.ndarray) -> np.ndarray:
+        """Points whose class allows a landing: landable classes and vegetation lower than the limit."""
+        cand = np.isin(classes, self.landable_classes)
+        veg = np.isin(classes, self.vegetation_classes)
+        if veg.any() and self.low_vegetation_m > 0:
+            ground = np.isin(classes, (2, *self.landable_classes))
+            hag = height_above_ground(xyz, ground, self.ground_cell_m)
+            cand |= veg & (hag < self.low_vegetation_m)
+        return cand
+
+    def apply(self, xyz: np.ndarray, classes: np.ndarray, source: str | Path | None = None) -> np.ndarray:
+        """(N,) uint8 internal labels for points `xyz` (local frame, metres) with ASPRS `classes`."""
+        from lzbench.pipeline.prelabel import prelabel
+
+        xyz = np.asarray(xyz)
+        classes = np.asarray(classes)
+        if len(xyz) != len(classes):
+            raise DataError(source, f"{len(classes)} classes for {len(xyz)} points")
+        labels = np.full(len(xyz), NON_LZ, np.uint8)
+        ignored = np.isin(classes, self.ignore_classes)
+        labels[ignored] = UNLABELED
+        kept = ~ignored
+        if not kept.any():
+            return labels
+        # patches anchored at the local origin, so they do not move with whichever points are ignored
+        geometric = np.asarray(prelabel(xyz[kept], **{"origin": (0.0, 0.0), **self.prelabel}))
+        if geometric.shape != (int(kept.sum()),):
+            raise DataError(source, f"prelabel gave {geometric.shape} labels for {int(kept.sum())} points")
+        cand = self.candidates(xyz[kept], classes[kept])
+        sub = labels[kept]
+        sub[cand & (geometric == LZ)] = LZ
+        if self.unknown == "ignore":
+            sub[cand & (geometric == UNLABELED)] = UNLABELED
+        labels[kept] = sub
+        return labels
+
+
+def height_above_ground(xyz: np.ndarray, ground: np.ndarray, cell: float = 1.0) -> np.ndarray:
+    """Height of every point above the lowest ground point of its grid cell.
+
+    Cells without ground take the nearest cell that has some (Euclidean distance transform), so
+    vegetation under a canopy gap still gets a height. With no ground point at all, heights are +inf
+    (nothing can be called low).
+    """
+    xyz = np.asarray(xyz, dtype=np.float64)
+    if not ground.any():
+        return np.full(len(xyz), np.inf)
+    from scipy import ndimage
+
+    lo = xyz[:, :2].min(axis=0)
+    ij = np.floor((xyz[:, :2] - lo) / cell).astype(np.int64)
+    shape = tuple(int(v) for v in ij.max(axis=0) + 1)
+    flat = ij[:, 0] * shape[1] + ij[:, 1]
+    ground_z = np.full(shape[0] * shape[1], np.inf)
+    np.minimum.at(ground_z, flat[ground], xyz[ground, 2])
+    grid = ground_z.reshape(shape)
+    empty = ~np.isfinite(grid)
+    if empty.any():
+        _, (ni, nj) = ndimage.distance_transform_edt(empty, return_indices=True)
+        grid = grid[ni, nj]
+    return xyz[:, 2] - grid.ravel()[flat]
+
+
+# ---- reading -----------------------------------------------------------------------------------------
+def _open(path: Path):
+    import laspy
+
+    try:
+        return laspy.open(str(path))
+    except FileNotFoundError as exc:
+        raise DataError(path, "no such file") from exc
+    except (laspy.errors.LaspyException, *_READ_ERRORS) as exc:
+        raise DataError(path, f"not a readable LAS/LAZ file: {exc}") from exc
+
+
+def las_info(path: str | Path) -> dict[str, Any]:
+    """Header facts: version, point format, point count, scales, offsets, extent (float64 mins/maxs)."""
+    path = Path(path)
+    with _open(path) as f:
+        h = f.header
+        return {"file": str(path), "version": str(h.version), "point_format": int(h.point_format.id),
+                "point_count": int(h.point_count), "scales": np.asarray(h.scales, float).tolist(),
+                "offsets": np.asarray(h.offsets, float).tolist(), "mins": np.asarray(h.mins, float).tolist(),
+                "maxs": np.asarray(h.maxs, float).tolist(), "compressed": path.suffix.lower() == ".laz"}
+
+
+def default_origin(paths: Sequence[str | Path]) -> np.ndarray:
+    """floor(min x), floor(min y) over the files' headers, and z 0 (heights stay absolute: they fit
+    float32 to well under a millimetre, and users read them as altitudes)."""
+    mins = np.min([las_info(p)["mins"] for p in paths], axis=0)
+    return np.array([np.floor(mins[0]), np.floor(mins[1]), 0.0])
+
+
+def read_las(paths: str | Path | Sequence[str | Path], chunk_size: int = 2_000_000,
+             origin: np.ndarray | Sequence[float] | None = None, intensity_max: float = LAS_INTENSITY_MAX,
+             drop_withheld: bool = True) -> PointCloud:
+    """Read one or more LAS/LAZ files into one float32 cloud in a shared local frame.
+
+    Returns a PointCloud with xyz (float32, world = xyz + origin), intensity (float32, `intensity /
+    intensity_max` clipped to [0, 1]), materials (uint8 ASPRS class) and origin (float64). Points
+    flagged withheld ("should not be used", LAS spec) are dropped unless `drop_withheld=False`.
+    Raises DataError on an unreadable, truncated or empty file.
+    """
+    import laspy
+
+    files = [Path(paths)] if isinstance(paths, (str, Path)) else [Path(p) for p in paths]
+    if not files:
+        raise DataError(None, "no LAS/LAZ file given")
+    if chunk_size < 1:
+        raise DataError(None, f"chunk_size must be positive, got {chunk_size}")
+    org = default_origin(files) if origin is None else np.asarray(origin, np.float64).reshape(3)
+    parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    for path in files:
+        with _open(path) as f:
+            h = f.header
+            n = int(h.point_count)
+            xyz = np.empty((n, 3), np.float32)
+            inten = np.empty(n, np.float32)
+            cls = np.empty(n, np.uint8)
+            keep = np.ones(n, bool)
+            # offset - origin first, in float64: the int * scale part is then small and exact enough
+            shift = np.asarray(h.offsets, np.float64) - org
+            scale = np.asarray(h.scales, np.float64)
+            at = 0
+            try:
+                for chunk in f.chunk_iterator(chunk_size):
+                    m = len(chunk)
+                    if at + m > n:
+                        raise DataError(path, f"more points than the header's {n}")
+                    sl = slice(at, at + m)
+                    for axis, name in enumerate(("X", "Y", "Z")):
+                        xyz[sl, axis] = np.asarray(chunk[name], np.float64) * scale[axis] + shift[axis]
+                    inten[sl] = np.asarray(chunk["intensity"], np.float32)
+                    cls[sl] = np.asarray(chunk["classification"], np.uint8)
+                    if drop_withheld:
+                        keep[sl] = ~np.asarray(chunk["withheld"], bool)
+                    at += m
+            except DataError:
+                raise
+            except (laspy.errors.LaspyException, *_READ_ERRORS) as exc:
+                raise DataError(path, f"corrupt or truncated after {at} of {n} points: {exc}") from exc
+            if at != n:
+                raise DataError(path, f"truncated: {at} points read, the header says {n}")
+        if not keep.all():
+            xyz, inten, cls = xyz[keep], inten[keep], cls[keep]
+        parts.append((xyz, inten, cls))
+    total = sum(len(p[0]) for p in parts)
+    if total == 0:
+        raise DataError(files[0] if len(files) == 1 else None, "no points (after dropping withheld points)")
+    xyz = np.concatenate([p[0] for p in parts]) if len(parts) > 1 else parts[0][0]
+    inten = np.concatenate([p[1] for p in parts]) if len(parts) > 1 else parts[0][1]
+    cls = np.concatenate([p[2] for p in parts]) if len(parts) > 1 else parts[0][2]
+    np.clip(inten / np.float32(intensity_max), 0.0, 1.0, out=inten)
+    cloud = PointCloud(xyz=xyz, intensity=inten, materials=cls, origin=org)
+    return cloud.validate(str(files[0]) if len(files) == 1 else None)
+
+
+def write_las(path: str | Path, xyz_world: np.ndarray, classification: np.ndarray | None = None,
+              intensity: np.ndarray | None = None, scale: float = 0.01, point_format: int = 3) -> None:
+    """Write a LAS/LAZ file (LAZ when the suffix is .laz), atomically; for tests and fixtures."""
+    import laspy
+
+    from lzbench.fsutil import atomic_path
+
+    path = Path(path)
+    xyz_world = np.asarray(xyz_world, np.float64)
+    header = laspy.LasHeader(point_format=point_format, version="1.2" if point_format <= 5 else "1.4")
+    header.scales = np.array([scale] * 3)
+    header.offsets = np.floor(xyz_world.min(axis=0)) if len(xyz_world) else np.zeros(3)
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = xyz_world[:, 0], xyz_world[:, 1], xyz_world[:, 2]
+    if classification is not None:
+        las.classification = np.asarray(classification, np.uint8)
+    if intensity is not None:
+        las.intensity = np.asarray(intensity, np.uint16)
+    with atomic_path(path) as tmp:
+        # laspy picks the LAZ writer from the suffix, so write to a temp name that keeps it
+        real_tmp = tmp.with_name(tmp.name + path.suffix)
+        try:
+            las.write(str(real_tmp))
+            real_tmp.replace(tmp)
+        finally:
+            if real_tmp.exists():
+                real_tmp.unlink()
+
+
+# ---- tiling ------------------------------------------------------------------------------------------
+@dataclass
+class Tile:
+    """One square of a map: points in the tile frame (origin at the tile centre, z unchanged)."""
+
+    ij: tuple[int, int]
+    cloud: PointCloud
+    pose: np.ndarray  # (4, 4) tile frame -> dataset local frame: a translation to the tile centre
+
+
+def split_tiles(cloud: PointCloud, tile_size: float = 100.0, min_points: int = 1) -> list[Tile]:
+    """Cut a (local-frame) cloud into `tile_size` squares anchored at the local origin.
+
+    Tiles are ordered boustrophedon (row by row in y, alternating x direction) so consecutive poses
+    are neighbours, as a survey flight's would be; Algorithm 1's "pose k - lag" then lies nearby.
+    `tile_size <= 0` gives one tile holding everything, with its frame at the cloud's xy centre.
+    Tiles with fewer than `min_points` points are skipped.
+    """
+    xyz = cloud.xyz
+    if len(xyz) == 0:
+        return []
+    if tile_size <= 0:
+        centre = np.zeros(3)
+        centre[:2] = np.round((xyz[:, :2].min(axis=0).astype(np.float64) + xyz[:, :2].max(axis=0)) / 2, 3)
+        return [_make_tile((0, 0), cloud, np.arange(len(xyz)), centre)] if len(xyz) >= min_points else []
+    ij = np.floor(xyz[:, :2].astype(np.float64) / tile_size).astype(np.int64)
+    i_lo, j_lo = ij.min(axis=0)
+    ni, nj = ij.max(axis=0) - (i_lo, j_lo) + 1
+    key = (ij[:, 1] - j_lo) * ni + (ij[:, 0] - i_lo)  # row (y) major
+    order = np.argsort(key, kind="stable")
+    keys, starts, counts = np.unique(key[order], return_index=True, return_counts=True)
+    tiles = []
+    for k, s, c in zip(keys.tolist(), starts.tolist(), counts.tolist()):
+        if c < min_points:
+            continue
+        i, j = k % ni + i_lo, k // ni + j_lo
+        centre = np.array([(i + 0.5) * tile_size, (j + 0.5) * tile_size, 0.0])
+        tiles.append(_make_tile((int(i), int(j)), cloud, order[s:s + c], centre))
+    # boustrophedon: even rows left to right, odd rows right to left
+    tiles.sort(key=lambda t: (t.ij[1], t.ij[0] if (t.ij[1] - j_lo) % 2 == 0 else -t.ij[0]))
+    return tiles
+
+
+def _make_tile(ij: tuple[int, int], cloud: PointCloud, index: np.ndarray, centre: np.ndarray) -> Tile:
+    sub = cloud.subset(np.sort(index))
+    sub.xyz = (sub.xyz.astype(np.float64) - centre).astype(np.float32)
+    sub.origin = cloud.origin + centre
+    pose = np.eye(4)
+    pose[:3, 3] = centre
+    return Tile(ij=ij, cloud=sub, pose=pose)

@@ -1,0 +1,318 @@
+"""One trainer for the projection networks (CENet, FiDNet) and any model that maps a batch to logits.
+
+What it does, after CENet's `modules/trainer.py` (methods.md §1.5-1.6), written anew:
+- loss: `SegmentationLoss` (weighted NLL + Lovasz + boundary loss, on the main and auxiliary heads),
+  or any `loss_fn(outputs, labels, *extras)` handed in;
+- optimiser SGD (momentum, weight decay on all parameters) or AdamW; the learning rate is set every
+  iteration from a schedule that is a pure function of the global step (warm-up + cosine restarts,
+  FiDNet's manual table, or constant), so resuming continues the exact same curve;
+- mixed precision (autocast float16 + GradScaler) on CUDA only; CPU by default, "auto" picks CUDA
+  when present;
+- after every epoch the model is validated and the best state kept. Selection is on point-level
+  validation mIoU (`select_on="point"`, key "miou" of what `validate` returns); the reference selects
+  on pixel-level mIoU of the 2-D projection (`select_on="pixel"`, key "pixel_miou");
+- a checkpoint (model, optimiser, scaler, best state, history, config, seed) is written atomically
+  after every epoch; `fit` with the same checkpoint path resumes after the last finished epoch;
+- determinism: torch's RNG is seeded with seed + epoch at the start of every epoch and
+  `make_batches(epoch)` must derive its own randomness from the epoch number, so a resumed run
+  reproduces an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from lzbench.errors import DataError
+from lzbench.fsutil import atomic_path
+from lzbench.nn.losses import SegmentationLoss
+from lzbench.nn.schedulers import ConstantSchedule, FidnetManualSchedule, WarmupCosineRestarts, set_lr
+
+CHECKPOINT_FORMAT = "lzbench-trainer/1"
+OPTIMIZERS = ("sgd", "adamw")
+SCHEDULES = ("warmup-cosine", "fidnet-manual", "constant")
+SELECT_ON = {"point": "miou", "pixel": "pixel_miou"}
+# settings that may differ between an interrupted run and its resumption
+_RESUME_FREE = ("device", "amp")
+
+
+@dataclass
+class TrainConfig:
+    epochs: int
+    batch_size: int
+    lr: float  # peak rate: max_lr of warm-up + cosine; FiDNet's table is scaled so its peak is lr
+    optimizer: str = "sgd"  # or "adamw"
+    momentum: float = 0.9
+    weight_decay: float = 1e-4
+    warmup_epochs: float = 1.0
+    lovasz_weight: float = 1.0  # CENet with auxiliary heads uses 1.5
+    boundary_weight: float = 1.0
+    aux_weights: tuple = (1.0, 1.0, 1.0)
+    select_on: str = "point"  # or "pixel" (the reference)
+    amp: bool = True  # CUDA only
+    seed: int = 0
+    device: str = "cpu"  # "cpu", "cuda", "cuda:N" or "auto"
+    # ---- beyond the contract's fields (all with defaults) ----
+    min_lr: float = 1e-4  # base rate of warm-up + cosine (the reference's min_lr)
+    cycle_epochs: float | None = None  # cosine cycle length; None: one cycle over the run (LZ: 50 of 100);
+    #                                    for fidnet-manual: the epochs its 26-epoch table is stretched to
+    t_mult: int = 1
+    gamma: float = 1.0
+    schedule: str = "warmup-cosine"  # or "fidnet-manual", "constant"
+    prob_clamp: float | None = None  # 1e-8: the reference's log(softmax.clamp(1e-8))
+    grad_clip: float | None = None
+    steps_per_epoch: int | None = None  # only needed when make_batches returns an unsized iterable
+    betas: tuple = field(default=(0.9, 0.999))  # AdamW
+
+    def __post_init__(self) -> None:
+        if self.optimizer not in OPTIMIZERS:
+            raise ValueError(f"unknown optimizer {self.optimizer!r}; known: {', '.join(OPTIMIZERS)}")
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"unknown schedule {self.schedule!r}; known: {', '.join(SCHEDULES)}")
+        if self.select_on not in SELECT_ON:
+            raise ValueError(f"unknown select_on {self.select_on!r}; known: {', '.join(SELECT_ON)}")
+        if self.epochs < 1 or self.batch_size < 1:
+            raise ValueError("epochs and batch_size must be positive")
+        self.aux_weights = tuple(self.aux_weights)
+        self.betas = tuple(self.betas)
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def resolve_device(name: str) -> torch.device:
+    """"auto" -> CUDA when present, else CPU; anything else as torch.device understands it."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+LossFn = Callable[..., Tensor | tuple[Tensor, dict[str, float]]]
+
+
+class Trainer:
+    def __init__(self, model: nn.Module, config: TrainConfig, class_weights: Tensor, ignore_index: int = 0,
+                 *, loss_fn: LossFn | None = None):
+        self.config = config
+        self.device = resolve_device(config.device)
+        self.model = model.to(self.device)
+        self.ignore_index = ignore_index
+        self.class_weights = torch.as_tensor(class_weights, dtype=torch.float32)
+        self.loss_fn: LossFn = loss_fn or SegmentationLoss(
+            self.class_weights, ignore_index, config.lovasz_weight, config.boundary_weight,
+            config.aux_weights, config.prob_clamp).to(self.device)
+        self.use_amp = bool(config.amp and self.device.type == "cuda")
+        self.optimizer = self._make_optimizer()
+        self.scaler = torch.amp.GradScaler("cuda", enabled=self.use_amp)
+        self.history: list[dict[str, Any]] = []
+
+    # ---- pieces ---------------------------------------------------------------------------------
+    def _make_optimizer(self) -> torch.optim.Optimizer:
+        cfg = self.config
+        params = [p for p in self.model.parameters() if p.requires_grad]
+        if cfg.optimizer == "sgd":
+            return torch.optim.SGD(params, lr=cfg.min_lr, momentum=cfg.momentum,
+                                   weight_decay=cfg.weight_decay)
+        return torch.optim.AdamW(params, lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay)
+
+    def make_schedule(self, steps_per_epoch: int):
+        cfg = self.config
+        if cfg.schedule == "constant":
+            return ConstantSchedule(cfg.lr)
+        if cfg.schedule == "fidnet-manual":
+            # the table spans 26 epochs; cycle_epochs, when set, stretches it over that many instead
+            stretch = int(round(cfg.cycle_epochs)) if cfg.cycle_epochs else None
+            sched = FidnetManualSchedule(steps_per_epoch, stretch_to_epochs=stretch)
+            scale = cfg.lr / max(FidnetManualSchedule.TABLE)
+
+            class _Scaled:  # the table's shape with its peak at cfg.lr (0.002 reproduces the reference)
+                def lr_at(self, step: int) -> float:
+                    return scale * sched.lr_at(step)
+
+            return _Scaled()
+        cycle_epochs = cfg.cycle_epochs or cfg.epochs
+        cycle_steps = max(1, int(round(cycle_epochs * steps_per_epoch)))
+        warmup_steps = min(int(round(cfg.warmup_epochs * steps_per_epoch)), cycle_steps - 1)
+        return WarmupCosineRestarts(cfg.min_lr, cfg.lr, warmup_steps, cycle_steps, cfg.t_mult, cfg.gamma)
+
+    def _to_device(self, x: Any) -> Any:
+        return x.to(self.device, non_blocking=True) if isinstance(x, Tensor) else x
+
+    def _loss(self, outputs: Any, labels: Tensor, extras: Sequence[Any]) -> tuple[Tensor, dict[str, float]]:
+        result = self.loss_fn(outputs, labels, *extras)
+        return result if isinstance(result, tuple) else (result, {})
+
+    def train_step(self, inputs: Tensor, labels: Tensor, *extras: Any) -> tuple[float, dict[str, float]]:
+        """One optimiser step on one batch (the learning rate is set by the caller)."""
+        self.optimizer.zero_grad(set_to_none=True)
+        with torch.autocast(self.device.type, dtype=torch.float16, enabled=self.use_amp):
+            outputs = self.model(inputs)
+        loss, parts = self._loss(outputs, labels, extras)
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"training loss is {float(loss)}")
+        self.scaler.scale(loss).backward()
+        if self.config.grad_clip:
+            self.scaler.unscale_(self.optimizer)
+            nn.utils.clip_grad_norm_(self.model.parameters(), self.config.grad_clip)
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
+        return float(loss.detach()), parts
+
+    # ---- checkpoints ----------------------------------------------------------------------------
+    def _comparable_config(self) -> dict[str, Any]:
+        return {k: v for k, v in self.config.as_dict().items() if k not in _RESUME_FREE}
+
+    def save_checkpoint(self, path: Path, state: dict[str, Any]) -> None:
+        with atomic_path(path) as tmp:
+            torch.save(state, tmp)
+
+    def load_checkpoint(self, path: Path) -> dict[str, Any] | None:
+        path = Path(path)
+        if not path.exists():
+            return None
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as exc:  # a truncated or foreign file
+            raise DataError(path, f"cannot read trainer checkpoint: {exc}") from exc
+        if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+            raise DataError(path, "not an lzbench trainer checkpoint")
+        theirs = {k: v for k, v in state["config"].items() if k not in _RESUME_FREE}
+        ours = _jsonable(self._comparable_config())
+        if _jsonable(theirs) != ours:
+            diff = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
+            raise DataError(path, f"checkpoint was written with other training settings ({', '.join(diff)});"
+                                  " delete it to start afresh")
+        return state
+
+    # ---- the loop -------------------------------------------------------------------------------
+    def fit(self, make_batches: Callable[[int], Iterable[tuple[Tensor, ...]]],
+            validate: Callable[[nn.Module], dict] | None, checkpoint: Path | None = None,
+            progress: bool = True) -> dict[str, Any]:
+        """Train for config.epochs; leave the best state in the model; return a report.
+
+        make_batches(epoch) yields (inputs, labels, *extras) batches (extras go to loss_fn);
+        validate(model) (model in eval mode) returns {"miou": point-level, "pixel_miou": ..., ...}.
+        """
+        from tqdm.auto import tqdm
+
+        cfg = self.config
+        key = SELECT_ON[cfg.select_on]
+        start_epoch, step, seconds = 0, 0, 0.0
+        best_score, best_epoch, best_state = -math.inf, -1, None
+        steps_per_epoch = cfg.steps_per_epoch
+        resumed_from = None
+        state = self.load_checkpoint(checkpoint) if checkpoint is not None else None
+        if state is not None:
+            self.model.load_state_dict(state["model"])
+            self.optimizer.load_state_dict(state["optimizer"])
+            if self.use_amp and state.get("scaler"):
+                self.scaler.load_state_dict(state["scaler"])
+            start_epoch, step, seconds = state["epoch"] + 1, state["step"], state["seconds"]
+            best_score, best_epoch = state["best_score"], state["best_epoch"]
+            best_state, steps_per_epoch = state["best_state"], state["steps_per_epoch"]
+            self.history = list(state["history"])
+            resumed_from = start_epoch
+
+        schedule = None if steps_per_epoch is None else self.make_schedule(steps_per_epoch)
+        total = None if steps_per_epoch is None else cfg.epochs * steps_per_epoch
+        bar = tqdm(total=total, initial=step, disable=not progress, desc="train", unit="it", leave=False)
+        last_loss = math.nan
+        try:
+            for epoch in range(start_epoch, cfg.epochs):
+                t0 = time.perf_counter()
+                torch.manual_seed(cfg.seed + epoch)
+                batches = make_batches(epoch)
+                if steps_per_epoch is None:
+                    if not hasattr(batches, "__len__"):
+                        batches = list(batches)
+                    steps_per_epoch = max(1, len(batches))  # type: ignore[arg-type]
+                    schedule = self.make_schedule(steps_per_epoch)
+                    bar.total = cfg.epochs * steps_per_epoch
+                    bar.refresh()
+                self.model.train()
+                losses: list[float] = []
+                parts_sum: dict[str, float] = {}
+                for batch in batches:
+                    inputs, labels, *extras = (self._to_device(b) for b in batch)
+                    lr = schedule.lr_at(step)
+                    set_lr(self.optimizer, lr)
+                    loss, parts = self.train_step(inputs, labels, *extras)
+                    losses.append(loss)
+                    for k, v in parts.items():
+                        parts_sum[k] = parts_sum.get(k, 0.0) + v
+                    step += 1
+                    bar.update(1)
+                    bar.set_postfix(epoch=epoch, loss=f"{loss:.3f}", lr=f"{lr:.2e}",
+                                    val_miou=f"{best_score:.3f}" if best_epoch >= 0 else "-")
+                if not losses:
+                    raise DataError(None, f"epoch {epoch} had no training batches")
+                last_loss = sum(losses) / len(losses)
+                record: dict[str, Any] = {"epoch": epoch, "loss": last_loss, "lr": lr,
+                                          **{k: v / len(losses) for k, v in parts_sum.items()}}
+                if validate is not None:
+                    self.model.eval()
+                    with torch.no_grad():
+                        metrics = validate(self.model)
+                    self.model.train()
+                    record.update({f"val_{k}": float(v) for k, v in metrics.items()
+                                   if isinstance(v, int | float)})
+                    score = float(metrics[key])
+                else:
+                    score = -last_loss  # nothing to validate on: keep the lowest training loss
+                if score > best_score:
+                    best_score, best_epoch = score, epoch
+                    best_state = {k: v.detach().to("cpu", copy=True)
+                                  for k, v in self.model.state_dict().items()}
+                seconds += time.perf_counter() - t0
+                record["seconds"] = seconds
+                self.history.append(record)
+                bar.set_postfix(epoch=epoch, loss=f"{last_loss:.3f}", val_miou=f"{best_score:.3f}")
+                if checkpoint is not None:
+                    self.save_checkpoint(Path(checkpoint), {
+                        "format": CHECKPOINT_FORMAT, "config": _jsonable(cfg.as_dict()), "seed": cfg.seed,
+                        "epoch": epoch, "step": step, "seconds": seconds, "steps_per_epoch": steps_per_epoch,
+                        "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+                        "scaler": self.scaler.state_dict() if self.use_amp else None,
+                        "best_score": best_score, "best_epoch": best_epoch, "best_state": best_state,
+                        "history": self.history,
+                    })
+        finally:
+            bar.close()
+
+        if best_state is not None:
+            self.model.load_state_dict(best_state)
+        self.model.eval()
+        best = next((h for h in self.history if h["epoch"] == best_epoch), {})
+        return {
+            "epochs": cfg.epochs,
+            "steps": step,
+            "steps_per_epoch": steps_per_epoch,
+            "seconds": seconds,
+            "best_epoch": best_epoch,
+            "select_on": cfg.select_on,
+            "best_score": best_score,
+            "best_val_miou": best.get("val_miou"),
+            "best_val_pixel_miou": best.get("val_pixel_miou"),
+            "final_loss": self.history[-1]["loss"] if self.history else last_loss,
+            "resumed_from": resumed_from,
+            "device": str(self.device),
+            "amp": self.use_amp,
+            "history": copy.deepcopy(self.history),
+        }
+
+
+def _jsonable(obj: Any) -> Any:
+    """Tuples as lists, so configs compare equal after a torch.save round trip."""
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    return obj

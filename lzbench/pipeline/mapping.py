@@ -1,0 +1,298 @@
+"""Full-resolution point-cloud map accumulation (Section III-B) with a 2-D grid index for fast crops.
+
+`PointMap` keeps every point of every scan (no downsampling unless `voxel` is set), in the float64
+world frame, as plain numpy arrays: one array per field per chunk, no Python object per point. It
+keeps x, y, z and the per-point fields `intensity`, `labels` and `materials` (the fields a crop
+needs; a map point has no meaningful scan time or laser ring, so those are dropped). The fields are
+fixed by the first frame; a later frame missing one fills it with 0 (for labels: unlabeled).
+
+Motion compensation: a scan takes about 0.1 s, during which a drone at 12 m/s moves 1.2 m. When a
+frame has per-point times and an `end_pose`, each point is placed with the pose interpolated at its
+time: translation linearly, rotation by slerp (``R0 exp(s log(R0^T R1))``, Rodrigues' formula
+vectorised over points), with ``s = time / scan_period``. `scan_period` is a map setting; when it is
+None the frame's last point time is taken as the period (a spinning LiDAR's last point is one
+revolution after its first). A frame with a `poses_at(times) -> (N, 4, 4)` attribute is used as is.
+
+Index: points are bucketed in square `cell` x `cell` m cells keyed ``(cy << 32) + cx + 2^31`` and
+each chunk is sorted by key, so one row of cells is one contiguous slice and a box query is one
+`searchsorted` per chunk plus a slice per cell row. Scans arrive as small sorted chunks which are
+merged log-structured (a chunk is merged into the one before it while that one is no more than
+`merge_factor` times larger), so adding stays O(N log N) overall and a query touches O(log N)
+chunks; `compact()` merges everything into one (done by `build_map`).
+
+Crops (`crop_box`) come out in a local float32 frame whose origin (`PointCloud.origin`) is the box
+centre in x-y at the map's minimum z, so every crop z is >= 0 and heights read as height above the
+lowest mapped point; x and y run from -size/2 to +size/2.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from lzbench.errors import DataError
+from lzbench.types import Frame, PointCloud
+
+MAP_FIELDS = ("intensity", "labels", "materials")
+_FIELD_DTYPES = {"intensity": np.float32, "labels": np.uint8, "materials": np.uint8}
+_OFFSET = np.int64(1 << 31)
+
+
+def _rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
+    theta = float(np.linalg.norm(rotvec))
+    if theta < 1e-12:
+        return np.eye(3)
+    k = rotvec / theta
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(theta) * kx + (1 - np.cos(theta)) * kx @ kx
+
+
+def _matrix_to_rotvec(r: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(r).as_rotvec()
+
+
+def interpolate_poses(pose0: np.ndarray, pose1: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """(M, 4, 4) poses at fractions `s` between two poses: linear translation, slerp rotation."""
+    s = np.asarray(s, np.float64)
+    rel = _matrix_to_rotvec(pose0[:3, :3].T @ pose1[:3, :3])
+    out = np.tile(np.eye(4), (len(s), 1, 1))
+    for i, si in enumerate(s):  # M is small here (used for trajectories, not per point)
+        out[i, :3, :3] = pose0[:3, :3] @ _rotvec_to_matrix(si * rel)
+    out[:, :3, 3] = pose0[:3, 3] + s[:, None] * (pose1[:3, 3] - pose0[:3, 3])
+    return out
+
+
+def compensate_motion(xyz: np.ndarray, pose0: np.ndarray, pose1: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """(N, 3) float64 world points: each sensor point placed with the pose interpolated at its fraction
+    s in [0, 1] of the way from `pose0` to `pose1` (slerp rotation, linear translation), vectorised."""
+    p = np.asarray(xyz, np.float64)
+    s = np.asarray(s, np.float64)
+    rel = _matrix_to_rotvec(pose0[:3, :3].T @ pose1[:3, :3])
+    theta = float(np.linalg.norm(rel))
+    if theta > 1e-12:
+        k = rel / theta
+        phi = s * theta
+        cos, sin = np.cos(phi)[:, None], np.sin(phi)[:, None]
+        kp = p @ k
+        p = p * cos + np.cross(k, p) * sin + np.outer(kp, k) * (1 - cos)
+    world = p @ pose0[:3, :3].T
+    world += pose0[:3, 3]
+    world += s[:, None] * (pose1[:3, 3] - pose0[:3, 3])
+    return world
+
+
+@dataclass
+class _Chunk:
+    keys: np.ndarray  # (n,) int64 sorted cell keys
+    xyz: np.ndarray  # (n, 3) float64 world coordinates, in key order
+    fields: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+
+class PointMap:
+    """Full-resolution world map, incremental, with a 2-D grid index (module docstring)."""
+
+    def __init__(self, cell: float = 5.0, scan_period: float | None = None, voxel: float | None = None,
+                 merge_factor: float = 2.0, sequence: str = "00"):
+        if not cell > 0:
+            raise ValueError(f"cell must be positive, got {cell}")
+        self.cell = float(cell)
+        self.scan_period = scan_period
+        self.voxel = voxel
+        self.merge_factor = float(merge_factor)
+        self.sequence = sequence
+        self._chunks: list[_Chunk] = []
+        self._poses: list[np.ndarray] = []
+        self._trajectory: np.ndarray | None = None
+        self.fields: tuple[str, ...] | None = None
+        self.z_min, self.z_max = np.inf, -np.inf
+        self.x_min, self.x_max, self.y_min, self.y_max = np.inf, -np.inf, np.inf, -np.inf
+
+    # ---- building ---------------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return sum(len(c) for c in self._chunks)
+
+    @property
+    def trajectory(self) -> np.ndarray:
+        """(K, 4, 4) poses of the frames added so far."""
+        if self._trajectory is None or len(self._trajectory) != len(self._poses):
+            self._trajectory = np.array(self._poses).reshape(-1, 4, 4)
+        return self._trajectory
+
+    @property
+    def n_chunks(self) -> int:
+        return len(self._chunks)
+
+    def world_points(self, frame: Frame, motion_compensate: bool = True) -> np.ndarray:
+        """(N, 3) float64 world coordinates of a frame's points (motion compensated if possible)."""
+        cloud = frame.cloud
+        xyz = np.asarray(cloud.xyz, np.float64)
+        poses_at = getattr(frame, "poses_at", None)
+        if motion_compensate and poses_at is not None and cloud.time is not None:
+            poses = poses_at(np.asarray(cloud.time, np.float64))
+            return np.einsum("nij,nj->ni", poses[:, :3, :3], xyz) + poses[:, :3, 3]
+        if motion_compensate and frame.end_pose is not None and cloud.time is not None and len(xyz):
+            t = np.asarray(cloud.time, np.float64)
+            period = self.scan_period if self.scan_period else float(t.max())
+            if period > 0:
+                s = np.clip(t / period, 0.0, 1.0)
+                return compensate_motion(xyz, frame.pose, np.asarray(frame.end_pose, np.float64), s)
+        world = xyz @ frame.pose[:3, :3].T
+        world += frame.pose[:3, 3]
+        return world
+
+    def _keys(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        cx = np.floor(x / self.cell).astype(np.int64)
+        cy = np.floor(y / self.cell).astype(np.int64)
+        return (cy << 32) + (cx + _OFFSET)
+
+    def add(self, frame: Frame, motion_compensate: bool = True) -> None:
+        """Append one scan: into the world frame, bucketed, sorted, merged into the index."""
+        cloud = frame.cloud
+        world = self.world_points(frame, motion_compensate)
+        if not np.isfinite(world).all():
+            raise DataError(None, f"frame {frame.index} of sequence {frame.sequence}: NaN/inf points or pose")
+        if self.fields is None:
+            self.fields = tuple(f for f in MAP_FIELDS if getattr(cloud, f) is not None)
+        values = {}
+        for name in self.fields:
+            v = getattr(cloud, name)
+            values[name] = (np.zeros(len(world), _FIELD_DTYPES[name]) if v is None
+                            else np.asarray(v, _FIELD_DTYPES[name]))
+        if self.voxel and len(world):  # optional: keep the first point of each voxel of this scan
+            q = np.floor(world / self.voxel).astype(np.int64)
+            _, keep = np.unique(q, axis=0, return_index=True)
+            keep.sort()
+            world = world[keep]
+            values = {k: v[keep] for k, v in values.items()}
+        self._poses.append(np.array(frame.pose, np.float64))
+        if not len(world):
+            return
+        keys = self._keys(world[:, 0], world[:, 1])
+        order = np.argsort(keys, kind="stable")
+        chunk = _Chunk(keys=keys[order], xyz=world[order], fields={k: v[order] for k, v in values.items()})
+        lo, hi = world.min(axis=0), world.max(axis=0)
+        self.x_min, self.x_max = min(self.x_min, lo[0]), max(self.x_max, hi[0])
+        self.y_min, self.y_max = min(self.y_min, lo[1]), max(self.y_max, hi[1])
+        self.z_min, self.z_max = min(self.z_min, lo[2]), max(self.z_max, hi[2])
+        self._chunks.append(chunk)
+        while len(self._chunks) > 1 and len(self._chunks[-2]) <= self.merge_factor * len(self._chunks[-1]):
+            last = self._chunks.pop()
+            self._chunks[-1] = self._merge([self._chunks[-1], last])
+
+    @staticmethod
+    def _merge(chunks: list[_Chunk]) -> _Chunk:
+        keys = np.concatenate([c.keys for c in chunks])
+        order = np.argsort(keys, kind="stable")  # timsort: sorted runs merge in linear time
+        cat = lambda arrs: np.concatenate(arrs)[order]  # noqa: E731
+        return _Chunk(keys=keys[order], xyz=cat([c.xyz for c in chunks]),
+                      fields={k: cat([c.fields[k] for c in chunks]) for k in chunks[0].fields})
+
+    def compact(self) -> None:
+        """Merge every chunk into one (fastest queries)."""
+        if len(self._chunks) > 1:
+            self._chunks = [self._merge(self._chunks)]
+
+    # ---- querying ---------------------------------------------------------------------------------
+    @property
+    def bounds(self) -> tuple[float, float, float, float, float, float]:
+        """x_min, x_max, y_min, y_max, z_min, z_max of the map (world frame)."""
+        return (float(self.x_min), float(self.x_max), float(self.y_min), float(self.y_max),
+                float(self.z_min), float(self.z_max))
+
+    def crop_box(self, centre_xy: np.ndarray, size=(100.0, 100.0)) -> PointCloud:
+        """Points with x in [cx - sx/2, cx + sx/2) and y likewise, over the map's full z range, in the
+        local float32 frame whose origin is (cx, cy, map z_min) (module docstring). Every map field
+        is kept. An empty box gives an empty cloud with the same fields."""
+        cx, cy = float(centre_xy[0]), float(centre_xy[1])
+        sx, sy = (float(size), float(size)) if np.isscalar(size) else (float(size[0]), float(size[1]))
+        x1, x2, y1, y2 = cx - sx / 2, cx + sx / 2, cy - sy / 2, cy + sy / 2
+        z0 = float(self.z_min) if np.isfinite(self.z_min) else 0.0
+        origin = np.array([cx, cy, z0])
+        names = self.fields or ()
+        if not self._chunks:
+            return PointCloud(np.zeros((0, 3), np.float32), origin=origin,
+                              **{k: np.zeros(0, _FIELD_DTYPES[k]) for k in names})
+        c = self.cell
+        cy1, cy2 = int(np.floor(y1 / c)), int(np.floor(y2 / c))
+        cx1, cx2 = np.int64(np.floor(x1 / c)) + _OFFSET, np.int64(np.floor(x2 / c)) + _OFFSET
+        rows = np.arange(cy1, cy2 + 1, dtype=np.int64) << 32
+        # per cell row: [first cell | cells fully inside in x | last cell]; the first and last rows
+        # are cut in y as well. Whole pieces are copied as slices, cut pieces through a mask.
+        bounds = np.stack([rows + cx1, rows + cx1 + 1, rows + cx2, rows + cx2 + 1], axis=1)
+        edge_row = np.zeros(len(rows), bool)
+        edge_row[[0, -1]] = True
+        pieces: list[tuple[_Chunk, int, int, np.ndarray | None]] = []
+        total = 0
+        for chunk in self._chunks:
+            cuts = np.searchsorted(chunk.keys, bounds.ravel()).reshape(-1, 4)
+            if cx2 == cx1:  # one cell column: its first and last cell are the same
+                cuts[:, 1] = cuts[:, 2] = cuts[:, 3]
+            for (a, m1, m2, b), edge in zip(cuts.tolist(), edge_row.tolist()):
+                if b <= a:
+                    continue
+                spans = [(a, b)] if edge else [(a, m1), (m1, m2), (m2, b)]
+                for j, (p, q) in enumerate(spans):
+                    if q <= p:
+                        continue
+                    if not edge and j == 1:
+                        pieces.append((chunk, p, q, None))
+                        total += q - p
+                        continue
+                    xs, ys = chunk.xyz[p:q, 0], chunk.xyz[p:q, 1]
+                    keep = (xs >= x1) & (xs < x2)
+                    if edge:
+                        keep &= (ys >= y1) & (ys < y2)
+                    sel = np.flatnonzero(keep)
+                    if len(sel) == q - p:
+                        pieces.append((chunk, p, q, None))
+                    elif len(sel):
+                        pieces.append((chunk, p, q, sel))
+                    total += len(sel)
+        xyz = np.empty((total, 3), np.float32)
+        kw = {k: np.empty(total, _FIELD_DTYPES[k]) for k in names}
+        off = 0
+        for chunk, p, q, sel in pieces:
+            if sel is None:
+                n = q - p
+                np.subtract(chunk.xyz[p:q], origin, out=xyz[off:off + n], casting="unsafe")
+                for k in names:
+                    kw[k][off:off + n] = chunk.fields[k][p:q]
+            else:
+                n = len(sel)
+                np.subtract(chunk.xyz[p:q][sel], origin, out=xyz[off:off + n], casting="unsafe")
+                for k in names:
+                    kw[k][off:off + n] = chunk.fields[k][p:q][sel]
+            off += n
+        return PointCloud(xyz, origin=origin, **kw)
+
+    def points(self) -> PointCloud:
+        """The whole map as one float64 world-frame cloud (copies; for export and tests)."""
+        names = self.fields or ()
+        if not self._chunks:
+            return PointCloud(np.zeros((0, 3)), **{k: np.zeros(0, _FIELD_DTYPES[k]) for k in names})
+        xyz = np.concatenate([c.xyz for c in self._chunks])
+        return PointCloud(xyz, **{k: np.concatenate([c.fields[k] for c in self._chunks]) for k in names})
+
+
+def build_map(frames: Iterable[Frame], motion_compensate: bool = True, progress: bool = False,
+              **map_options) -> PointMap:
+    """A compacted `PointMap` of all `frames` (options: cell, scan_period, voxel, sequence)."""
+    pmap = PointMap(**map_options)
+    it = frames
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(frames, desc="map", unit="scan")
+    for frame in it:
+        if pmap.sequence == "00" and "sequence" not in map_options:
+            pmap.sequence = frame.sequence
+        pmap.add(frame, motion_compensate=motion_compensate)
+    pmap.compact()
+    return pmap

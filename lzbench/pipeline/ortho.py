@@ -1,0 +1,315 @@
+"""Orthographic (top-down) projection of a cloud onto the x-y plane: the paper's Algorithm 2.
+
+Every input point gets a pixel (`px` column from x, `py` row from y, as in the released code);
+one point per pixel wins and fills the five channels. Where the paper and its released code
+(CENet-LZ `common/laserscan.py`, see shared/reference/methods.md §1.2) differ, both are options:
+
+* ``winner`` (which point fills a pixel when several fall in it):
+  ``"highest"`` (default): the highest z. This is the paper's stated intent (Section III-E: "the
+  points closest to the sensor, typically the highest points such as treetops, buildings").
+  ``"nearest"``: the smallest Euclidean range from the coordinate origin, which is what the code does
+  (sort by descending range, last write wins). ``"lowest"``: the lowest z (the paper's literal words).
+  Exact ties go to the point with the larger index (the code's unstable argsort breaks them arbitrarily).
+* ``scale``: ``"minmax"`` (the code and eqs. 2-3): x and y min-max normalised independently to
+  0..size-1 with int truncation, so the cloud fills the square and the aspect ratio is not kept.
+  ``"metric"``: one pixel size ``pixel_m`` (metres) on both axes, the image centred on ``centre``
+  (default: the middle of the cloud's x-y bounding box); ``pixel_m=None`` picks the size that fits the
+  larger extent. Points falling outside a metric image get ``px = py = -1`` and back-project to 0.
+* ``channels``: any order of ``range, x, y, z, intensity``; the code's order is the default (the paper
+  writes x, y, z, d, r).
+* ``drop_index0``: the code's ``proj_mask = proj_idx > 0`` treats the pixel won by point 0 as empty;
+  that off-by-one is a bug and is off by default.
+
+Degenerate input never gives NaN: with one point, or constant x or y, the constant axis maps to the
+middle pixel. Empty pixels hold -1 in every channel (before normalisation), as in the code.
+
+Normalisation (`normalise`) follows the code: ``(image - mean) / std``, then multiplied by the mask.
+`KITTI_MEAN` / `KITTI_STD` are the statistics the released model uses (CENet's SemanticKITTI values);
+`channel_stats` computes them from a training split instead.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from lzbench.errors import DataError
+
+CHANNEL_NAMES = ("range", "x", "y", "z", "intensity")
+WINNERS = ("highest", "nearest", "lowest")
+SCALES = ("minmax", "metric")
+
+# CENet's SemanticKITTI statistics, used unchanged by the released CENet-LZ model (methods.md §1.1),
+# in the order range, x, y, z, intensity.
+KITTI_MEAN = np.array([11.71279, -0.1023471, 0.4952, -1.0545, 0.2877], dtype=np.float32)
+KITTI_STD = np.array([10.24, 12.295865, 9.4287, 0.8643, 0.1450], dtype=np.float32)
+# The alternative set left commented out in the released config (probably aerial statistics).
+AERIAL_MEAN = np.array([28.503746, -0.1384304, -0.38691378, 1.6081798, 0.3190076], dtype=np.float32)
+AERIAL_STD = np.array([14.835834, 24.094091, 18.331665, 6.144547, 0.18441187], dtype=np.float32)
+
+
+@dataclass
+class OrthoProjection:
+    """The projected image and the point-to-pixel maps needed to bring pixel labels back to points.
+
+    image: (C, H, W) float32 in `channels` order, -1 where empty (not normalised).
+    mask: (H, W) bool, True where a point landed.  idx: (H, W) int64 winning point, -1 where empty.
+    px, py: (N,) int64 column and row of every input point (-1 outside a metric image).
+    xyz: the input points (a reference, not a copy), so `range` can be computed when a KNN
+    back-projection asks for it.  pixel_m: metres per pixel (x, y).  bounds: x_min, x_max, y_min, y_max
+    of the image's footprint in the input frame.
+    """
+
+    image: np.ndarray
+    mask: np.ndarray
+    idx: np.ndarray
+    px: np.ndarray
+    py: np.ndarray
+    channels: tuple[str, ...] = CHANNEL_NAMES
+    xyz: np.ndarray | None = None
+    pixel_m: tuple[float, float] = (0.0, 0.0)
+    bounds: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    slot: np.ndarray | None = None  # (N,) int64 flat pixel py * W + px, H * W for points outside
+    outside: int = 0  # how many points fell outside a metric image
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.mask.shape
+
+    @property
+    def range(self) -> np.ndarray:
+        """(N,) float32 Euclidean range of every input point from the coordinate origin."""
+        if self.xyz is None:
+            raise ValueError("this projection does not keep its points; range is unknown")
+        # same arithmetic as the image's range channel, so a winner's range equals its pixel's
+        return point_range(np.asarray(self.xyz)).astype(np.float32, copy=False)
+
+    @property
+    def range_image(self) -> np.ndarray:
+        """(H, W) float32 range of each pixel's winner, -1 where empty (what KNN searches)."""
+        if "range" in self.channels:
+            return self.image[self.channels.index("range")]
+        out = np.full(self.mask.shape, -1.0, np.float32)
+        won = self.idx[self.mask]
+        out[self.mask] = self.range[won]
+        return out
+
+
+def _image_shape(size: int | Sequence[int]) -> tuple[int, int]:
+    if isinstance(size, int | np.integer):
+        h = w = int(size)
+    else:
+        h, w = (int(s) for s in size)
+    if h < 1 or w < 1:
+        raise ValueError(f"image size must be positive, got {size}")
+    return h, w
+
+
+def squared_range(xyz: np.ndarray) -> np.ndarray:
+    """(N,) x^2 + y^2 + z^2 in xyz's dtype, summed in that order (as np.linalg.norm does); column-wise
+    because that is 3x faster than einsum on (N, 3) arrays."""
+    x, y, z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    out = np.square(x)
+    out += np.square(y)
+    out += np.square(z)
+    return out
+
+
+def point_range(xyz: np.ndarray) -> np.ndarray:
+    out = squared_range(xyz)
+    return np.sqrt(out, out=out)
+
+
+def _minmax_axis(values: np.ndarray, n_pixels: int):
+    """The code's eq. 2-3 on one axis: ((v - min) / (max - min)) * (n - 1), truncated to int.
+
+    Returns (pixels, min, max). A constant axis (one point, or all equal) would be 0 / 0 in the code;
+    it maps to the middle pixel here.
+    """
+    t = np.array(values, copy=True)  # one strided read; min, max and the arithmetic then run contiguous
+    if not len(t):
+        zero = values.dtype.type(0)
+        return np.zeros(0, np.int64), zero, zero
+    lo, hi = t.min(), t.max()
+    extent = hi - lo
+    if not extent > 0:
+        return np.full(len(values), (n_pixels - 1) // 2, np.int64), lo, hi
+    # Same operations in the same order as the reference, so pixel borders agree bit for bit;
+    # in place, because fresh temporaries of N floats cost more than the arithmetic.
+    t -= lo
+    t /= extent
+    t *= values.dtype.type(n_pixels - 1)
+    return t.astype(np.int64), lo, hi
+
+
+def _metric_axis(values: np.ndarray, centre: float, pixel: float, n_pixels: int) -> np.ndarray:
+    """floor((v - centre) / pixel + n/2); -1 outside the image."""
+    t = np.subtract(values, values.dtype.type(centre))
+    t *= values.dtype.type(1.0 / pixel)
+    t += values.dtype.type(n_pixels / 2.0)
+    np.floor(t, out=t)
+    out = t.astype(np.int64)
+    out[(t < 0) | (t >= n_pixels)] = -1
+    return out
+
+
+def pixel_winners(slot: np.ndarray, key: np.ndarray, n_pixels: int, largest: bool) -> np.ndarray:
+    """(n_pixels,) int64: per flat pixel, the index of the point with the largest (or smallest) key.
+
+    `slot` is each point's flat pixel in [0, n_pixels]; slot n_pixels collects points outside the
+    image and is dropped. Ties go to the larger point index; pixels nobody hit hold -1. Vectorised in
+    three passes: a ufunc.at reduction for the best key, a comparison, and a fancy assignment (numpy
+    keeps the last of repeated indices, i.e. the largest point index).
+    """
+    best = np.full(n_pixels + 1, -np.inf if largest else np.inf, dtype=key.dtype)
+    (np.maximum if largest else np.minimum).at(best, slot, key)
+    hits = np.flatnonzero(key == best.take(slot))
+    idx = np.full(n_pixels + 1, -1, dtype=np.int64)
+    idx[slot.take(hits)] = hits
+    return idx[:n_pixels]
+
+
+def project_ortho(xyz: np.ndarray, intensity: np.ndarray | None, size: int | Sequence[int] = 300,
+                  winner: str = "highest", scale: str = "minmax", pixel_m: float | None = None,
+                  channels: Sequence[str] = CHANNEL_NAMES, centre: Sequence[float] | None = None,
+                  drop_index0: bool = False) -> OrthoProjection:
+    """Project (N, 3) points top-down into a (len(channels), H, W) image (module docstring for options).
+
+    `intensity` may be None (zeros). Raises DataError for malformed arrays, ValueError for bad options.
+    """
+    xyz = np.asarray(xyz)
+    if xyz.ndim != 2 or xyz.shape[1] != 3:
+        raise DataError(None, f"xyz must have shape (N, 3), got {xyz.shape}")
+    if xyz.dtype not in (np.float32, np.float64):
+        xyz = xyz.astype(np.float32)
+    n = len(xyz)
+    if intensity is not None and len(intensity) != n:
+        raise DataError(None, f"intensity has {len(intensity)} entries for {n} points")
+    if winner not in WINNERS:
+        raise ValueError(f"winner must be one of {WINNERS}, got {winner!r}")
+    if scale not in SCALES:
+        raise ValueError(f"scale must be one of {SCALES}, got {scale!r}")
+    channels = tuple(channels)
+    unknown = [c for c in channels if c not in CHANNEL_NAMES]
+    if unknown:
+        raise ValueError(f"unknown channels {unknown}; known: {CHANNEL_NAMES}")
+    h, w = _image_shape(size)
+
+    x, y, z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    outside = 0
+    if scale == "minmax":
+        (px, x_lo, x_hi), (py, y_lo, y_hi) = _minmax_axis(x, w), _minmax_axis(y, h)
+        pixel = (float(x_hi - x_lo) / max(w - 1, 1), float(y_hi - y_lo) / max(h - 1, 1))
+        bounds = (float(x_lo), float(x_hi), float(y_lo), float(y_hi))
+    else:
+        if n:
+            x_lo, x_hi, y_lo, y_hi = x.min(), x.max(), y.min(), y.max()
+        else:
+            x_lo = x_hi = y_lo = y_hi = xyz.dtype.type(0)
+        cx, cy = ((float(x_lo) + float(x_hi)) / 2, (float(y_lo) + float(y_hi)) / 2) if centre is None \
+            else (float(centre[0]), float(centre[1]))
+        if pixel_m is None:
+            extent = max(float(x_hi - x_lo) / max(w - 1, 1), float(y_hi - y_lo) / max(h - 1, 1))
+            pixel_m = extent if extent > 0 else 1.0
+        if not pixel_m > 0:
+            raise ValueError(f"pixel_m must be positive, got {pixel_m}")
+        px, py = _metric_axis(x, cx, pixel_m, w), _metric_axis(y, cy, pixel_m, h)
+        out_mask = (px < 0) | (py < 0)
+        outside = int(out_mask.sum())
+        if outside:  # outside on either axis is outside: both become -1
+            px[out_mask] = -1
+            py[out_mask] = -1
+        pixel = (pixel_m, pixel_m)
+        bounds = (cx - w * pixel_m / 2, cx + w * pixel_m / 2, cy - h * pixel_m / 2, cy + h * pixel_m / 2)
+
+    slot = py * w
+    slot += px
+    if outside:
+        slot[px < 0] = h * w
+    if winner == "nearest":
+        # squared range: the same order as the range without a square root per point
+        flat_idx = pixel_winners(slot, squared_range(xyz), h * w, largest=False)
+    else:
+        flat_idx = pixel_winners(slot, z, h * w, largest=winner == "highest")
+    if drop_index0:
+        flat_idx[flat_idx == 0] = -1
+    idx = flat_idx.reshape(h, w)
+    mask = idx >= 0
+
+    image = np.full((len(channels), h, w), -1.0, np.float32)
+    won = idx[mask]
+    if len(won):
+        pts = xyz[won]
+        values = {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2]}
+        if "range" in channels:
+            values["range"] = point_range(pts)
+        if "intensity" in channels:
+            values["intensity"] = (np.zeros(len(won), np.float32) if intensity is None
+                                   else np.asarray(intensity)[won])
+        for c, name in enumerate(channels):
+            image[c][mask] = values[name]
+    return OrthoProjection(image=image, mask=mask, idx=idx, px=px, py=py, channels=channels, xyz=xyz,
+                           pixel_m=pixel, bounds=bounds, slot=slot, outside=outside)
+
+
+def backproject_ortho(pixel_labels: np.ndarray, proj: OrthoProjection) -> np.ndarray:
+    """(N,) labels: every point takes its pixel's label (the code without KNN); outside points 0.
+
+    `pixel_labels` is (H, W) integer (internal 0/1/2). The result has its dtype (uint8 for uint8 input).
+    """
+    pixel_labels = np.asarray(pixel_labels)
+    if pixel_labels.shape != proj.mask.shape:
+        raise ValueError(f"pixel labels have shape {pixel_labels.shape}, the projection {proj.mask.shape}")
+    h, w = proj.mask.shape
+    slot = proj.slot
+    if slot is None:  # a projection built by hand: recompute the flat pixels
+        slot = np.where(proj.px < 0, h * w, proj.py.astype(np.int64) * w + proj.px)
+    flat = pixel_labels.reshape(-1)
+    if proj.outside or (slot is not proj.slot and proj.px.size and proj.px.min() < 0):
+        flat = np.append(flat, np.zeros(1, flat.dtype))  # the outside slot back-projects to 0
+    return flat.take(slot)
+
+
+def normalise(image: np.ndarray, mask: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
+    """The code's input normalisation: ``(image - mean) / std`` per channel, then ``* mask``.
+
+    Works on (C, H, W) or batched (B, C, H, W) images with (H, W) or (B, H, W) masks.
+    """
+    mean = np.asarray(mean, np.float32).reshape(-1, 1, 1)
+    std = np.asarray(std, np.float32).reshape(-1, 1, 1)
+    m = np.asarray(mask, np.float32)
+    out = (np.asarray(image, np.float32) - mean) / std
+    return out * (m[:, None] if m.ndim == 3 else m[None])
+
+
+def kitti_stats(channels: Sequence[str] = CHANNEL_NAMES) -> tuple[np.ndarray, np.ndarray]:
+    """The code's KITTI mean and std, reordered for `channels`."""
+    order = [CHANNEL_NAMES.index(c) for c in channels]
+    return KITTI_MEAN[order].copy(), KITTI_STD[order].copy()
+
+
+def channel_stats(projections: Iterable[OrthoProjection] | Iterable[tuple[np.ndarray, np.ndarray]],
+                  min_std: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    """Per-channel mean and std over the filled pixels of a training split's projections.
+
+    Accepts projections (anything with `.image` and `.mask`) or (image, mask) pairs. Accumulates in
+    float64; a std below `min_std` (a constant channel) is raised to it so normalising cannot divide
+    by zero. Raises ValueError if no pixel is filled.
+    """
+    total = sq = None
+    count = 0
+    for p in projections:
+        image, mask = (p.image, p.mask) if hasattr(p, "image") else p
+        vals = np.asarray(image)[:, np.asarray(mask, bool)].astype(np.float64)
+        if total is None:
+            total, sq = np.zeros(len(vals)), np.zeros(len(vals))
+        total += vals.sum(axis=1)
+        sq += np.square(vals).sum(axis=1)
+        count += vals.shape[1]
+    if not count:
+        raise ValueError("no filled pixels to compute channel statistics from")
+    mean = total / count
+    var = np.maximum(sq / count - mean**2, 0.0)
+    return mean.astype(np.float32), np.maximum(np.sqrt(var), min_std).astype(np.float32)

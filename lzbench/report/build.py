@@ -1,0 +1,173 @@
+"""Write a report: tables (md, csv, tex, html), figures, report.md and report.html, into one folder.
+
+The folder keeps `report-manifest.json`, naming the results.json files the report was built from.
+Rebuilding a report from the same files overwrites it (a run folder's own report is refreshed as
+the run goes on); a folder holding the report of other results is refused unless `force`.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from lzbench.errors import DataError, OutputExistsError
+from lzbench.fsutil import write_json, write_text
+from lzbench.report import figures as figs
+from lzbench.report import render
+from lzbench.report.results import ResultSet, load_results
+from lzbench.report.tables import Table, all_tables
+
+FORMATS = ("md", "csv", "tex", "html")
+MANIFEST = "report-manifest.json"
+REPORT_FILES = ("report.md", "report.html")
+
+
+@dataclass
+class ReportOutput:
+    out_dir: Path
+    results: ResultSet
+    tables: list[Table]
+    figures: list[render.Figure]
+    written: list[Path] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+
+def parse_formats(text: str | Sequence[str]) -> list[str]:
+    items = text.split(",") if isinstance(text, str) else list(text)
+    out = [f.strip().lower() for f in items if f.strip()]
+    bad = [f for f in out if f not in FORMATS]
+    if bad or not out:
+        raise DataError(
+            None, f"unknown report format(s) {', '.join(bad) or '(none)'}; known: {', '.join(FORMATS)}"
+        )
+    return list(dict.fromkeys(out))
+
+
+def check_output(out_dir: Path, sources: Sequence[Path], force: bool) -> None:
+    """Refuse to overwrite the report of other results (see the module docstring)."""
+    manifest = out_dir / MANIFEST
+    existing = [out_dir / f for f in REPORT_FILES if (out_dir / f).exists()]
+    if force or (not manifest.exists() and not existing):
+        return
+    if not manifest.exists():
+        raise OutputExistsError(
+            f"{out_dir} already holds {existing[0].name} from an unknown source; "
+            "use --out for another folder or --force to overwrite it"
+        )
+    try:
+        old = json.loads(manifest.read_text()).get("sources", [])
+    except (json.JSONDecodeError, OSError, AttributeError) as exc:
+        raise DataError(manifest, f"unreadable report manifest ({exc}); use --force to overwrite") from exc
+    if sorted(map(str, old)) != sorted(str(s) for s in sources):
+        raise OutputExistsError(
+            f"{out_dir} holds the report of {', '.join(map(str, old))}; refusing to overwrite "
+            "it with the report of other results (use --out for another folder, or --force)"
+        )
+
+
+def context(rs: ResultSet, title: str) -> render.ReportContext:
+    notes = []
+    kinds = rs.values("data")
+    if "synthetic" in kinds:
+        notes.append(
+            "Synthetic data: the synthetic presets stand in for the paper's datasets (which cannot be "
+            "downloaded here); their numbers are lzbench's, not the paper's, and the paper's published "
+            "figures appear only in the columns and rows labelled 'paper'."
+        )
+    if any("note" in env for env in rs.envs.values()):
+        notes += [f"{src.name}: {env['note']}" for src, env in rs.envs.items() if env.get("note")]
+    notes += rs.warnings
+    notes += [
+        f"FAILED {f.get('method')}/{f.get('dataset')}/{f.get('backend')}: {f.get('error', '')} "
+        f"({f['source']}); it has no row in the tables"
+        for f in rs.failures
+    ]
+    notes += [
+        f"{r.label}: parity check against {(r.raw.get('parity') or {}).get('reference_backend', 'torch')} "
+        "failed (status parity-failed); its numbers are shown but disagree with the reference backend"
+        for r in rs.records
+        if r.raw.get("status") == "parity-failed"
+    ]
+    return render.ReportContext(
+        title=title,
+        scales=[s for s in rs.values("scale") if s != "—"],
+        data_kinds=[k for k in kinds if k != "—"],
+        hardware=rs.values("hardware"),
+        commits=rs.values("commit"),
+        sources=list(rs.sources),
+        created=list(rs.created.values()),
+        notes=notes,
+    )
+
+
+def build_report(
+    paths: Sequence[str | Path],
+    out: str | Path | None = None,
+    formats: Sequence[str] = FORMATS,
+    *,
+    force: bool = False,
+    crops: Sequence[int] | None = None,
+    vehicle: str | None = None,
+    figures: bool = True,
+    title: str = "lzbench report",
+) -> ReportOutput:
+    """Read results.json files (or run folders), write the report, return what was written.
+
+    out defaults to the first run folder. Figures need matplotlib; qualitative ones need the run
+    folder's eval/ and predictions/ files, and are left out (with a note) when those are absent.
+    """
+    if not paths:
+        raise DataError(None, "no run folder or results.json given")
+    formats = parse_formats(formats)
+    rs = load_results(paths)
+    out_dir = Path(out) if out is not None else rs.sources[0].parent
+    check_output(out_dir, rs.sources, force)
+    tables = all_tables(rs)
+    result = ReportOutput(out_dir, rs, tables, [])
+    if figures:
+        fig_dir = out_dir / "figures"
+        result.figures += figs.radar_figures(rs, fig_dir)
+        qual, notes = figs.qualitative_figures(rs, fig_dir, crops=crops, vehicle=vehicle)
+        result.figures += qual
+        result.notes += notes
+        result.written += [f.path for f in result.figures]
+    ctx = context(rs, title)
+    ctx.notes += result.notes
+    table_dir = out_dir / "tables"
+    writers = {
+        "csv": render.csv_table,
+        "tex": render.latex_table,
+        "md": render.markdown_table,
+        "html": render.html_table,
+    }
+    for fmt in formats:
+        for t in tables:
+            p = table_dir / f"{t.key}.{fmt}"
+            write_text(p, writers[fmt](t))
+            result.written.append(p)
+    if "md" in formats:
+        p = out_dir / "report.md"
+        write_text(p, render.render_markdown(ctx, tables, result.figures, out_dir))
+        result.written.append(p)
+    if "html" in formats:
+        p = out_dir / "report.html"
+        write_text(p, render.render_html(ctx, tables, result.figures))
+        result.written.append(p)
+    if "tex" in formats:
+        p = out_dir / "report.tex"
+        body = "\n".join(render.latex_table(t) for t in tables)
+        write_text(p, "% lzbench report tables; \\input{} this file (needs booktabs)\n" + body)
+        result.written.append(p)
+    write_json(
+        out_dir / MANIFEST,
+        {
+            "sources": [str(s) for s in rs.sources],
+            "formats": formats,
+            "written": [
+                str(p.relative_to(out_dir)) if p.is_relative_to(out_dir) else str(p) for p in result.written
+            ],
+        },
+    )
+    return result

@@ -1,0 +1,274 @@
+"""Generate a preset's SemanticKITTI tree: scenes, flights, ray casting, returns, ground truth.
+
+    sequences/NN/velodyne/*.bin   float32 x y z intensity, sensor frame at each point's firing time
+                                  (as the sensor reports it: not motion compensated)
+    sequences/NN/labels/*.label   0 / 44 / 70 (lzbench.labels): LZ 44, non-LZ 70
+    sequences/NN/times/*.bin      float64 seconds from the scan start, per point
+    sequences/NN/rings/*.bin      uint16 VLP-16 ring (by elevation) or Avia line
+    sequences/NN/materials/*.bin  uint8 material id (legend in dataset.json)
+    sequences/NN/poses.txt        sensor-to-world pose at each scan start (KITTI 3 x 4 rows)
+    sequences/NN/times.txt        scan start times (s)
+    dataset.json, labels.yaml
+
+Sequences are numbered train parts first, then the same parts again over new terrain for
+validation. Each sequence sits at its own world offset (5 km apart in x), so maps of several
+sequences never overlap. Everything is a function of (preset, scale, seed): each scene and each
+scan draws from its own seeded generator, so the same seed gives byte-identical files.
+The tree is written into a temporary sibling folder and renamed into place at the end, so an
+interrupted generation never leaves a half tree behind.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+import zlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from lzbench.errors import DataError, OutputExistsError, UnknownNameError
+from lzbench.fsutil import write_json, write_text
+from lzbench.io.semantickitti import write_frame, write_poses
+from lzbench.labels import LabelSchema
+from lzbench.scales import get_scale
+from lzbench.sim import flight as fl
+from lzbench.sim.groundtruth import LabelRule, label_points, lz_grid
+from lzbench.sim.materials import legend
+from lzbench.sim.presets import PRESETS, Part, Preset
+from lzbench.sim.raycast import Heightfield
+from lzbench.sim.returns import respond
+from lzbench.sim.scene import Scene
+from lzbench.sim.sensors import SensorBase, make_sensor
+from lzbench.types import LZ, PointCloud
+
+GENERATOR_VERSION = "1.0"
+SEQUENCE_SPACING_M = 5000.0
+RAYS_PER_BATCH = 240_000
+
+
+def get_preset(name: str) -> Preset:
+    if name not in PRESETS:
+        raise UnknownNameError("preset", name, sorted(PRESETS))
+    return PRESETS[name]
+
+
+@dataclass
+class SequencePlan:
+    index: int
+    split: str
+    part: Part
+    part_index: int
+    sensor: SensorBase
+    n_scans: int
+    seed_key: tuple[int, ...]
+
+    @property
+    def name(self) -> str:
+        return f"{self.index:02d}"
+
+
+def plan(preset: Preset, scale: str, seed: int) -> list[SequencePlan]:
+    get_scale(scale)
+    out = []
+    for s_i, split in enumerate(("train", "val")):
+        for p_i, part in enumerate(preset.parts):
+            idx = s_i * len(preset.parts) + p_i
+            key = (int(seed), zlib.crc32(preset.name.encode()), zlib.crc32(part.name.encode()), s_i)
+            out.append(SequencePlan(idx, split, part, p_i, make_sensor(part.sensor, **part.sensor_overrides),
+                                    part.scans[scale], key))
+    return out
+
+
+def horizontal_reach(part: Part, sensor: SensorBase) -> float:
+    """How far from the track the sensor can see the ground (sizes the scene around the path)."""
+    if sensor.name == "avia":
+        return part.altitude * np.tan(np.radians(max(sensor.fov_h_deg, sensor.fov_v_deg) / 2)) * 1.15 + 10
+    r = sensor.max_range_m
+    return float(np.sqrt(max(r * r - (part.altitude - 20) ** 2, 0.0))) + 10.0 if r > part.altitude else 20.0
+
+
+def flight_path(part: Part, n_scans: int, period: float) -> np.ndarray:
+    length = part.speed * (n_scans + 1) * period + 1.0
+    if part.flight == "survey":
+        return fl.survey_path((0.0, 0.0), part.heading_deg, part.line_length, part.line_spacing, length)
+    if part.flight == "loop":
+        radius = max(60.0, length / (2 * np.pi))
+        return fl.loop_path((0.0, 0.0), radius, length, start_deg=-90.0)
+    if part.flight == "line":
+        return fl.line_path((0.0, 0.0), part.heading_deg, length)
+    raise ValueError(f"unknown flight pattern {part.flight!r}")
+
+
+@dataclass
+class World:
+    scene: Scene
+    hf: Heightfield
+    grid: np.ndarray
+    trajectory: fl.Trajectory
+    sensor: SensorBase
+    rule: LabelRule
+    ground_z: float
+
+
+def build_world(preset: Preset, sp: SequencePlan) -> World:
+    part, sensor = sp.part, sp.sensor
+    rng = np.random.default_rng([*sp.seed_key, 1])
+    path = flight_path(part, sp.n_scans, sensor.scan_period)
+    reach = horizontal_reach(part, sensor)
+    lo, hi = path.min(axis=0) - reach, path.max(axis=0) + reach
+    size = hi - lo
+    path_local = path - lo
+    origin = (sp.index * SEQUENCE_SPACING_M + lo[0], lo[1], 0.0)
+    scene = Scene.flat(float(size[0]), float(size[1]), part.res, origin=origin, name=part.name)
+    part.layout(scene, path_local, rng)
+    scene.height = np.maximum(scene.height, scene.ground - 0.0) if False else scene.height
+    ground_z = float(np.median(scene.sample_ground(path_local[:, 0], path_local[:, 1])))
+    traj = fl.fly(path_local, part.altitude, part.speed, sp.n_scans, sensor.scan_period, ground_z=ground_z)
+    return World(scene=scene, hf=Heightfield(scene.height, scene.res), grid=lz_grid(scene, preset.label_rule),
+                 trajectory=traj, sensor=sensor, rule=preset.label_rule, ground_z=ground_z)
+
+
+@dataclass
+class SimScan:
+    cloud: PointCloud  # sensor frame at firing time, with labels, materials, time, ring
+    world: np.ndarray  # (N, 3) float64 true world positions (for previews and tests)
+    pose: np.ndarray  # (4, 4) sensor-to-world at the scan start
+
+
+def simulate(world: World, seed_key: tuple[int, ...], progress: bool = False) -> Iterator[SimScan]:
+    """Scans of one sequence, in order. Rays of several scans are cast together (one batch)."""
+    sensor, traj, scene = world.sensor, world.trajectory, world.scene
+    mount = sensor.mount
+    lever = np.array([0.0, 0.0, -0.2])
+    n_scans = len(traj) - 1
+    poses = traj.sensor_poses(mount, lever)
+    template = sensor.firings(0.0) if sensor.name == "vlp16" else None
+    per_batch = max(1, RAYS_PER_BATCH // (len(template) if template is not None else 24_000))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_scans, desc=f"  {scene.name}", unit="scan", leave=False)
+    for b0 in range(0, n_scans, per_batch):
+        scans = range(b0, min(b0 + per_batch, n_scans))
+        firings = [template if template is not None else sensor.firings(traj.times[s]) for s in scans]
+        t_abs = np.concatenate([traj.times[s] + f.time for s, f in zip(scans, firings)])
+        pos, rot = traj.interpolate(t_abs)
+        R = rot @ mount  # sensor-to-world per firing
+        f_dir = np.concatenate([f.direction for f in firings])
+        f_org = np.concatenate([f.origin for f in firings])
+        d = np.einsum("nij,nj->ni", R, f_dir)
+        o = pos + np.einsum("nij,j->ni", rot, lever) + np.einsum("nij,nj->ni", R, f_org)
+        hits = world.hf.cast(o, d, sensor.max_range_m)
+        start = 0
+        for s, f in zip(scans, firings):
+            sl = slice(start, start + len(f))
+            start += len(f)
+            rng = np.random.default_rng([*seed_key, 2, s])
+            ret = respond(scene, world.hf, sensor, o[sl], d[sl], hits.t[sl], rng)
+            xyz = (ret.range[:, None] * f.direction[ret.firing] + f.origin[ret.firing]).astype(np.float32)
+            labels = label_points(scene, world.grid, ret.world[:, 0], ret.world[:, 1], ret.material)
+            cloud = PointCloud(xyz=xyz, intensity=ret.intensity, time=f.time[ret.firing].astype(np.float64),
+                               ring=f.channel[ret.firing].astype(np.uint16), labels=labels, materials=ret.material)
+            world_xyz = ret.world + scene.origin
+            pose = poses[s].copy()
+            pose[:3, 3] += scene.origin
+            if bar is not None:
+                bar.update(1)
+            yield SimScan(cloud=cloud, world=world_xyz, pose=pose)
+    if bar is not None:
+        bar.close()
+
+
+def generate(preset_name: str, scale: str, seed: int, out: str | Path, force: bool = False,
+             progress: bool = True, pose_noise: bool = False, preview: bool = False) -> Path:
+    """Write the preset's tree to `out` (atomically: a temporary sibling renamed at the end)."""
+    preset = get_preset(preset_name)
+    out = Path(out)
+    if out.exists() and not force:
+        raise OutputExistsError(f"{out} exists; use --force to replace it")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    t0 = time.perf_counter()
+    try:
+        info = _write_tree(preset, scale, int(seed), tmp, progress, pose_noise, preview)
+        info["seconds"] = round(time.perf_counter() - t0, 2)
+        write_json(tmp / "generation.json", {"seconds": info["seconds"]})  # timing kept out of dataset.json
+        if out.exists():
+            old = out.parent / f".{out.name}.old-{os.getpid()}"
+            os.replace(out, old)
+            os.replace(tmp, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return out
+
+
+def _write_tree(preset: Preset, scale: str, seed: int, root: Path, progress: bool, pose_noise: bool,
+                preview: bool) -> dict:
+    schema = LabelSchema.default()
+    plans = plan(preset, scale, seed)
+    sequences = {}
+    used_materials: set[int] = set()
+    totals = np.zeros(2, np.int64)
+    preview_data = None
+    for sp in plans:
+        world = build_world(preset, sp)
+        seq_dir = root / "sequences" / sp.name
+        (seq_dir / "velodyne").mkdir(parents=True, exist_ok=True)
+        poses, n_pts, n_lz = [], 0, 0
+        counts = np.zeros(256, np.int64)
+        keep_preview = []
+        for i, scan in enumerate(simulate(world, sp.seed_key, progress)):
+            write_frame(seq_dir, i, scan.cloud, schema)
+            poses.append(scan.pose)
+            n_pts += len(scan.cloud)
+            n_lz += int((scan.cloud.labels == LZ).sum())
+            counts += np.bincount(scan.cloud.materials, minlength=256)
+            if preview and sp.index == 0:
+                keep_preview.append((scan.world, scan.cloud.intensity, scan.cloud.materials, scan.cloud.labels))
+        poses = np.asarray(poses)
+        if len(poses) == 0:
+            raise DataError(seq_dir, "no scans were simulated")
+        if pose_noise:
+            poses = fl.apply_pose_noise(poses, np.random.default_rng([*sp.seed_key, 3]))
+        write_poses(seq_dir / "poses.txt", poses)
+        write_text(seq_dir / "times.txt", "".join(f"{t:.6e}\n" for t in world.trajectory.times[:-1]))
+        used_materials |= set(np.flatnonzero(counts).tolist())
+        totals += (n_pts, n_lz)
+        sequences[sp.name] = {
+            "part": sp.part.name, "split": sp.split, "description": sp.part.description,
+            "platform": sp.part.platform, "sensor": sp.sensor.describe(), "altitude_m": sp.part.altitude,
+            "speed_mps": sp.part.speed, "flight": sp.part.flight, "scans": int(len(poses)), "points": int(n_pts),
+            "lz_share": round(n_lz / max(n_pts, 1), 4), "world_origin": [float(v) for v in world.scene.origin],
+            "scene_size_m": [round(v, 2) for v in world.scene.size], "scene_res_m": world.scene.res,
+            "material_points": {str(m): int(counts[m]) for m in np.flatnonzero(counts)},
+        }
+        if keep_preview:
+            preview_data = [np.concatenate(a) for a in zip(*keep_preview)]
+    splits = {s: [n for n, v in sequences.items() if v["split"] == s] for s in ("train", "val")}
+    first = plans[0].sensor
+    info = {
+        "name": preset.name, "preset": preset.name, "kind": "synthetic", "description": preset.description,
+        "scale": scale, "seed": seed, "generator_version": GENERATOR_VERSION, "splits": splits,
+        "materials": legend(), "materials_present": sorted(int(m) for m in used_materials),
+        "sensor": first.describe(), "label_rule": preset.label_rule.describe(), "pose_noise": bool(pose_noise),
+        "points": int(totals[0]), "lz_share": round(float(totals[1]) / max(int(totals[0]), 1), 4),
+        "sequences": sequences,
+    }
+    write_json(root / "dataset.json", info)
+    write_text(root / "labels.yaml", schema.to_yaml())
+    if preview_data is not None:
+        from lzbench.sim.preview import preview_png
+
+        preview_png(root / "preview.png", *preview_data, title=f"{preset.name} ({scale}, seed {seed}), sequence 00")
+    return info

@@ -1,0 +1,459 @@
+"""CENet, the network of the paper's LZ detection module, in its two registrations.
+
+`cenet-ortho` (input "map-crop") is the paper's method (LZDM): CENet on the 300 x 300 orthographic
+image of a map crop (Algorithm 2, `lzbench.pipeline.ortho`), pixel labels brought back to every point.
+`cenet-spherical` (input "raw-scan") is the original CENet baseline: the same network on the
+16 x 2048 spherical range image of a raw scan (`lzbench.pipeline.spherical`), RangeNet++ KNN
+back-projection.
+
+The network is CENet's "ResNet_34" (methods.md §1.4, our own code): a 3-conv stem (5 -> 64 -> 128 ->
+128), four ResNet-34 stages of 128 channels ([3, 4, 6, 3] BasicBlocks, strides 1, 2, 2, 2), the three
+deeper stages bilinearly upsampled (align_corners=True) to full size and concatenated with the stem
+and stage 1 (640 channels), two 3x3 BasicConv2d (640 -> 256 -> 128) and a 1x1 classifier; three
+auxiliary 1x1 heads on the upsampled stages 2-4 during training. Every activation is Hardswish, as in
+the trained LZ model. With 3 outputs (unlabeled, LZ, non-LZ) and the auxiliary heads it has exactly
+6,773,196 parameters. It returns logits (the reference ends in a softmax; the losses apply it).
+
+Where the paper and the code differ, both are options (defaults follow the paper's stated intent):
+- `winner`: "highest" (paper: the point closest to the airborne sensor, i.e. the highest) or
+  "nearest" (code: smallest range from the origin) or "lowest"; `scale` "minmax" (paper and code)
+  or "metric" with `pixel_m`; see `lzbench.pipeline.ortho`.
+- `backproject` (ortho): "pixel" (paper: each point takes its pixel's label) or "knn" (the code
+  runs its KNN post-processing on the orthographic range image too).
+- `normalisation`: "train" (statistics of the training split's images; our default, since the code's
+  values are SemanticKITTI's ground-vehicle statistics) or "kitti" (the code) or "aerial" (the set
+  left commented out in the released config).
+- `argmax`: "lz-nonlz" (default: the better of LZ / non-LZ, so every point gets a usable label) or
+  "all" (the code's argmax over all three outputs, which can emit 0 = unlabeled).
+- `fallback` (KNN): "non-lz" (safe default) or "lz" (the code's accidental fallback).
+- `select_on`: "point" (validation mIoU on points) or "pixel" (the reference's 2-D mIoU).
+- `lovasz_weight` 1.5 and `boundary_weight` 1.0, `aux_weights` (1, 1, 1): the reference's loss.
+Training follows methods.md §1.3-1.6 (augmentation, SGD + warm-up + cosine restarts per iteration,
+class weights 1 / (frequency + 0.001) from the training split's point labels); see `lzbench.nn`.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from torch import nn
+
+from lzbench.errors import DataError
+from lzbench.method import Method
+from lzbench.metrics import ConfusionMatrix
+from lzbench.nn.augment import AugmentConfig, augment_cloud
+from lzbench.nn.blocks import BasicConv2d, count_params, make_res_layer, scale_channels, upsample_to
+from lzbench.nn.losses import class_frequencies, class_weights
+from lzbench.nn.trainer import TrainConfig, Trainer, resolve_device
+from lzbench.registry import register_method
+from lzbench.types import LZ, NON_LZ, UNLABELED, PointCloud
+
+NUM_CLASSES = 3  # unlabeled, LZ, non-LZ: the reference keeps an output for the ignored class
+IN_CHANNELS = 5  # range, x, y, z, intensity
+STATE_FORMAT = "lzbench-cenet/1"
+
+
+# ---- the network ------------------------------------------------------------------------------------
+class CENetNetwork(nn.Module):
+    """CENet "ResNet_34" (module docstring). `width` scales every channel count (1.0 = reference)."""
+
+    def __init__(self, in_channels: int = IN_CHANNELS, num_classes: int = NUM_CLASSES, width: float = 1.0,
+                 aux_heads: bool = True, activation: str = "hardswish"):
+        super().__init__()
+        c64, c128, c256 = (scale_channels(c, width) for c in (64, 128, 256))
+        self.width, self.num_classes = float(width), num_classes
+        self.conv1 = BasicConv2d(in_channels, c64, 3, 1, activation)
+        self.conv2 = BasicConv2d(c64, c128, 3, 1, activation)
+        self.conv3 = BasicConv2d(c128, c128, 3, 1, activation)
+        self.layer1 = make_res_layer(c128, c128, 3, 1, activation)
+        self.layer2 = make_res_layer(c128, c128, 4, 2, activation)
+        self.layer3 = make_res_layer(c128, c128, 6, 2, activation)
+        self.layer4 = make_res_layer(c128, c128, 3, 2, activation)
+        self.conv_1 = BasicConv2d(5 * c128, c256, 3, 1, activation)
+        self.conv_2 = BasicConv2d(c256, c128, 3, 1, activation)
+        self.semantic_output = nn.Conv2d(c128, num_classes, 1)
+        self.aux_heads = nn.ModuleList([nn.Conv2d(c128, num_classes, 1) for _ in range(3)]) if aux_heads \
+            else None
+
+    def forward(self, x: torch.Tensor):
+        """Logits (B, C, H, W); in training mode with auxiliary heads (main, aux2, aux3, aux4)."""
+        x = self.conv3(self.conv2(self.conv1(x)))
+        x1 = self.layer1(x)
+        x2 = self.layer2(x1)
+        x3 = self.layer3(x2)
+        x4 = self.layer4(x3)
+        size = x.shape[-2:]
+        ups = [upsample_to(f, size) for f in (x2, x3, x4)]
+        out = self.semantic_output(self.conv_2(self.conv_1(torch.cat([x, x1, *ups], dim=1))))
+        if self.training and self.aux_heads is not None:
+            return (out, *(head(u) for head, u in zip(self.aux_heads, ups)))
+        return out
+
+    def without_aux(self) -> CENetNetwork:
+        """A copy in eval mode with the auxiliary heads removed (for export and backends)."""
+        net = copy.deepcopy(self)
+        net.aux_heads = None
+        return net.eval()
+
+
+# ---- shared method code ---------------------------------------------------------------------------
+COMMON_DEFAULTS: dict[str, Any] = {
+    "width": 1.0, "activation": "hardswish", "aux_heads": True,
+    "epochs": 100, "batch_size": 6, "lr": 0.01, "min_lr": 1e-4, "warmup_epochs": 1.0, "cycle_epochs": 50,
+    "momentum": 0.9, "weight_decay": 1e-4, "optimizer": "sgd",
+    "lovasz_weight": 1.5, "boundary_weight": 1.0, "aux_weights": (1.0, 1.0, 1.0), "prob_clamp": None,
+    "select_on": "point", "amp": True, "augment": True, "drop_last": True,
+    "normalisation": "train", "argmax": "lz-nonlz",
+    "knn": 7, "search": 7, "sigma": 1.0, "cutoff": 2.0, "fallback": "non-lz",
+}
+NORMALISATIONS = ("train", "kitti", "aerial")
+ARGMAXES = ("lz-nonlz", "all")
+
+
+class _CENetMethod(Method):
+    """Everything both registrations share; subclasses define the projection and back-projection."""
+
+    learned: ClassVar[bool] = True
+    reference_params: ClassVar[int] = 6_773_196
+    DEFAULTS: ClassVar[dict[str, Any]] = {}
+    SCALE_CONFIG: ClassVar[dict[str, dict[str, Any]]] = {}
+
+    def __init__(self, scale: str = "quick", seed: int = 0, device: str = "cpu", **config: Any):
+        super().__init__(scale=scale, seed=seed, device=device, **config)
+        if scale not in self.SCALE_CONFIG:
+            raise ValueError(f"{self.name}: no settings for scale {scale!r}; "
+                             f"known: {', '.join(self.SCALE_CONFIG)}")
+        known = {**COMMON_DEFAULTS, **self.DEFAULTS}
+        unknown = sorted(set(config) - set(known))
+        if unknown:
+            raise ValueError(f"{self.name}: unknown options {unknown}; known: {', '.join(sorted(known))}")
+        self.settings: dict[str, Any] = {**known, **self.SCALE_CONFIG[scale], **config}
+        s = self.settings
+        if s["normalisation"] not in NORMALISATIONS:
+            raise ValueError(f"normalisation must be one of {NORMALISATIONS}, got {s['normalisation']!r}")
+        if s["argmax"] not in ARGMAXES:
+            raise ValueError(f"argmax must be one of {ARGMAXES}, got {s['argmax']!r}")
+        self.torch_device = resolve_device(device)
+        with torch.random.fork_rng(devices=[]):  # the initial weights depend on the seed only
+            torch.manual_seed(self.seed)
+            self.model = CENetNetwork(IN_CHANNELS, NUM_CLASSES, float(s["width"]), bool(s["aux_heads"]),
+                                      s["activation"])
+        self.model.to(self.torch_device).eval()
+        self.mean, self.std = self._fixed_stats()
+        self.fitted = False
+        self._deploy: nn.Module | None = None
+
+    # ---- description ------------------------------------------------------------------------------
+    def config(self) -> dict[str, Any]:
+        return {"method": self.name, "scale": self.scale, "seed": self.seed,
+                **{k: (list(v) if isinstance(v, tuple) else v) for k, v in self.settings.items()}}
+
+    def num_params(self) -> int:
+        """Parameters of the whole network, auxiliary heads included (as `reference_params`)."""
+        return count_params(self.model)
+
+    # ---- projection hooks -------------------------------------------------------------------------
+    def project(self, cloud: PointCloud):  # pragma: no cover - defined by subclasses
+        raise NotImplementedError
+
+    def backproject(self, pixel_labels: np.ndarray, proj, cloud: PointCloud) -> np.ndarray:
+        raise NotImplementedError  # pragma: no cover
+
+    def _fixed_stats(self) -> tuple[np.ndarray, np.ndarray]:
+        from lzbench.pipeline.ortho import AERIAL_MEAN, AERIAL_STD, KITTI_MEAN, KITTI_STD
+
+        if self.settings["normalisation"] == "aerial":
+            return AERIAL_MEAN.copy(), AERIAL_STD.copy()
+        return KITTI_MEAN.copy(), KITTI_STD.copy()  # "train" before fit() has seen the training split
+
+    def _normalised(self, proj) -> np.ndarray:
+        from lzbench.pipeline.ortho import normalise
+
+        return normalise(proj.image, proj.mask, self.mean, self.std).astype(np.float32, copy=False)
+
+    # ---- prediction -------------------------------------------------------------------------------
+    def prepare(self, cloud: PointCloud) -> dict[str, Any]:
+        proj = self.project(cloud)
+        return {"image": self._normalised(proj), "proj": proj}
+
+    @torch.no_grad()
+    def forward(self, inputs: dict[str, Any]) -> np.ndarray:
+        self.model.eval()
+        x = torch.from_numpy(np.ascontiguousarray(inputs["image"][None])).to(self.torch_device)
+        return self.model(x)[0].float().cpu().numpy()
+
+    def pixel_labels(self, logits: np.ndarray) -> np.ndarray:
+        """(H, W) uint8 from (C, H, W) logits: argmax over LZ / non-LZ, or over all outputs."""
+        if self.settings["argmax"] == "all":
+            return logits.argmax(axis=0).astype(np.uint8)
+        return (logits[1:3].argmax(axis=0) + 1).astype(np.uint8)
+
+    def finish(self, outputs: Any, inputs: dict[str, Any], cloud: PointCloud) -> np.ndarray:
+        logits = _as_logits(outputs)
+        labels = self.backproject(self.pixel_labels(logits), inputs["proj"], cloud)
+        if self.settings["argmax"] != "all":  # points outside a metric image: the safe answer
+            labels[labels == UNLABELED] = NON_LZ
+        return labels.astype(np.uint8, copy=False)
+
+    # ---- deployment -------------------------------------------------------------------------------
+    def network(self) -> nn.Module:
+        if self._deploy is None:
+            self._deploy = self.model.without_aux()
+        return self._deploy
+
+    def network_inputs(self, inputs: dict[str, Any]) -> tuple[np.ndarray, ...]:
+        return (np.ascontiguousarray(inputs["image"][None], dtype=np.float32),)
+
+    # ---- checkpoints ------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {"format": STATE_FORMAT, "config": self.config(), "fitted": self.fitted,
+                "mean": np.asarray(self.mean, np.float32).tolist(),
+                "std": np.asarray(self.std, np.float32).tolist(),
+                "model": {k: v.detach().cpu().clone() for k, v in self.model.state_dict().items()}}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
+            found = state.get("format") if isinstance(state, dict) else type(state).__name__
+            raise DataError(None, f"not a {self.name} state (format {found!r})")
+        try:
+            self.model.load_state_dict(state["model"])
+        except RuntimeError as exc:
+            theirs = state.get("config", {}).get("width")
+            raise DataError(None, f"{self.name} state does not fit this network (state width {theirs}, "
+                                  f"this {self.settings['width']}): {str(exc).splitlines()[0]}") from exc
+        self.mean = np.asarray(state["mean"], np.float32)
+        self.std = np.asarray(state["std"], np.float32)
+        self.fitted = bool(state.get("fitted", True))
+        self.model.to(self.torch_device).eval()
+        self._deploy = None
+
+    # ---- training ---------------------------------------------------------------------------------
+    def _label_image(self, proj, labels: np.ndarray) -> np.ndarray:
+        out = np.zeros(proj.mask.shape, np.int64)  # empty pixels: 0, ignored by NLL and Lovasz
+        out[proj.mask] = labels[proj.idx[proj.mask]]
+        return out
+
+    def _sample(self, cloud: PointCloud, rng: np.random.Generator | None, aug: AugmentConfig | None
+                ) -> tuple[np.ndarray, np.ndarray]:
+        if rng is not None and aug is not None:
+            cloud = augment_cloud(cloud, rng, aug)
+        proj = self.project(cloud)
+        return self._normalised(proj), self._label_image(proj, cloud.labels)
+
+    def _augment_config(self) -> AugmentConfig | None:
+        a = self.settings["augment"]
+        if a is False or a is None:
+            return None
+        return AugmentConfig(**a) if isinstance(a, dict) else AugmentConfig()
+
+    def fit(self, train: Sequence[PointCloud], val: Sequence[PointCloud], *, progress: bool = True,
+            workdir: Path | None = None) -> dict[str, Any]:
+        t_start = time.perf_counter()
+        train, val = list(train), list(val)
+        if not train:
+            raise DataError(None, f"{self.name}: no training clouds")
+        for i, c in enumerate([*train, *val]):
+            if c.labels is None:
+                raise DataError(None, f"{self.name}: training/validation cloud {i} has no labels")
+        s = self.settings
+        self._deploy = None
+
+        train_proj = [self.project(c) for c in train]
+        if s["normalisation"] == "train":
+            from lzbench.pipeline.ortho import channel_stats
+
+            self.mean, self.std = channel_stats(train_proj)
+        freq = class_frequencies(c.labels for c in train)
+        weights = class_weights(freq)
+        aug = self._augment_config()
+        fixed = None if aug is not None else [(self._normalised(p), self._label_image(p, c.labels))
+                                              for p, c in zip(train_proj, train)]
+        del train_proj
+        batches = _EpochBatches(self, train, fixed, aug, int(s["batch_size"]), bool(s["drop_last"]))
+        val_inputs = [self.prepare(c) for c in val]
+        val_pixel_labels = [self._label_image(inp["proj"], c.labels) for inp, c in zip(val_inputs, val)]
+
+        def validate(model: nn.Module) -> dict[str, float]:
+            point, pixel = ConfusionMatrix("strict"), ConfusionMatrix("reference")
+            bs = int(s["batch_size"])
+            for start in range(0, len(val), bs):
+                chunk = val_inputs[start:start + bs]
+                x = torch.from_numpy(np.stack([inp["image"] for inp in chunk])).to(self.torch_device)
+                logits = model(x).float().cpu().numpy()
+                for j, inp in enumerate(chunk):
+                    k = start + j
+                    # the reference's 2-D metric: argmax over all outputs, ioueval's dropping of 0
+                    pixel.update(logits[j].argmax(axis=0), val_pixel_labels[k])
+                    point.update(self.finish(logits[j], inp, val[k]), val[k].labels)
+            p, q = point.compute(), pixel.compute()
+            return {"miou": p["miou"], "accuracy": p["accuracy"], "iou_lz": p["iou_lz"],
+                    "iou_non_lz": p["iou_non_lz"], "pixel_miou": q["miou"]}
+
+        cfg = TrainConfig(
+            epochs=int(s["epochs"]), batch_size=int(s["batch_size"]), lr=float(s["lr"]),
+            optimizer=s["optimizer"], momentum=float(s["momentum"]), weight_decay=float(s["weight_decay"]),
+            warmup_epochs=float(s["warmup_epochs"]), lovasz_weight=float(s["lovasz_weight"]),
+            boundary_weight=float(s["boundary_weight"]), aux_weights=tuple(s["aux_weights"]),
+            select_on=s["select_on"], amp=bool(s["amp"]), seed=self.seed, device=str(self.torch_device),
+            min_lr=float(s["min_lr"]), cycle_epochs=s["cycle_epochs"], prob_clamp=s["prob_clamp"])
+        trainer = Trainer(self.model, cfg, weights, ignore_index=UNLABELED)
+        checkpoint = None if workdir is None else Path(workdir) / f"{self.name}-trainer.pt"
+        result = trainer.fit(batches, validate if val else None, checkpoint=checkpoint, progress=progress)
+        self.model.eval()
+        self.fitted = True
+        self._deploy = None
+        return {
+            "epochs": result["epochs"], "seconds": time.perf_counter() - t_start,
+            "train_seconds": result["seconds"], "best_val_miou": result["best_val_miou"],
+            "best_val_pixel_miou": result["best_val_pixel_miou"], "best_epoch": result["best_epoch"],
+            "select_on": result["select_on"], "final_loss": result["final_loss"],
+            "train_samples": len(train), "val_samples": len(val), "width": float(s["width"]),
+            "params": self.num_params(), "steps": result["steps"], "device": result["device"],
+            "amp": result["amp"], "resumed_from": result["resumed_from"],
+            "class_weights": [round(float(w), 4) for w in weights],
+            "normalisation": s["normalisation"],
+        }
+
+
+class _EpochBatches:
+    """The training batches of one epoch, built lazily (sized, so the trainer knows the step count).
+
+    Order and augmentation come from numpy's generator seeded with (seed, epoch), so an epoch is the
+    same whether or not the run was interrupted before it.
+    """
+
+    def __init__(self, method: _CENetMethod, clouds: list[PointCloud],
+                 fixed: list[tuple[np.ndarray, np.ndarray]] | None, aug: AugmentConfig | None,
+                 batch_size: int, drop_last: bool):
+        self.method, self.clouds, self.fixed, self.aug = method, clouds, fixed, aug
+        self.batch_size = batch_size
+        n = len(clouds)
+        # drop_last as the reference, but never down to zero batches on a tiny split
+        self.n_batches = max(1, n // batch_size) if drop_last else -(-n // batch_size)
+        self.epoch = 0
+
+    def __call__(self, epoch: int) -> _EpochBatches:
+        self.epoch = epoch
+        return self
+
+    def __len__(self) -> int:
+        return self.n_batches
+
+    def __iter__(self) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+        rng = np.random.default_rng([self.method.seed, self.epoch])
+        order = rng.permutation(len(self.clouds))
+        for b in range(self.n_batches):
+            items = order[b * self.batch_size:(b + 1) * self.batch_size]
+            samples = [self.fixed[i] if self.fixed is not None else
+                       self.method._sample(self.clouds[i], rng, self.aug) for i in items]
+            yield (torch.from_numpy(np.stack([s[0] for s in samples])),
+                   torch.from_numpy(np.stack([s[1] for s in samples])))
+
+
+def _as_logits(outputs: Any) -> np.ndarray:
+    """(C, H, W) float array from what forward() or a backend returned: (C,H,W), (1,C,H,W), a list."""
+    if isinstance(outputs, list | tuple):
+        outputs = outputs[0]
+    if isinstance(outputs, torch.Tensor):
+        outputs = outputs.detach().float().cpu().numpy()
+    logits = np.asarray(outputs)
+    if logits.ndim == 4 and logits.shape[0] == 1:
+        logits = logits[0]
+    if logits.ndim != 3 or logits.shape[0] != NUM_CLASSES:
+        raise DataError(None, f"expected logits of shape ({NUM_CLASSES}, H, W), got {logits.shape}")
+    return logits
+
+
+# ---- the two registrations --------------------------------------------------------------------------
+@register_method("cenet-ortho")
+class CENetOrtho(_CENetMethod):
+    """CENet on the orthographic image of map crops: the paper's LZ detection module (LZDM)."""
+
+    input: ClassVar[str] = "map-crop"
+    description: ClassVar[str] = ("CENet (ResNet-34, Hardswish, 3 aux heads) on the 300x300 orthographic "
+                                  "image of 100 m map crops; the paper's method")
+    DEFAULTS: ClassVar[dict[str, Any]] = {
+        "size": 300, "winner": "highest", "scale": "minmax", "pixel_m": None, "drop_index0": False,
+        "backproject": "pixel",
+    }
+    SCALE_CONFIG: ClassVar[dict[str, dict[str, Any]]] = {
+        # seconds: a few steps of a narrow net on small images (tests, CI)
+        "smoke": {"width": 0.125, "size": 64, "epochs": 2, "batch_size": 2, "cycle_epochs": None},
+        # minutes on 2 CPU cores; a smaller image keeps each step affordable
+        "quick": {"width": 0.125, "size": 128, "epochs": 12, "batch_size": 4, "cycle_epochs": None,
+                  "warmup_epochs": 1.0},
+        # the paper (methods.md §1.6): full width, 300 x 300, 100 epochs, batch 6, two cosine cycles
+        "paper": {"width": 1.0, "size": 300, "epochs": 100, "batch_size": 6, "cycle_epochs": 50},
+    }
+
+    def project(self, cloud: PointCloud):
+        from lzbench.pipeline.ortho import project_ortho
+
+        s = self.settings
+        return project_ortho(cloud.xyz, cloud.intensity, size=int(s["size"]), winner=s["winner"],
+                             scale=s["scale"], pixel_m=s["pixel_m"], drop_index0=bool(s["drop_index0"]))
+
+    def backproject(self, pixel_labels: np.ndarray, proj, cloud: PointCloud) -> np.ndarray:
+        from lzbench.pipeline.ortho import backproject_ortho
+        from lzbench.pipeline.spherical import knn_backproject
+
+        s = self.settings
+        if s["backproject"] == "pixel":
+            return backproject_ortho(pixel_labels, proj).astype(np.uint8)
+        if s["backproject"] == "knn":
+            return knn_backproject(pixel_labels, proj, knn=int(s["knn"]), search=int(s["search"]),
+                                   sigma=float(s["sigma"]), cutoff=float(s["cutoff"]), fallback=s["fallback"])
+        raise ValueError(f"backproject must be 'pixel' or 'knn', got {s['backproject']!r}")
+
+
+@register_method("cenet-spherical")
+class CENetSpherical(_CENetMethod):
+    """CENet on the spherical range image of raw scans (the original CENet, as a baseline)."""
+
+    input: ClassVar[str] = "raw-scan"
+    description: ClassVar[str] = ("CENet (ResNet-34, Hardswish, 3 aux heads) on the 16x2048 spherical "
+                                  "range image of raw scans, KNN back-projection")
+    DEFAULTS: ClassVar[dict[str, Any]] = {
+        "sensor": "vlp16", "H": None, "W": None, "fov_up": None, "fov_down": None, "fov_h": None,
+        "backproject": "knn",
+    }
+    SCALE_CONFIG: ClassVar[dict[str, dict[str, Any]]] = {
+        "smoke": {"width": 0.125, "W": 256, "epochs": 2, "batch_size": 2, "cycle_epochs": None},
+        "quick": {"width": 0.125, "W": 1024, "epochs": 12, "batch_size": 4, "cycle_epochs": None},
+        "paper": {"width": 1.0, "epochs": 100, "batch_size": 6, "cycle_epochs": 50},
+    }
+
+    def _projection_kwargs(self) -> dict[str, Any]:
+        from lzbench.pipeline.spherical import sensor_settings
+
+        s = self.settings
+        kw = sensor_settings(s["sensor"])
+        for k in ("H", "W", "fov_up", "fov_down", "fov_h"):
+            if s[k] is not None:
+                kw[k] = s[k]
+        return kw
+
+    def project(self, cloud: PointCloud):
+        from lzbench.pipeline.spherical import project_spherical
+
+        return project_spherical(cloud.xyz, cloud.intensity, **self._projection_kwargs())
+
+    def backproject(self, pixel_labels: np.ndarray, proj, cloud: PointCloud) -> np.ndarray:
+        from lzbench.pipeline.spherical import knn_backproject
+
+        s = self.settings
+        if s["backproject"] == "knn":
+            return knn_backproject(pixel_labels, proj, knn=int(s["knn"]), search=int(s["search"]),
+                                   sigma=float(s["sigma"]), cutoff=float(s["cutoff"]), fallback=s["fallback"])
+        if s["backproject"] == "pixel":
+            return pixel_labels[proj.py, proj.px].astype(np.uint8)
+        raise ValueError(f"backproject must be 'knn' or 'pixel', got {s['backproject']!r}")
+
+
+__all__ = ["CENetNetwork", "CENetOrtho", "CENetSpherical", "LZ", "NON_LZ"]

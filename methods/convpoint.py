@@ -1,0 +1,610 @@
+"""ConvPoint (Boulch 2020) as Balasooriya et al. used it for landing zones (methods.md §4), our own code.
+
+The continuous point convolution `PtConv`: for each output point q and its K input neighbours p_k,
+the relative positions (p_k - q) are normalised by the neighbourhood's largest distance (so a
+neighbourhood always fits the unit ball; the normaliser carries no gradient), compared with 16
+learned kernel centres c_j (initialised uniformly inside the unit ball), and the 48 differences
+(p_k - q) - c_j go through a small MLP (48 -> 32 -> 16 -> 16, ReLU after each) that gives a weight
+w_kj per neighbour and centre. The output is ``sum_k sum_j sum_c f_kc w_kj W_cjo / K`` with the
+learned weight W (Cin, 16, Cout), initialised U(+-sqrt(3) sqrt(2 / (Cin + Cout))).
+
+`SegBig` is the reference's segmentation network (methods.md §4.2): 7 encoder convs with fixed
+output point counts 2048/1024/256/64/16/8 and 6 decoder convs back to the input points, each conv
+followed by BatchNorm and ReLU, skip concatenations, dropout 0.5 and a per-point linear layer. With
+one constant input feature and 2 outputs it has exactly 2,328,754 parameters (``width=1``).
+
+Neighbourhoods and sampling are computed in torch (chunked ``torch.cdist`` + ``topk``) or with
+scipy's cKDTree (``knn_backend="kdtree"``): no compiled extension. The reference's reduction
+sampler (nanoflann ``knn_batch_distance_pick``) repeatedly picks a random point among those used
+least, adds 1 to its K neighbours' counts and 100 to its own; ``sampler="least-used"`` (default)
+is that greedy procedure, batched over the clouds of a batch, with fixed random per-point tie
+breaks (the reference draws a fresh random choice each pick, time-seeded); ``"fps"`` (farthest
+point sampling) and ``"random"`` are faster approximations.
+
+Training (methods.md §4.3): a random cloud, a random point, the points within a 16 m x 16 m box
+around it (z unbounded), ``npoints`` of them drawn with replacement, a random rotation about z,
+one constant feature (geometry only, ``--nocolor``), plain unweighted cross-entropy, Adam. The
+paper (Section IV-A) states sampling size 3,000 and batch 24: those are the defaults; the LZ code
+used 8,192 / 16 (``npoints=8192, batch_size=16``). The LZ code fine-tuned a Semantic3D-pretrained
+SegBig with Adam lr 1e-4; no pretrained weights are available offline, so we train from scratch
+with ConvPoint's own lr 1e-3 (``lr`` option).
+
+Inference by sliding blocks: block centres on a grid of ``test_step`` (``grid="reference"``:
+``trunc(xy / step) * step`` of every point, as the code; ``"centred"``: the cells' centres), each
+block's points sampled with replacement to ``npoints``, raw logits summed per point over every
+sample (``accumulate="logits"``, the reference; ``"softmax"`` sums probabilities). Unlike the
+reference's ``scores[idx] += logits`` (numpy drops repeated indices within one assignment) every
+sample counts. Points never sampled take the scores of their nearest sampled point. The LZ test
+script's step is 8 m (the default); the ROS node and ConvPoint use 0.8 m (``test_step=0.8``).
+
+Output classes: network class 0 is LZ (internal label 1), class 1 non-LZ (internal 2); points
+labelled 0 (unlabeled) are ignored in the loss and the metrics.
+
+Export: the reduction sampler is a sequential, data-dependent loop, so SegBig does not live in a
+fixed ONNX graph; `network()` returns None and the method runs on the torch backend only.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from scipy.spatial import cKDTree
+from torch import nn
+
+from lzbench.errors import DataError
+from lzbench.method import Method
+from lzbench.metrics import ConfusionMatrix
+from lzbench.registry import register_method
+from lzbench.types import LZ, NON_LZ, UNLABELED, PointCloud
+
+N_CLASSES = 2
+REFERENCE_SCHEDULE = (2048, 1024, 256, 64, 16, 8)  # output points of cv1..cv6, whatever the block size
+SAMPLERS = ("least-used", "fps", "random")
+KNN_BACKENDS = ("auto", "torch", "kdtree")
+
+# Per-scale settings. `paper`: reference width, the paper's 3,000 points / batch 24, 100 epochs of
+# 100 iterations (the LZ code's iterations per epoch; the paper trains every method 100 epochs).
+# `quick` halves the width and uses a smaller batch so training takes minutes on 2 CPU cores;
+# `smoke` is for tests (a reduced point schedule, so tiny blocks work).
+SCALE_CONFIG: dict[str, dict[str, Any]] = {
+    "smoke": {"width": 0.25, "npoints": 512, "batch_size": 4, "epochs": 2, "iters_per_epoch": 4,
+              "schedule": (256, 128, 64, 32, 16, 8), "sampler": "random", "val_every": 1,
+              "max_val_crops": 2, "val_step": 16.0},
+    "quick": {"width": 0.5, "npoints": 3000, "batch_size": 8, "epochs": 10, "iters_per_epoch": 12,
+              "schedule": REFERENCE_SCHEDULE, "sampler": "random", "val_every": 5, "max_val_crops": 6,
+              "val_step": 16.0},
+    "paper": {"width": 1.0, "npoints": 3000, "batch_size": 24, "epochs": 100, "iters_per_epoch": 100,
+              "schedule": REFERENCE_SCHEDULE, "sampler": "least-used", "val_every": 1,
+              "max_val_crops": None, "val_step": 8.0},
+}
+
+DEFAULTS: dict[str, Any] = {
+    "block_size": 16.0,
+    "test_step": 8.0,
+    "test_batch": 8,
+    "grid": "reference",  # or "centred"
+    "accumulate": "logits",  # or "softmax"
+    "dropout": 0.5,
+    "lr": 1e-3,
+    "knn_backend": "auto",  # kdtree for CPU tensors (several times faster there), torch on CUDA
+}
+
+
+# ---- neighbours ------------------------------------------------------------------------------------
+def knn(query: torch.Tensor, ref: torch.Tensor, k: int, max_elements: int = 1 << 23,
+        backend: str = "auto") -> torch.Tensor:
+    """Indices (B, M, k) of the k nearest `ref` points (B, N, 3) of every `query` point (B, M, 3).
+
+    Nearest first. ``backend="torch"`` computes exact squared distances in query chunks of at most
+    `max_elements` distances (so memory stays bounded for large N), ``"kdtree"`` uses scipy's
+    cKDTree per cloud; ``"auto"`` picks kdtree for CPU tensors, torch on CUDA. Raises ValueError if k exceeds the number of reference points.
+    """
+    if query.ndim != 3 or ref.ndim != 3 or query.shape[0] != ref.shape[0] or query.shape[2] != ref.shape[2]:
+        raise ValueError(f"knn needs (B, M, D) and (B, N, D), got {tuple(query.shape)} and {tuple(ref.shape)}")
+    b, m, _ = query.shape
+    n = ref.shape[1]
+    if not 1 <= k <= n:
+        raise ValueError(f"k = {k} neighbours requested among {n} points")
+    if backend == "auto":
+        backend = "torch" if query.is_cuda else "kdtree"
+    if backend == "kdtree":
+        q, r = query.detach().cpu().double().numpy(), ref.detach().cpu().double().numpy()
+        out = np.empty((b, m, k), np.int64)
+        for i in range(b):  # one tree per cloud of the batch
+            _, idx = cKDTree(r[i]).query(q[i], k=k)
+            out[i] = idx.reshape(m, k)
+        return torch.from_numpy(out).to(query.device)
+    if backend != "torch":
+        raise ValueError(f"knn backend must be one of {KNN_BACKENDS}, got {backend!r}")
+    with torch.no_grad():
+        q, r = query.detach().float(), ref.detach().float()
+        # Centre on the reference cloud: the |q|^2 - 2 q.r + |r|^2 expansion loses precision far
+        # from the origin, not near it.
+        centre = r.mean(dim=1, keepdim=True)
+        q, r = q - centre, r - centre
+        r2 = (r * r).sum(-1)[:, None, :]
+        chunk = max(1, max_elements // max(1, b * n))
+        parts = []
+        for s in range(0, m, chunk):
+            qc = q[:, s:s + chunk]
+            d = (qc * qc).sum(-1)[..., None] - 2 * qc @ r.transpose(1, 2) + r2
+            parts.append(d.topk(k, dim=2, largest=False, sorted=True).indices)
+        return torch.cat(parts, dim=1)
+
+
+def _gather(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """x (B, N, C) gathered at idx (B, ...) -> (B, ..., C).
+
+    Through index_select on the flattened batch: its backward is an index_add, several times
+    faster on CPU than the accumulating index_put of advanced indexing.
+    """
+    b, n, c = x.shape
+    offset = (torch.arange(b, device=x.device) * n).view(-1, *([1] * (idx.ndim - 1)))
+    flat = (idx + offset).reshape(-1)
+    return x.reshape(b * n, c).index_select(0, flat).view(*idx.shape, c)
+
+
+# ---- reduction samplers ----------------------------------------------------------------------------
+def least_used_sample(neighbours: torch.Tensor, m: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    """The reference's spatially spread picker (module docstring), batched: (B, N, K) -> (B, m).
+
+    Each pick is a point with the lowest use count (ties broken by a fixed random order per cloud);
+    its K neighbours' counts grow by 1 and its own by 100, so the next picks avoid its neighbourhood.
+    The loop runs over picks (it is sequential by nature), each step vectorised over the batch.
+    """
+    b, n, k = neighbours.shape
+    if m > n:
+        raise ValueError(f"cannot pick {m} points among {n}")
+    tie = torch.rand((b, n), generator=generator).to(neighbours.device)  # < 1: never beats a count
+    used = torch.zeros((b, n), device=neighbours.device)
+    picks = torch.empty((b, m), dtype=torch.long, device=neighbours.device)
+    rows = torch.arange(b, device=neighbours.device)
+    ones = torch.ones((b, k), device=neighbours.device)
+    for i in range(m):
+        p = torch.argmin(used + tie, dim=1)
+        picks[:, i] = p
+        used.scatter_add_(1, neighbours[rows, p], ones)
+        used[rows, p] += 100.0
+    return picks
+
+
+def farthest_point_sample(pts: torch.Tensor, m: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Farthest point sampling (B, N, 3) -> (B, m) indices, from a random first point per cloud."""
+    b, n, _ = pts.shape
+    if m > n:
+        raise ValueError(f"cannot pick {m} points among {n}")
+    picks = torch.empty((b, m), dtype=torch.long, device=pts.device)
+    rows = torch.arange(b, device=pts.device)
+    current = torch.randint(0, n, (b,), generator=generator).to(pts.device)
+    dist = torch.full((b, n), float("inf"), device=pts.device)
+    for i in range(m):
+        picks[:, i] = current
+        d = ((pts - pts[rows, current][:, None]) ** 2).sum(-1)
+        dist = torch.minimum(dist, d)
+        current = dist.argmax(dim=1)
+    return picks
+
+
+def random_sample(b: int, n: int, m: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    """m distinct indices per cloud, uniformly at random: (B, m)."""
+    if m > n:
+        raise ValueError(f"cannot pick {m} points among {n}")
+    return torch.rand((b, n), generator=generator).argsort(dim=1)[:, :m]
+
+
+# ---- the layer and the network ---------------------------------------------------------------------
+def _unit_ball(n: int) -> torch.Tensor:
+    """n points uniform inside the unit ball (rejection sampling from the global torch RNG)."""
+    kept = torch.empty((0, 3))
+    while len(kept) < n:
+        cand = torch.rand((4 * n, 3)) * 2 - 1
+        kept = torch.cat([kept, cand[(cand * cand).sum(1) <= 1]])
+    return kept[:n]
+
+
+class PtConv(nn.Module):
+    """ConvPoint's continuous convolution (module docstring): 16 centres, MLP 48-32-16-16, no bias."""
+
+    def __init__(self, in_channels: int, out_channels: int, n_centers: int = 16, dim: int = 3):
+        super().__init__()
+        self.in_channels, self.out_channels, self.n_centers = in_channels, out_channels, n_centers
+        bound = float(np.sqrt(3.0) * np.sqrt(2.0 / (in_channels + out_channels)))
+        self.weight = nn.Parameter(torch.empty(in_channels, n_centers, out_channels).uniform_(-bound, bound))
+        self.centers = nn.Parameter(_unit_ball(n_centers).T.contiguous())  # (dim, n_centers)
+        self.mlp = nn.Sequential(nn.Linear(dim * n_centers, 2 * n_centers), nn.ReLU(),
+                                 nn.Linear(2 * n_centers, n_centers), nn.ReLU(),
+                                 nn.Linear(n_centers, n_centers), nn.ReLU())
+
+    def forward(self, x: torch.Tensor, pts: torch.Tensor, neighbours: torch.Tensor,
+                next_pts: torch.Tensor) -> torch.Tensor:
+        """x (B, N, Cin) features at pts (B, N, 3); neighbours (B, M, K) indices into pts of each of
+        the M output points next_pts (B, M, 3). Returns (B, M, Cout)."""
+        k = neighbours.shape[2]
+        rel = _gather(pts, neighbours) - next_pts[:, :, None, :]  # (B, M, K, 3)
+        scale = rel.detach().norm(dim=-1).amax(dim=2, keepdim=True)  # (B, M, 1)
+        rel = rel / torch.where(scale > 0, scale, torch.ones_like(scale))[..., None]
+        w = self.mlp[1:](self._first_layer(rel))  # (B, M, K, 16)
+        f = torch.matmul(_gather(x, neighbours).transpose(-1, -2), w).flatten(2)  # (B, M, Cin*16)
+        return f @ self.weight.view(-1, self.out_channels) / k
+
+    def _first_layer(self, rel: torch.Tensor) -> torch.Tensor:
+        """The MLP's first Linear on the 48 differences rel - c_j, without materialising them.
+
+        The layer is linear: W1 . flatten_j(rel - c_j) + b1 = (sum_j W1_j) . rel + (b1 - sum_j W1_j . c_j),
+        so it is one (3 -> 32) product per neighbour, the same function with the same gradients
+        for W1, b1 and the centres, at a sixteenth of the cost and memory.
+        """
+        lin: nn.Linear = self.mlp[0]  # type: ignore[assignment]
+        w1 = lin.weight.view(lin.out_features, self.n_centers, -1)  # (32, 16, 3), flatten order j, a
+        a = w1.sum(dim=1)  # (32, 3)
+        bias = lin.bias - torch.einsum("oja,aj->o", w1, self.centers)
+        return rel @ a.T + bias
+
+    def reference_first_layer(self, rel: torch.Tensor) -> torch.Tensor:
+        """The first Linear applied to the explicit 48 differences (for tests of `_first_layer`)."""
+        d = rel[..., None, :] - self.centers.T  # (..., 16, 3)
+        return self.mlp[0](d.flatten(-2))
+
+
+class SegBig(nn.Module):
+    """ConvPoint's SegBig encoder-decoder (methods.md §4.2); forward returns logits (B, N, nc).
+
+    ``schedule`` holds the output point counts of cv1..cv6 (the reference's fixed 2048 ... 8); the
+    input must have at least schedule[0] points. ``width`` scales the 64/128 channel counts.
+    """
+
+    # (name, input multiple of pl, output multiple of pl, K, output level): levels 0..6 of the encoder.
+    ENCODER = (("cv0", None, 1, 16, 0), ("cv1", 1, 1, 16, 1), ("cv2", 1, 1, 16, 2), ("cv3", 1, 1, 16, 3),
+               ("cv4", 1, 2, 8, 4), ("cv5", 2, 2, 8, 5), ("cv6", 2, 2, 4, 6))
+    DECODER = (("cv5d", 2, 2, 4, 5), ("cv4d", 4, 2, 4, 4), ("cv3d", 4, 1, 4, 3), ("cv2d", 2, 1, 8, 2),
+               ("cv1d", 2, 1, 8, 1), ("cv0d", 2, 1, 8, 0))
+
+    def __init__(self, in_channels: int = 1, n_classes: int = N_CLASSES, width: float = 1.0,
+                 dropout: float = 0.5, schedule: Sequence[int] = REFERENCE_SCHEDULE,
+                 sampler: str = "least-used", knn_backend: str = "auto"):
+        super().__init__()
+        if sampler not in SAMPLERS:
+            raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
+        if knn_backend not in KNN_BACKENDS:
+            raise ValueError(f"knn_backend must be one of {KNN_BACKENDS}, got {knn_backend!r}")
+        schedule = tuple(int(s) for s in schedule)
+        if len(schedule) != 6 or any(a < b for a, b in zip(schedule, schedule[1:])) or schedule[-1] < 4:
+            raise ValueError(f"schedule must be 6 non-increasing point counts >= 4, got {schedule}")
+        self.schedule, self.sampler, self.knn_backend = schedule, sampler, knn_backend
+        pl = max(4, int(round(64 * width)))
+        self.convs = nn.ModuleDict()
+        self.norms = nn.ModuleDict()
+        for name, cin, cout, _, _ in self.ENCODER + self.DECODER:
+            c_in = in_channels if cin is None else cin * pl
+            self.convs[name] = PtConv(c_in, cout * pl)
+            self.norms[name] = nn.BatchNorm1d(cout * pl)
+        self.drop = nn.Dropout(dropout)
+        self.fcout = nn.Linear(2 * pl, n_classes)
+
+    def _block(self, name: str, x, pts, neighbours, next_pts) -> torch.Tensor:
+        y = self.convs[name](x, pts, neighbours, next_pts)
+        return F.relu(self.norms[name](y.transpose(1, 2)).transpose(1, 2))
+
+    def _reduce(self, pts: torch.Tensor, k: int, m: int | None, generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """(next points, their K neighbours among pts) for a reduction to m points (None: none)."""
+        b, n, _ = pts.shape
+        if m is None:
+            return pts, knn(pts, pts, k, backend=self.knn_backend)
+        if self.sampler == "least-used":
+            table = knn(pts, pts, k, backend=self.knn_backend)
+            pick = least_used_sample(table, m, generator)
+            return _gather(pts, pick), _gather(table, pick)
+        pick = (farthest_point_sample(pts, m, generator) if self.sampler == "fps"
+                else random_sample(b, n, m, generator).to(pts.device))
+        nxt = _gather(pts, pick)
+        return nxt, knn(nxt, pts, k, backend=self.knn_backend)
+
+    def forward(self, x: torch.Tensor, pts: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """x (B, N, Cin) features, pts (B, N, 3) -> logits (B, N, nc)."""
+        if pts.shape[1] < self.schedule[0]:
+            raise ValueError(f"SegBig needs at least {self.schedule[0]} points per block, got {pts.shape[1]}")
+        levels, feats = [pts], []
+        for name, _, _, k, level in self.ENCODER:
+            source = levels[-1]
+            target = None if level == 0 else self.schedule[level - 1]
+            nxt, nbr = self._reduce(source, k, target, generator)
+            x = self._block(name, x, source, nbr, nxt)
+            if level > 0:
+                levels.append(nxt)
+            feats.append(x)
+        for name, _, _, k, level in self.DECODER:
+            source, target = levels[level + 1], levels[level]
+            x = self._block(name, x, source, knn(target, source, k, backend=self.knn_backend), target)
+            x = torch.cat([x, feats[level]], dim=2)
+        return self.fcout(self.drop(x))
+
+
+# ---- blocks: training draws and the sliding window ------------------------------------------------
+class BlockIndex:
+    """Points sorted by x, so the points of an axis-aligned x-y box come from one slice and a mask."""
+
+    def __init__(self, xy: np.ndarray):
+        self.order = np.argsort(xy[:, 0], kind="stable")
+        self.x = xy[self.order, 0]
+        self.y = xy[self.order, 1]
+
+    def box(self, cx: float, cy: float, half: float) -> np.ndarray:
+        """Indices of the points with |x - cx| < half and |y - cy| < half (the reference's strict box)."""
+        lo, hi = np.searchsorted(self.x, [cx - half, cx + half], side="right")
+        sl = slice(lo, hi)
+        keep = (np.abs(self.x[sl] - cx) < half) & (np.abs(self.y[sl] - cy) < half)
+        return self.order[sl][keep]
+
+
+def block_centres(xy: np.ndarray, step: float, grid: str = "reference") -> np.ndarray:
+    """(B, 2) sliding-block centres: the code's ``unique(int(xy / step)) * step`` (truncation
+    toward zero, grid corners) for ``grid="reference"``, or the occupied cells' centres."""
+    if step <= 0:
+        raise ValueError(f"test step must be positive, got {step}")
+    if grid == "reference":
+        cells = np.unique(np.trunc(xy / step).astype(np.int64), axis=0)
+        return cells.astype(np.float64) * step
+    if grid == "centred":
+        cells = np.unique(np.floor(xy / step).astype(np.int64), axis=0)
+        return (cells.astype(np.float64) + 0.5) * step
+    raise ValueError(f"grid must be 'reference' or 'centred', got {grid!r}")
+
+
+def accumulate_block_scores(n_points: int, sample_idx: np.ndarray, logits: np.ndarray,
+                            mode: str = "logits") -> tuple[np.ndarray, np.ndarray]:
+    """Per-point score sums (N, C) float64 and sample counts (N,) over every block sample.
+
+    sample_idx (B, S) point indices (repeats allowed: each sample counts, which numpy's
+    ``scores[idx] += logits`` in the reference does not do), logits (B, S, C). ``mode="softmax"``
+    sums probabilities instead of the reference's raw logits.
+    """
+    idx = np.asarray(sample_idx, np.int64).reshape(-1)
+    vals = np.asarray(logits, np.float64).reshape(len(idx), -1)
+    if mode == "softmax":
+        vals = np.exp(vals - vals.max(axis=1, keepdims=True))
+        vals /= vals.sum(axis=1, keepdims=True)
+    elif mode != "logits":
+        raise ValueError(f"accumulate must be 'logits' or 'softmax', got {mode!r}")
+    if len(idx) and (idx.min() < 0 or idx.max() >= n_points):
+        raise ValueError("sample index outside the cloud")
+    scores = np.stack([np.bincount(idx, weights=vals[:, c], minlength=n_points)
+                       for c in range(vals.shape[1])], axis=1)
+    return scores, np.bincount(idx, minlength=n_points)
+
+
+def fill_unsampled(xyz: np.ndarray, scores: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Scores with every never-sampled point given its nearest sampled point's scores (3-D 1-NN)."""
+    sampled = counts > 0
+    if sampled.all():
+        return scores
+    if not sampled.any():
+        raise ValueError("no point was sampled")
+    out = scores.copy()
+    _, j = cKDTree(np.asarray(xyz, np.float64)[sampled]).query(np.asarray(xyz, np.float64)[~sampled], k=1)
+    out[~sampled] = scores[sampled][j]
+    return out
+
+
+@register_method("convpoint")
+class ConvPoint(Method):
+    """ConvPoint SegBig on map crops: 16 m blocks, sliding-window inference (module docstring)."""
+
+    input: ClassVar[str] = "map-crop"
+    reference_params: ClassVar[int] = 2_328_754
+    learned: ClassVar[bool] = True
+    description: ClassVar[str] = ("ConvPoint SegBig (continuous point convolutions) on 16 m blocks of map "
+                                  "crops, sliding-block inference with nearest-neighbour fill")
+
+    def __init__(self, scale: str = "quick", seed: int = 0, device: str = "cpu", **config: Any):
+        if scale not in SCALE_CONFIG:
+            raise ValueError(f"unknown scale {scale!r} for convpoint; known: {', '.join(SCALE_CONFIG)}")
+        unknown = set(config) - set(DEFAULTS) - set(SCALE_CONFIG[scale])
+        if unknown:
+            raise ValueError(f"unknown convpoint options: {', '.join(sorted(unknown))}")
+        resolved = {**DEFAULTS, **SCALE_CONFIG[scale], **config}
+        resolved["schedule"] = [int(s) for s in resolved["schedule"]]
+        if resolved["accumulate"] not in ("logits", "softmax"):
+            raise ValueError(f"accumulate must be 'logits' or 'softmax', got {resolved['accumulate']!r}")
+        if resolved["grid"] not in ("reference", "centred"):
+            raise ValueError(f"grid must be 'reference' or 'centred', got {resolved['grid']!r}")
+        if int(resolved["npoints"]) < resolved["schedule"][0]:
+            raise ValueError(f"npoints {resolved['npoints']} is below the first reduction "
+                             f"{resolved['schedule'][0]} of the point schedule")
+        super().__init__(scale=scale, seed=seed, device=device, **resolved)
+        torch.manual_seed(self.seed)  # deterministic kernel centres and weights
+        self.model = SegBig(1, N_CLASSES, float(resolved["width"]), float(resolved["dropout"]),
+                            resolved["schedule"], resolved["sampler"], resolved["knn_backend"]).to(device)
+        self.model.eval()
+
+    # ---- description -------------------------------------------------------------------------
+    def network(self) -> None:
+        """None: the reduction sampler cannot live in a fixed exported graph (module docstring)."""
+        return None
+
+    def num_params(self) -> int:
+        return sum(p.numel() for p in self.model.parameters())
+
+    # ---- blocks --------------------------------------------------------------------------------
+    def _run_blocks(self, model: nn.Module, pts: np.ndarray, generator: torch.Generator) -> np.ndarray:
+        """logits (B, S, 2) of blocks pts (B, S, 3), in batches of test_batch."""
+        out = []
+        tb = int(self.options["test_batch"])
+        with torch.no_grad():
+            for s in range(0, len(pts), tb):
+                p = torch.from_numpy(pts[s:s + tb]).to(self.device)
+                out.append(model(torch.ones((*p.shape[:2], 1), device=self.device), p, generator).float().cpu())
+        return torch.cat(out).numpy() if out else np.zeros((0, pts.shape[1], N_CLASSES), np.float32)
+
+    def _sliding_blocks(self, cloud: PointCloud, step: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+        """(sample indices (B, S), block-centred coordinates (B, S, 3) float32) of the sliding window."""
+        xyz = np.asarray(cloud.xyz, np.float64)
+        centres = block_centres(xyz[:, :2], step, self.options["grid"])
+        index = BlockIndex(xyz[:, :2])
+        half = float(self.options["block_size"]) / 2
+        s = int(self.options["npoints"])
+        rng = np.random.default_rng([self.seed, seed])
+        samples, kept = [], []
+        for cx, cy in centres:  # a loop over blocks; the points of each are handled as arrays
+            members = index.box(cx, cy, half)
+            if len(members) == 0:  # only possible with grid="centred" and step > block size
+                continue
+            samples.append(members[rng.integers(0, len(members), s)])
+            kept.append((cx, cy))
+        idx = np.stack(samples)
+        pts = xyz[idx]
+        pts[..., :2] -= np.asarray(kept)[:, None, :]  # translation-invariant net: centring is for float32
+        return idx, pts.astype(np.float32)
+
+    def _labels_from_logits(self, cloud: PointCloud, idx: np.ndarray, logits: np.ndarray) -> np.ndarray:
+        scores, counts = accumulate_block_scores(len(cloud), idx, logits, self.options["accumulate"])
+        scores = fill_unsampled(cloud.xyz, scores, counts)
+        return np.where(scores[:, 0] >= scores[:, 1], LZ, NON_LZ).astype(np.uint8)
+
+    # ---- prediction --------------------------------------------------------------------------
+    def prepare(self, cloud: PointCloud) -> dict[str, Any]:
+        idx, pts = self._sliding_blocks(cloud, float(self.options["test_step"]), seed=1)
+        return {"sample_idx": idx, "pts": pts}
+
+    def forward(self, inputs: dict[str, Any]) -> np.ndarray:
+        self.model.eval()
+        gen = torch.Generator().manual_seed(self.seed)
+        return self._run_blocks(self.model, inputs["pts"], gen)
+
+    def finish(self, outputs: Any, inputs: dict[str, Any], cloud: PointCloud) -> np.ndarray:
+        return self._labels_from_logits(cloud, inputs["sample_idx"], np.asarray(outputs))
+
+    # ---- training ----------------------------------------------------------------------------
+    def _training_batch(self, clouds: list[PointCloud], indexes: list[BlockIndex],
+                        rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """(pts (B, S, 3) float32, targets (B, S) int64 with -100 = ignore) of random rotated blocks."""
+        b, s = int(self.options["batch_size"]), int(self.options["npoints"])
+        half = float(self.options["block_size"]) / 2
+        pts = np.empty((b, s, 3), np.float32)
+        tgt = np.empty((b, s), np.int64)
+        for i in range(b):
+            c = int(rng.integers(len(clouds)))
+            cloud = clouds[c]
+            centre = cloud.xyz[int(rng.integers(len(cloud))), :2].astype(np.float64)
+            members = indexes[c].box(centre[0], centre[1], half)  # never empty: holds the centre point
+            pick = members[rng.integers(0, len(members), s)]
+            p = cloud.xyz[pick].astype(np.float64)
+            p[:, :2] -= centre
+            a = rng.uniform(0, 2 * np.pi)
+            rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+            p[:, :2] = p[:, :2] @ rot.T
+            pts[i] = p
+            lab = cloud.labels[pick].astype(np.int64)
+            tgt[i] = np.where(lab == UNLABELED, -100, lab - 1)
+        return pts, tgt
+
+    def _validate(self, model: nn.Module, val: list[PointCloud]) -> dict[str, float]:
+        cm = ConfusionMatrix()
+        gen = torch.Generator().manual_seed(self.seed)
+        for i, cloud in enumerate(val):
+            idx, pts = self._sliding_blocks(cloud, float(self.options["val_step"]), seed=1000 + i)
+            cm.update(self._labels_from_logits(cloud, idx, self._run_blocks(model, pts, gen)), cloud.labels)
+        r = cm.compute()
+        return {"miou": r["miou"], "accuracy": r["accuracy"]}
+
+    def fit(self, train: Sequence[PointCloud], val: Sequence[PointCloud], *, progress: bool = True,
+            workdir: Path | None = None) -> dict[str, Any]:
+        """Adam + unweighted cross-entropy on random blocks; best state by point-level val mIoU."""
+        train = _labelled(train, "training")
+        val = _limit(_labelled(val, "validation"), self.options["max_val_crops"])
+        start = time.perf_counter()
+        indexes = [BlockIndex(np.asarray(c.xyz)[:, :2]) for c in train]
+        torch.manual_seed(self.seed)
+        model = self.model
+        opt = torch.optim.Adam(model.parameters(), lr=float(self.options["lr"]))
+        gen = torch.Generator().manual_seed(self.seed)
+        epochs, every = int(self.options["epochs"]), max(1, int(self.options["val_every"]))
+        best, best_state, history = -1.0, None, []
+        bar = _progress(epochs, progress)
+        for epoch in range(epochs):
+            rng = np.random.default_rng([self.seed, epoch])
+            model.train()
+            losses = []
+            for _ in range(int(self.options["iters_per_epoch"])):
+                pts, tgt = self._training_batch(train, indexes, rng)
+                p = torch.from_numpy(pts).to(self.device)
+                logits = model(torch.ones((*p.shape[:2], 1), device=self.device), p, gen)
+                loss = F.cross_entropy(logits.reshape(-1, N_CLASSES), torch.from_numpy(tgt).reshape(-1).to(
+                    self.device), ignore_index=-100)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                losses.append(float(loss.detach()))
+            entry: dict[str, float] = {"epoch": epoch, "loss": float(np.mean(losses))}
+            if (epoch + 1) % every == 0 or epoch == epochs - 1:
+                model.eval()
+                entry.update(self._validate(model, val))
+                if entry["miou"] > best:
+                    best, best_state = entry["miou"], copy.deepcopy(model.state_dict())
+            history.append(entry)
+            if bar is not None:
+                bar.set_postfix(loss=f"{entry['loss']:.3f}", miou=f"{best:.3f}")
+                bar.update(1)
+        if bar is not None:
+            bar.close()
+        if best_state is not None:
+            model.load_state_dict(best_state)
+        model.eval()
+        self.history = history
+        if workdir is not None:
+            import lzbench.fsutil as fsutil  # noqa: F401  (atomic writes of the checkpoint)
+
+            path = Path(workdir) / "convpoint.pt"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            torch.save(self.state_dict(), path)
+        return {
+            "epochs": epochs, "seconds": float(time.perf_counter() - start), "best_val_miou": float(best),
+            "train_samples": len(train), "val_samples": len(val), "width": float(self.options["width"]),
+            "params": self.num_params(), "first_loss": history[0]["loss"], "last_loss": history[-1]["loss"],
+            "iterations": epochs * int(self.options["iters_per_epoch"]),
+            "npoints": int(self.options["npoints"]), "batch_size": int(self.options["batch_size"]),
+        }
+
+    # ---- checkpoints -------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {"config": self.config(), "model": self.model.state_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.model.load_state_dict(state["model"])
+        self.model.eval()
+
+
+def _progress(total: int, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc="convpoint", unit="epoch", leave=False)
+
+
+def _labelled(clouds: Sequence[PointCloud], what: str) -> list[PointCloud]:
+    clouds = list(clouds)
+    if not clouds:
+        raise DataError(None, f"no {what} crops")
+    for i, c in enumerate(clouds):
+        if c.labels is None:
+            raise DataError(None, f"{what} crop {i} has no labels")
+        if len(c) == 0:
+            raise DataError(None, f"{what} crop {i} is empty")
+        c.validate(f"{what} crop {i}")
+        if c.labels.max(initial=0) > NON_LZ:
+            raise DataError(None, f"{what} crop {i} has labels outside 0/1/2")
+    return clouds
+
+
+def _limit(clouds: list[PointCloud], n: int | None) -> list[PointCloud]:
+    if n is None or len(clouds) <= n:
+        return clouds
+    pick = np.linspace(0, len(clouds) - 1, int(n)).round().astype(int)
+    return [clouds[i] for i in pick]

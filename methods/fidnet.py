@@ -1,0 +1,358 @@
+"""FiDNet on the 16 x 2048 spherical image of raw scans (methods.md §3), our own code.
+
+Which FiDNet. Two exist (methods.md §3): the original IROS'21 repository (8 input channels with
+surface normals, 1x1 stem/head convs with bias, logits) and CENet's ``pipeline: "fid"`` port
+(5 channels range, x, y, z, intensity, normalised as CENet's; 1x1 ``BasicConv2d`` stem and head
+without bias; optional auxiliary heads). We build **CENet's 5-channel "fid" variant** with nc = 3
+and no auxiliary heads: it is the one the LZ authors' CENet fork can run, the one whose parameter
+count the benchmark fixes (6,050,627), and it reads the same 5-channel image as `cenet-spherical`,
+so the two raw-scan baselines differ only in their network.
+
+Architecture (reference width, ``width=1``): stem of four 1x1 ``BasicConv2d`` 5 -> 64 -> 128 -> 256
+-> 512; ResNet-34 "point" encoder of BasicBlocks [3, 4, 6, 3] at 128 channels, strides 1, 2, 2, 2
+(layer1's first block maps 512 -> 128 with a 3x3 conv and a 1x1 projection of the identity); the
+fully-interpolation decoding head concatenates the stem output, x_1 and the bilinearly upsampled
+(align_corners=True) x_2, x_3, x_4 (512 + 4 * 128 = 1024 channels) and maps them by 1x1
+``BasicConv2d`` 1024 -> 512 -> 128 and a 1x1 conv with bias to nc. LeakyReLU throughout (the
+activation both FiDNets use). ``width`` scales every channel count by one factor for CPU presets.
+
+Departures, each documented where it happens:
+
+* The reference nets end in a softmax; ours return logits (the shared losses softmax them; the
+  loss is the same function). Predictions take the argmax over classes 1..2 only: the class-0
+  ("unlabeled", i.e. empty pixel) output is kept for the parameter count and for training, but a
+  point is always labelled LZ or non-LZ.
+* Training follows the original FiDNet recipe (``recipe="fid"``, default): AdamW, weight decay
+  0.005, the reference's manual learning-rate table, weighted CE + 3 x Lovasz, no boundary loss,
+  random sign flips of x and y and a random horizontal roll of the image. ``recipe="cenet"`` trains
+  it as CENet's fid pipeline would: SGD with warm-up and cosine restarts, CE + Lovasz + boundary.
+  The FiD recipe's range-weighted top-15 % pixel CE is not part of the shared trainer's loss; plain
+  weighted CE is used (noted as a departure).
+* Normalisation statistics: ``norm="kitti"`` (default) uses CENet's SemanticKITTI means/stds, as the
+  reference configs do; ``norm="train"`` computes them from the training split.
+* Back-projection: FiDNet's nearest label assignment (``backproject="nla"``, its default
+  ``if_KNN=2``); ``"knn"`` is the RangeNet++ KNN (FiD's ``if_KNN=1``: knn 5, search 5, cutoff 1).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from torch import nn
+
+from lzbench.errors import DataError
+from lzbench.method import Method
+from lzbench.metrics import ConfusionMatrix
+from lzbench.nn.blocks import BasicConv2d, count_params, make_res_layer, scale_channels, upsample_to
+from lzbench.pipeline.ortho import KITTI_MEAN, KITTI_STD, channel_stats, normalise
+from lzbench.pipeline.spherical import knn_backproject, nla_backproject, project_spherical, sensor_settings
+from lzbench.registry import register_method
+from lzbench.types import LZ, NON_LZ, UNLABELED, PointCloud
+
+N_CLASSES = 3  # unlabeled (empty pixel), LZ, non-LZ: the reference keeps class 0 as an output
+
+# FiD `utils.py` get_lr_manually_1: one value per 2 epochs (26 epochs in all).
+FID_LR_TABLE = (0.0004, 0.0008, 0.0012, 0.0016, 0.002, 0.0016, 0.0012, 0.0008, 0.0012, 0.0006,
+                0.0008, 0.0004, 0.0002)
+
+# Per-scale training settings. `paper`: reference width, 100 epochs (the paper trains every method
+# for the same 100 epochs, Section IV-A), FiD's batch 2. `quick` and `smoke` reduce the width so a
+# run fits 2 CPU cores; the image stays 16 x 2048 (the network's input is fixed).
+SCALE_CONFIG: dict[str, dict[str, Any]] = {
+    "smoke": {"width": 0.0625, "epochs": 2, "batch_size": 2, "max_train_scans": 4, "max_val_scans": 2},
+    "quick": {"width": 0.25, "epochs": 12, "batch_size": 4, "max_train_scans": 24, "max_val_scans": 8},
+    "paper": {"width": 1.0, "epochs": 100, "batch_size": 2, "max_train_scans": None, "max_val_scans": None},
+}
+
+DEFAULTS: dict[str, Any] = {
+    "recipe": "fid",  # or "cenet"
+    "lr": None,  # None: the recipe's (FiD: the manual table's peak 0.002; CENet: max lr 0.01)
+    "weight_decay": None,  # None: FiD 0.005, CENet 1e-4
+    "sensor": "vlp16",
+    "norm": "kitti",  # or "train"
+    "activation": "leakyrelu",
+    "aux": False,
+    "backproject": "nla",  # or "knn"
+    "select_on": "point",  # or "pixel" (the reference's 2-D validation mIoU)
+    "augment": True,
+}
+
+RECIPES = ("fid", "cenet")
+
+
+class FiDNetwork(nn.Module):
+    """CENet's 5-channel FiDNet (module docstring); forward returns logits (B, nc, H, W).
+
+    With ``aux=True`` and in training mode it returns ``(main, aux_2, aux_3, aux_4)``, the auxiliary
+    heads being 1x1 convs on the upsampled x_2..x_4 (CENet's optional heads); at ``width=1``,
+    ``in_channels=5``, ``n_classes=3``, ``aux=False`` it has exactly 6,050,627 parameters.
+    """
+
+    def __init__(self, n_classes: int = N_CLASSES, in_channels: int = 5, width: float = 1.0,
+                 activation: str = "leakyrelu", aux: bool = False):
+        super().__init__()
+        c = [scale_channels(n, width) for n in (64, 128, 256, 512)]
+        mid = scale_channels(128, width)
+        head = scale_channels(512, width)
+
+        def pointwise(i: int, o: int) -> BasicConv2d:
+            return BasicConv2d(i, o, kernel_size=1, padding=0, activation=activation)
+
+        self.stem = nn.Sequential(pointwise(in_channels, c[0]), pointwise(c[0], c[1]),
+                                  pointwise(c[1], c[2]), pointwise(c[2], c[3]))
+        self.layer1 = make_res_layer(c[3], mid, 3, stride=1, activation=activation)
+        self.layer2 = make_res_layer(mid, mid, 4, stride=2, activation=activation)
+        self.layer3 = make_res_layer(mid, mid, 6, stride=2, activation=activation)
+        self.layer4 = make_res_layer(mid, mid, 3, stride=2, activation=activation)
+        self.conv_1 = pointwise(c[3] + 4 * mid, head)
+        self.conv_2 = pointwise(head, mid)
+        self.semantic_output = nn.Conv2d(mid, n_classes, 1)
+        self.aux = aux
+        if aux:
+            self.aux_heads = nn.ModuleList(nn.Conv2d(mid, n_classes, 1) for _ in range(3))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor | tuple[torch.Tensor, ...]:
+        size = (int(x.shape[2]), int(x.shape[3]))
+        x = self.stem(x)
+        x_1 = self.layer1(x)
+        x_2 = self.layer2(x_1)
+        x_3 = self.layer3(x_2)
+        x_4 = self.layer4(x_3)
+        ups = [upsample_to(t, size) for t in (x_2, x_3, x_4)]
+        out = self.semantic_output(self.conv_2(self.conv_1(torch.cat([x, x_1, *ups], dim=1))))
+        if self.aux and self.training:
+            return (out, *(h(u) for h, u in zip(self.aux_heads, ups)))
+        return out
+
+
+def pixel_labels(labels: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """(H, W) int64 label of each pixel's winning point, 0 where the pixel is empty."""
+    lab = np.zeros(idx.shape, np.int64)
+    filled = idx >= 0
+    lab[filled] = labels[idx[filled]]
+    return lab
+
+
+def argmax_lz(scores: np.ndarray) -> np.ndarray:
+    """Per-pixel label in {1, 2} from (nc, H, W) scores: argmax over classes 1..2 only."""
+    return (np.argmax(scores[1:3], axis=0) + 1).astype(np.int64)
+
+
+@register_method("fidnet")
+class FiDNet(Method):
+    """FiDNet (CENet's 5-channel "fid" variant, nc = 3, no aux heads) on raw-scan range images."""
+
+    input: ClassVar[str] = "raw-scan"
+    reference_params: ClassVar[int] = 6_050_627
+    learned: ClassVar[bool] = True
+    description: ClassVar[str] = ("FiDNet: ResNet-34 point encoder + fully-interpolation decoding on the "
+                                  "16 x 2048 spherical image, nearest label assignment back to points")
+
+    def __init__(self, scale: str = "quick", seed: int = 0, device: str = "cpu", **config: Any):
+        if scale not in SCALE_CONFIG:
+            raise ValueError(f"unknown scale {scale!r} for fidnet; known: {', '.join(SCALE_CONFIG)}")
+        unknown = set(config) - set(DEFAULTS) - set(SCALE_CONFIG[scale]) - {"H", "W", "fov_up", "fov_down",
+                                                                             "fov_h"}
+        if unknown:
+            raise ValueError(f"unknown fidnet options: {', '.join(sorted(unknown))}")
+        resolved = {**DEFAULTS, **SCALE_CONFIG[scale], **sensor_settings(config.get("sensor", "vlp16")),
+                    **config}
+        if resolved["recipe"] not in RECIPES:
+            raise ValueError(f"recipe must be one of {RECIPES}, got {resolved['recipe']!r}")
+        if resolved["norm"] not in ("kitti", "train"):
+            raise ValueError(f"norm must be 'kitti' or 'train', got {resolved['norm']!r}")
+        if resolved["backproject"] not in ("nla", "knn"):
+            raise ValueError(f"backproject must be 'nla' or 'knn', got {resolved['backproject']!r}")
+        super().__init__(scale=scale, seed=seed, device=device, **resolved)
+        self.mean = KITTI_MEAN.copy()
+        self.std = KITTI_STD.copy()
+        torch.manual_seed(self.seed)  # deterministic initial weights
+        self.model = FiDNetwork(N_CLASSES, 5, float(resolved["width"]), resolved["activation"],
+                                bool(resolved["aux"])).to(device)
+        self.model.eval()
+
+    # ---- description -------------------------------------------------------------------------
+    @property
+    def image_size(self) -> tuple[int, int]:
+        return int(self.options["H"]), int(self.options["W"])
+
+    def network(self) -> nn.Module:
+        """The inference network: (1, 5, H, W) normalised image -> (1, 3, H, W) logits (aux off)."""
+        return self.model
+
+    def num_params(self) -> int:
+        return count_params(self.model)
+
+    # ---- prediction --------------------------------------------------------------------------
+    def _project(self, xyz: np.ndarray, intensity: np.ndarray | None):
+        o = self.options
+        return project_spherical(xyz, intensity, H=int(o["H"]), W=int(o["W"]), fov_up=float(o["fov_up"]),
+                                 fov_down=float(o["fov_down"]), fov_h=float(o["fov_h"]))
+
+    def prepare(self, cloud: PointCloud) -> dict[str, Any]:
+        proj = self._project(cloud.xyz, cloud.intensity)
+        image = normalise(proj.image, proj.mask, self.mean, self.std).astype(np.float32)
+        return {"image": image, "proj": proj}
+
+    def network_inputs(self, inputs: dict[str, Any]) -> tuple[np.ndarray, ...]:
+        return (np.ascontiguousarray(inputs["image"][None], dtype=np.float32),)
+
+    @torch.no_grad()
+    def forward(self, inputs: dict[str, Any]) -> np.ndarray:
+        self.model.eval()
+        (image,) = self.network_inputs(inputs)
+        return self.model(torch.from_numpy(image).to(self.device)).float().cpu().numpy()
+
+    def finish(self, outputs: Any, inputs: dict[str, Any], cloud: PointCloud) -> np.ndarray:
+        scores = np.asarray(outputs[0] if isinstance(outputs, (list, tuple)) else outputs)
+        if scores.ndim == 4:
+            scores = scores[0]
+        pred = argmax_lz(scores)
+        proj = inputs["proj"]
+        if self.options["backproject"] == "nla":
+            labels = nla_backproject(pred, proj)
+        else:  # FiD's if_KNN=1 settings
+            labels = knn_backproject(pred, proj, knn=5, search=5, sigma=1.0, cutoff=1.0, fallback="non-lz")
+        # NLA can pick up the padding's class 0 next to the image border: such a point gets non-LZ
+        # (never "land here" by default).
+        labels[labels == UNLABELED] = NON_LZ
+        return labels.astype(np.uint8)
+
+    def _predict_pixels(self, model: nn.Module, cloud: PointCloud) -> tuple[np.ndarray, Any]:
+        inputs = self.prepare(cloud)
+        with torch.no_grad():
+            out = model(torch.from_numpy(inputs["image"][None]).to(self.device))
+        scores = (out[0] if isinstance(out, (list, tuple)) else out).float().cpu().numpy()[0]
+        return self.finish(scores, inputs, cloud), inputs
+
+    # ---- training ----------------------------------------------------------------------------
+    def _train_config(self, n_batches: int):
+        from lzbench.nn.trainer import TrainConfig
+
+        o = self.options
+        fid = o["recipe"] == "fid"
+        return TrainConfig(
+            epochs=int(o["epochs"]), batch_size=int(o["batch_size"]),
+            lr=float(o["lr"] if o["lr"] is not None else (max(FID_LR_TABLE) if fid else 0.01)),
+            optimizer="adamw" if fid else "sgd",
+            weight_decay=float(o["weight_decay"] if o["weight_decay"] is not None else (0.005 if fid else 1e-4)),
+            lovasz_weight=3.0 if fid else (1.5 if o["aux"] else 1.0),
+            boundary_weight=0.0 if fid else 1.0,
+            select_on=o["select_on"], seed=self.seed, device=self.device,
+        )
+
+    def _training_image(self, cloud: PointCloud, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """One augmented, normalised (5, H, W) image and its (H, W) pixel labels."""
+        xyz = cloud.xyz.astype(np.float32, copy=True)
+        roll = 0
+        if self.options["augment"]:
+            # FiD: random sign flips of y and x (p 0.5 each), then a roll of the image columns at a
+            # random split in [100, W - 100] (a yaw rotation in image space).
+            if rng.random() < 0.5:
+                xyz[:, 1] *= -1
+            if rng.random() < 0.5:
+                xyz[:, 0] *= -1
+            w = self.image_size[1]
+            if w > 200 and rng.random() < 0.5:
+                roll = int(rng.integers(100, w - 100))
+        proj = self._project(xyz, cloud.intensity)
+        image = normalise(proj.image, proj.mask, self.mean, self.std).astype(np.float32)
+        labels = pixel_labels(cloud.labels.astype(np.int64), proj.idx)
+        if roll:
+            image, labels = np.roll(image, roll, axis=2), np.roll(labels, roll, axis=1)
+        return image, labels
+
+    def fit(self, train: Sequence[PointCloud], val: Sequence[PointCloud], *, progress: bool = True,
+            workdir: Path | None = None) -> dict[str, Any]:
+        from lzbench.nn.losses import class_frequencies, class_weights
+        from lzbench.nn.trainer import Trainer
+
+        train = _limit(_labelled(train, "training"), self.options["max_train_scans"])
+        val = _limit(_labelled(val, "validation"), self.options["max_val_scans"])
+        start = time.perf_counter()
+        if self.options["norm"] == "train":
+            self.mean, self.std = channel_stats(self._project(c.xyz, c.intensity) for c in train)
+        weights = class_weights(class_frequencies([c.labels for c in train], N_CLASSES))
+        batch = int(self.options["batch_size"])
+        n_batches = max(1, len(train) // batch)  # drop_last, as the reference loaders
+
+        def make_batches(epoch: int) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+            rng = np.random.default_rng([self.seed, epoch])
+            order = rng.permutation(len(train))
+            for b in range(n_batches):
+                pairs = [self._training_image(train[i], rng) for i in order[b * batch:(b + 1) * batch]]
+                yield (torch.from_numpy(np.stack([p[0] for p in pairs])),
+                       torch.from_numpy(np.stack([p[1] for p in pairs])))
+
+        def validate(model: nn.Module) -> dict[str, float]:
+            was_training = model.training
+            model.eval()
+            points, pixels = ConfusionMatrix(), ConfusionMatrix()
+            for cloud in val:
+                labels, inputs = self._predict_pixels(model, cloud)
+                points.update(labels, cloud.labels)
+                proj = inputs["proj"]
+                gt_pix = pixel_labels(cloud.labels.astype(np.int64), proj.idx)
+                pixels.update(labels[proj.idx[proj.mask]], gt_pix[proj.mask])
+            model.train(was_training)
+            p = points.compute()
+            return {"miou": p["miou"], "pixel_miou": pixels.compute()["miou"], "accuracy": p["accuracy"]}
+
+        config = self._train_config(n_batches)
+        torch.manual_seed(self.seed)
+        trainer = Trainer(self.model, config, class_weights=weights, ignore_index=UNLABELED)
+        checkpoint = None if workdir is None else Path(workdir) / "fidnet-train.pt"
+        report = trainer.fit(make_batches, validate, checkpoint=checkpoint, progress=progress)
+        self.model.eval()
+        return {
+            "epochs": int(report.get("epochs", config.epochs)),
+            "seconds": float(time.perf_counter() - start),
+            "best_val_miou": float(report.get("best_val_miou", report.get("best_miou", float("nan")))),
+            "train_samples": len(train), "val_samples": len(val),
+            "width": float(self.options["width"]), "params": self.num_params(),
+            "recipe": self.options["recipe"],
+            **{k: v for k, v in report.items() if isinstance(v, (int, float, str)) and k not in
+               ("epochs", "seconds", "best_val_miou")},
+        }
+
+    # ---- checkpoints -------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {"config": self.config(), "model": self.model.state_dict(),
+                "mean": self.mean.tolist(), "std": self.std.tolist()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.model.load_state_dict(state["model"])
+        self.mean = np.asarray(state["mean"], np.float32)
+        self.std = np.asarray(state["std"], np.float32)
+        self.model.eval()
+
+
+def _labelled(clouds: Sequence[PointCloud], what: str) -> list[PointCloud]:
+    clouds = list(clouds)
+    if not clouds:
+        raise DataError(None, f"no {what} scans")
+    for i, c in enumerate(clouds):
+        if c.labels is None:
+            raise DataError(None, f"{what} scan {i} has no labels")
+        if len(c) == 0:
+            raise DataError(None, f"{what} scan {i} is empty")
+        c.validate(f"{what} scan {i}")
+        if c.labels.max(initial=0) > NON_LZ:
+            raise DataError(None, f"{what} scan {i} has labels outside 0/1/2")
+    return clouds
+
+
+def _limit(clouds: list[PointCloud], n: int | None) -> list[PointCloud]:
+    """At most `n` clouds, evenly spaced (n None: all)."""
+    if n is None or len(clouds) <= n:
+        return clouds
+    pick = np.linspace(0, len(clouds) - 1, int(n)).round().astype(int)
+    return [clouds[i] for i in pick]
+
+
+__all__ = ["FID_LR_TABLE", "FiDNet", "FiDNetwork", "SCALE_CONFIG", "argmax_lz", "pixel_labels", "LZ"]

@@ -1,0 +1,330 @@
+"""`scherer`: the coarse landing-zone evaluation of Scherer, Chamberlain & Singh (RAS 2012).
+
+The LZDM paper's heuristic baseline (its Table II / III; reference methods.md §5). The cloud is
+gridded in x-y into 3 m x 3 m cells (cell index floor((x - x_min) / 3)); a cell is LZ iff all five
+rules pass, and every point takes its cell's label:
+
+  1. points for a plane fit   n > n_min
+  2. vertical spread          std(z) < sigma_max              (population std, metres)
+  3. plane fit successful     z = a x + b y + c, see `fit_success`
+  4. residual                 rho < rho_max, see `residual`
+  5. slope                    atan(sqrt(a^2 + b^2)) < theta_max_deg
+
+Cells failing rule 1 are non-LZ (methods.md: GUESS). No public code exists, so two definitions
+are options (methods.md §5 GUESSes and §7 item 10):
+
+  residual="ssr"  (default) the sum of squared residuals in m^2, what numpy's lstsq returns; an
+                  RMS could never exceed std(z), which would make rule 4 redundant beside rule 2.
+  residual="rms"  sqrt(ssr / n) in metres.
+  fit_success="lstsq" (default) full rank (the x-y points are not collinear) and n > 3, the case
+                  in which lstsq reports a residual at all; "rank": full rank only (n >= 3).
+
+Threshold presets (n_min / sigma_max / rho_max / theta_max_deg): `scherer-default`, Scherer's
+values as the paper lists them (>15 / <0.50 m / <4 / <5 deg), and the paper's tuned values per
+dataset, `holyrood-paradise`, `lighthouse-bell412`, `hkairport-amtown` (the `-sim` dataset names
+are accepted too). Options n_min, sigma_max, rho_max, theta_max_deg override single values.
+
+`fit` tunes the thresholds on the training split, as the paper did ("all of its parameters were
+fine-tuned"): per-cell statistics are computed once, every cell is reduced to the first index at
+which it passes each rule on a threshold grid, and one 4-D histogram of ground-truth LZ / non-LZ
+points per index tuple, cumulated along the four axes, gives the confusion of every threshold
+combination at once; the best training mIoU wins. tune=False keeps the preset. Fully vectorised:
+per-cell moment sums with np.bincount and closed-form plane fits, no loop over cells or points.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from lzbench.errors import DataError, UnknownNameError
+from lzbench.method import Method
+from lzbench.registry import register_method
+from lzbench.types import LZ, NON_LZ, PointCloud
+
+RESIDUALS = ("ssr", "rms")
+FIT_SUCCESS = ("lstsq", "rank")
+TUNE_METRICS = ("miou", "accuracy")
+THRESHOLD_KEYS = ("n_min", "sigma_max", "rho_max", "theta_max_deg")
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    n_min: float  # rule 1: more than this many points
+    sigma_max: float  # rule 2: std(z) below this (m)
+    rho_max: float  # rule 4: residual below this (m^2 for "ssr", m for "rms")
+    theta_max_deg: float  # rule 5: slope below this (degrees)
+
+    def as_dict(self) -> dict[str, float]:
+        return {k: (int(v) if k == "n_min" and float(v).is_integer() else float(v))
+                for k, v in asdict(self).items()}
+
+
+PRESETS: dict[str, Thresholds] = {
+    "scherer-default": Thresholds(15, 0.50, 4.0, 5.0),  # Scherer et al. as listed in Table II
+    "holyrood-paradise": Thresholds(20, 0.60, 0.9, 4.0),  # Table II, tuned
+    "lighthouse-bell412": Thresholds(20, 0.90, 2.0, 6.0),
+    "hkairport-amtown": Thresholds(20, 0.50, 2.0, 8.0),
+}
+
+# Search grids for `fit`: each includes every preset's value, so tuning can return to any of them.
+SEARCH_GRID: dict[str, tuple[float, ...]] = {
+    "n_min": (3, 5, 8, 10, 12, 15, 20, 25, 30, 40, 50, 75, 100),
+    "sigma_max": (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.25, 1.5, 2.0),
+    "rho_max_ssr": (0.05, 0.1, 0.2, 0.3, 0.5, 0.7, 0.9, 1.2, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 20.0, 35.0,
+                    60.0),
+    "rho_max_rms": (0.01, 0.02, 0.03, 0.05, 0.07, 0.1, 0.13, 0.16, 0.2, 0.25, 0.3, 0.4, 0.5, 0.75, 1.0),
+    "theta_max_deg": (1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 12, 15, 20, 25, 30),
+}
+
+
+def get_preset(name: str) -> Thresholds:
+    key = name[:-4] if name.endswith("-sim") else name
+    if key not in PRESETS:
+        raise UnknownNameError("scherer preset", name, sorted(PRESETS))
+    return PRESETS[key]
+
+
+# ---- per-cell statistics ----------------------------------------------------------------------------
+@dataclass
+class CellStats:
+    """Per-cell statistics of one cloud; `cell_of_point` indexes these arrays for every point."""
+
+    cell_of_point: np.ndarray  # (N,) int64
+    n: np.ndarray  # (C,) points per cell
+    std_z: np.ndarray
+    fit_ok: np.ndarray  # bool
+    residual: np.ndarray  # inf where the fit failed
+    slope_deg: np.ndarray  # 90 where the fit failed
+
+    def __len__(self) -> int:
+        return len(self.n)
+
+
+def cell_statistics(xyz: np.ndarray, cell: float = 3.0, residual: str = "ssr", fit_success: str = "lstsq",
+                    source: str | None = None) -> CellStats:
+    """The five rules' statistics for every occupied cell (two passes: cell means, then central sums)."""
+    if residual not in RESIDUALS:
+        raise UnknownNameError("residual definition", residual, list(RESIDUALS))
+    if fit_success not in FIT_SUCCESS:
+        raise UnknownNameError("fit-success definition", fit_success, list(FIT_SUCCESS))
+    xyz = np.asarray(xyz, dtype=np.float64)
+    if xyz.ndim != 2 or xyz.shape[1] < 3 or len(xyz) == 0:
+        raise DataError(source, f"need a non-empty (N, 3) cloud, got shape {xyz.shape}")
+    ix = np.floor((xyz[:, 0] - xyz[:, 0].min()) / cell).astype(np.int64)
+    iy = np.floor((xyz[:, 1] - xyz[:, 1].min()) / cell).astype(np.int64)
+    nx = int(ix.max()) + 1
+    flat = iy * nx + ix
+    n_cells = nx * (int(iy.max()) + 1)
+    if n_cells > max(4 * len(xyz), 1 << 20):  # a sparse, wide cloud: number only the occupied cells
+        _, flat = np.unique(flat, return_inverse=True)
+    else:  # dense: bincount over the full grid, then drop empty cells
+        occupied = np.bincount(flat, minlength=n_cells) > 0
+        flat = (np.cumsum(occupied) - 1)[flat]
+    flat = flat.astype(np.int64, copy=False)
+    size = int(flat.max()) + 1
+    n = np.bincount(flat, minlength=size).astype(np.float64)
+    # centre each point on its cell's mean: the second moments then need no large cancellations
+    means = np.stack([np.bincount(flat, xyz[:, i], size) for i in range(3)], axis=1) / n[:, None]
+    d = xyz[:, :3] - means[flat]
+    dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
+    sxx, syy, sxy = (np.bincount(flat, w, size) for w in (dx * dx, dy * dy, dx * dy))
+    sxz, syz, szz = (np.bincount(flat, w, size) for w in (dx * dz, dy * dz, dz * dz))
+    det = sxx * syy - sxy * sxy
+    # full rank of [x y 1] <=> the centred x-y points are not collinear (scale-free tolerance)
+    full_rank = (sxx + syy > 0) & (det > 1e-10 * np.square(sxx + syy))
+    fit_ok = full_rank & (n > 3) if fit_success == "lstsq" else full_rank
+    safe_det = np.where(full_rank, det, 1.0)
+    a = np.where(full_rank, (syy * sxz - sxy * syz) / safe_det, 0.0)
+    b = np.where(full_rank, (sxx * syz - sxy * sxz) / safe_det, 0.0)
+    ssr = np.maximum(szz - a * sxz - b * syz, 0.0)  # normal equations: sum r^2 = Szz - a Sxz - b Syz
+    res = ssr if residual == "ssr" else np.sqrt(ssr / n)
+    return CellStats(cell_of_point=flat, n=n, std_z=np.sqrt(szz / n), fit_ok=fit_ok,
+                     residual=np.where(fit_ok, res, np.inf),
+                     slope_deg=np.where(fit_ok, np.degrees(np.arctan(np.hypot(a, b))), 90.0))
+
+
+def evaluate_rules(stats: CellStats, t: Thresholds) -> np.ndarray:
+    """(C,) bool: the cells that pass all five rules."""
+    return ((stats.n > t.n_min) & (stats.std_z < t.sigma_max) & stats.fit_ok
+            & (stats.residual < t.rho_max) & (stats.slope_deg < t.theta_max_deg))
+
+
+def _score(tp_lz: np.ndarray, fp_lz: np.ndarray, total_lz: float, total_non: float,
+           metric: str) -> np.ndarray:
+    """mIoU or accuracy from LZ true/false positives (every point is predicted LZ or non-LZ)."""
+    tn = total_non - fp_lz
+    if metric == "accuracy":
+        return (tp_lz + tn) / max(total_lz + total_non, 1.0)
+    iou_lz = tp_lz / np.maximum(total_lz + fp_lz, 1e-15)
+    iou_non = tn / np.maximum(total_non + total_lz - tp_lz, 1e-15)
+    return (iou_lz + iou_non) / 2
+
+
+def grid_search(stats: CellStats, n_lz: np.ndarray, n_non: np.ndarray, grid: dict[str, Sequence[float]],
+                metric: str = "miou") -> tuple[Thresholds, float]:
+    """Best thresholds on the grid and their score, from per-cell gt point counts.
+
+    For each rule a cell gets the first grid index at which it passes (len(grid) if never); the
+    4-D histogram of those index tuples, cumulated along every axis, holds at [i, j, k, l] the gt
+    points inside the cells predicted LZ by that combination. Rule 1 is `n > n_min`, so its grid is
+    walked from the largest n_min down to keep "passes from this index on" on every axis.
+    """
+    n_grid = np.sort(np.asarray(grid["n_min"], np.float64))[::-1]  # descending
+    axes = [n_grid] + [np.sort(np.asarray(grid[k], np.float64))
+                       for k in ("sigma_max", "rho_max", "theta_max_deg")]
+    sizes = [len(a) for a in axes]
+    # first passing index per rule: rule 1 (n > N[j], N descending) passes from the first j with N[j] < n
+    first = [len(n_grid) - np.searchsorted(n_grid[::-1], stats.n, side="left")]
+    for axis, value in zip(axes[1:], (stats.std_z, stats.residual, stats.slope_deg)):
+        first.append(np.searchsorted(axis, value, side="right"))  # value < T[i] from this i on
+    keep = stats.fit_ok.copy()
+    for f, s in zip(first, sizes):
+        keep &= f < s
+    flat = np.ravel_multi_index(tuple(f[keep] for f in first), sizes)
+    total = int(np.prod(sizes))
+    tp = np.bincount(flat, weights=n_lz[keep], minlength=total).reshape(sizes)
+    fp = np.bincount(flat, weights=n_non[keep], minlength=total).reshape(sizes)
+    for ax in range(4):
+        tp = np.cumsum(tp, axis=ax)
+        fp = np.cumsum(fp, axis=ax)
+    score = _score(tp, fp, float(n_lz.sum()), float(n_non.sum()), metric)
+    best = np.unravel_index(int(np.argmax(score)), sizes)
+    values = [float(a[i]) for a, i in zip(axes, best)]
+    return Thresholds(*values), float(score[best])
+
+
+def _gt_counts(stats: CellStats, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    size = len(stats)
+    lab = np.asarray(labels, dtype=np.int64)
+    n_lz = np.bincount(stats.cell_of_point[lab == LZ], minlength=size).astype(np.float64)
+    n_non = np.bincount(stats.cell_of_point[lab == NON_LZ], minlength=size).astype(np.float64)
+    return n_lz, n_non
+
+
+def _concat(stats_list: list[CellStats]) -> CellStats:
+    offsets = np.cumsum([0] + [len(s) for s in stats_list[:-1]])
+    return CellStats(cell_of_point=np.concatenate([s.cell_of_point + o for s, o in zip(stats_list, offsets)]),
+                     **{k: np.concatenate([getattr(s, k) for s in stats_list])
+                        for k in ("n", "std_z", "fit_ok", "residual", "slope_deg")})
+
+
+def _as_cloud(item: Any) -> PointCloud:
+    return item.cloud if hasattr(item, "cloud") and not isinstance(item, PointCloud) else item
+
+
+@register_method("scherer")
+class Scherer(Method):
+    input: ClassVar[str] = "map-crop"
+    learned: ClassVar[bool] = False
+    reference_params: ClassVar[int] = 0
+    description: ClassVar[str] = "Scherer et al. 2012 coarse evaluation: 3 m cells, five plane-fit rules"
+
+    def __init__(self, scale: str = "quick", seed: int = 0, device: str = "cpu", *,
+                 preset: str = "scherer-default", tune: bool = True, residual: str = "ssr",
+                 fit_success: str = "lstsq", cell: float = 3.0, tune_metric: str = "miou",
+                 n_min: float | None = None, sigma_max: float | None = None, rho_max: float | None = None,
+                 theta_max_deg: float | None = None, **config: Any):
+        overrides = {"n_min": n_min, "sigma_max": sigma_max, "rho_max": rho_max,
+                     "theta_max_deg": theta_max_deg}
+        given = {k: v for k, v in overrides.items() if v is not None}
+        super().__init__(scale, seed, device, preset=preset, tune=bool(tune), residual=residual,
+                         fit_success=fit_success, cell=float(cell), tune_metric=tune_metric,
+                         **given, **config)
+        if residual not in RESIDUALS:
+            raise UnknownNameError("residual definition", residual, list(RESIDUALS))
+        if fit_success not in FIT_SUCCESS:
+            raise UnknownNameError("fit-success definition", fit_success, list(FIT_SUCCESS))
+        if tune_metric not in TUNE_METRICS:
+            raise UnknownNameError("tuning metric", tune_metric, list(TUNE_METRICS))
+        if not cell > 0:
+            raise DataError(None, f"scherer: cell must be positive, got {cell}")
+        base = asdict(get_preset(preset))
+        base.update({k: float(v) for k, v in given.items()})
+        self.thresholds = Thresholds(**base)
+        self.residual, self.fit_success, self.cell = residual, fit_success, float(cell)
+        self.tune, self.tune_metric = bool(tune), tune_metric
+
+    # ---- training: a grid search over the thresholds ----------------------------------------------
+    def search_grid(self) -> dict[str, tuple[float, ...]]:
+        grid = {k: v for k, v in SEARCH_GRID.items() if not k.startswith("rho_max")}
+        grid["rho_max"] = SEARCH_GRID[f"rho_max_{self.residual}"]
+        custom = self.options.get("search_grid") or {}
+        grid.update({k: tuple(float(x) for x in v) for k, v in custom.items()})
+        return grid
+
+    def _labelled_stats(self, clouds: Sequence[Any], split: str) -> tuple[CellStats, np.ndarray, np.ndarray]:
+        stats_list, lz, non = [], [], []
+        for i, item in enumerate(clouds):
+            cloud = _as_cloud(item)
+            if cloud.labels is None:
+                raise DataError(f"{split}[{i}]", "scherer: a tuning cloud has no labels")
+            s = self.prepare(cloud)["stats"]
+            a, b = _gt_counts(s, cloud.labels)
+            stats_list.append(s)
+            lz.append(a)
+            non.append(b)
+        return _concat(stats_list), np.concatenate(lz), np.concatenate(non)
+
+    def _split_score(self, stats: CellStats, n_lz: np.ndarray, n_non: np.ndarray, t: Thresholds) -> float:
+        passed = evaluate_rules(stats, t)
+        return float(_score(np.asarray(n_lz[passed].sum()), np.asarray(n_non[passed].sum()),
+                            float(n_lz.sum()), float(n_non.sum()), self.tune_metric))
+
+    def fit(self, train: Sequence[PointCloud], val: Sequence[PointCloud], *, progress: bool = True,
+            workdir: Path | None = None) -> dict[str, Any]:
+        start = time.perf_counter()
+        report: dict[str, Any] = {"train_crops": len(train), "val_crops": len(val), "tuned": False,
+                                  "tune_metric": self.tune_metric, "residual": self.residual,
+                                  "fit_success": self.fit_success}
+        preset = self.thresholds
+        if train:
+            stats, n_lz, n_non = self._labelled_stats(train, "train")
+            report[f"preset_train_{self.tune_metric}"] = self._split_score(stats, n_lz, n_non, preset)
+            if self.tune:
+                best, score = grid_search(stats, n_lz, n_non, self.search_grid(), self.tune_metric)
+                # keep the preset on a tie: tuning should only move the thresholds for a reason
+                if score > report[f"preset_train_{self.tune_metric}"] + 1e-12:
+                    self.thresholds = best
+                report["tuned"] = True
+            report[f"train_{self.tune_metric}"] = self._split_score(stats, n_lz, n_non, self.thresholds)
+        if val:
+            stats, n_lz, n_non = self._labelled_stats(val, "val")
+            passed = evaluate_rules(stats, self.thresholds)
+            report["best_val_miou"] = float(_score(np.asarray(n_lz[passed].sum()),
+                                                   np.asarray(n_non[passed].sum()),
+                                                   float(n_lz.sum()), float(n_non.sum()), "miou"))
+        report["thresholds"] = self.thresholds.as_dict()
+        report["seconds"] = time.perf_counter() - start
+        return report
+
+    # ---- prediction: statistics, rules, labels ------------------------------------------------------
+    def prepare(self, cloud: PointCloud) -> dict[str, Any]:
+        return {"stats": cell_statistics(cloud.xyz, self.cell, self.residual, self.fit_success)}
+
+    def forward(self, inputs: dict[str, Any]) -> np.ndarray:
+        return evaluate_rules(inputs["stats"], self.thresholds)
+
+    def finish(self, outputs: Any, inputs: dict[str, Any], cloud: PointCloud) -> np.ndarray:
+        cell_labels = np.where(np.asarray(outputs, bool), LZ, NON_LZ).astype(np.uint8)
+        return cell_labels[inputs["stats"].cell_of_point]
+
+    # ---- checkpoints --------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {"thresholds": self.thresholds.as_dict(), "residual": self.residual,
+                "fit_success": self.fit_success, "cell": self.cell}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        t = state.get("thresholds") if isinstance(state, dict) else None
+        if not isinstance(t, dict) or any(k not in t for k in THRESHOLD_KEYS):
+            raise DataError(None, f"scherer state needs thresholds with {', '.join(THRESHOLD_KEYS)}")
+        for key, mine in (("residual", self.residual), ("fit_success", self.fit_success)):
+            if key in state and state[key] != mine:
+                raise DataError(None, f"scherer state was tuned with {key}={state[key]!r}, "
+                                f"this instance uses {mine!r}")
+        self.thresholds = Thresholds(**{k: float(t[k]) for k in THRESHOLD_KEYS})

@@ -1,0 +1,82 @@
+"""Speed of site selection and of the Scherer heuristic (pytest-benchmark; disabled by default).
+
+Run with:  .venv/bin/python -m pytest tests/benchmarks/test_bench_heuristic_sites.py --benchmark-enable
+Goal (issue 8): site selection on a 300 x 300 grid under 10 ms on one core. The grid stage
+(`sites_from_grid`: slope gate, distance transform, ranking, suppression) is what an autopilot
+repeats per vehicle; `rasterise` + `label_cells` bin the points once per cloud.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from lzbench.methods.scherer import Scherer
+
+from lzbench.sites import label_grid, rasterise, select_sites, sites_from_grid
+from lzbench.types import LZ, NON_LZ, PointCloud
+
+GRID = 300  # cells per side
+CELL = 0.5  # a 150 m x 150 m area
+
+
+def _scene(points_per_cell: int = 4, seed: int = 0):
+    """Gently rolling LZ ground with round non-LZ obstacles and a few holes without returns."""
+    rng = np.random.default_rng(seed)
+    n = GRID * GRID * points_per_cell
+    xy = rng.uniform(0, GRID * CELL, (n, 2))
+    z = 0.3 * np.sin(xy[:, 0] / 20) + 0.2 * np.cos(xy[:, 1] / 15) + rng.normal(0, 0.02, n)
+    labels = np.full(n, LZ, np.uint8)
+    keep = np.ones(n, bool)
+    for centre, radius, kind in zip(rng.uniform(0, GRID * CELL, (16, 2)), rng.uniform(1, 8, 16),
+                                    rng.choice(["obstacle", "hole"], 16, p=[0.75, 0.25])):
+        inside = np.hypot(*(xy - centre).T) < radius
+        if kind == "obstacle":
+            labels[inside] = NON_LZ
+        else:
+            keep &= ~inside
+    return np.c_[xy, z][keep], labels[keep]
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return _scene()
+
+
+@pytest.fixture(scope="module")
+def grid(scene):
+    xyz, labels = scene
+    lg = label_grid(xyz, labels, cell=CELL)
+    assert abs(lg.states.shape[0] - GRID) <= 3 and abs(lg.states.shape[1] - GRID) <= 3
+    return lg
+
+
+@pytest.mark.parametrize("vehicle", ["m600", "bell412"])
+def test_bench_sites_from_grid_300(benchmark, grid, vehicle):
+    sites = benchmark(sites_from_grid, grid, vehicle, 5)
+    assert sites and sites[0].rank == 1
+
+
+def test_bench_label_grid_from_points(benchmark, scene):
+    xyz, labels = scene
+    lg = benchmark(label_grid, xyz, labels, CELL)
+    assert (lg.states == LZ).any()
+
+
+def test_bench_select_sites_end_to_end(benchmark, scene):
+    xyz, labels = scene
+    sites = benchmark(select_sites, xyz, labels, "m300", CELL, 5)
+    assert len(sites) == 5
+
+
+def test_bench_rasterise(benchmark, scene):
+    xyz, _ = scene
+    benchmark(rasterise, xyz, CELL)
+
+
+def test_bench_scherer_predict_100m_crop(benchmark):
+    """The heuristic on a 100 m map crop of 200,000 points (the paper reports ~1e7 pts/s)."""
+    rng = np.random.default_rng(1)
+    xyz = np.c_[rng.uniform(0, 100, (200_000, 2)), rng.normal(0, 0.05, 200_000)].astype(np.float32)
+    method = Scherer(tune=False)
+    labels = benchmark(method.predict, PointCloud(xyz))
+    assert (labels == LZ).mean() > 0.9

@@ -1,0 +1,146 @@
+"""Backends against eager fp32 on a small CENet-like net (conv, batch norm, Hardswish, bilinear up)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from lzbench.backends.base import BackendUnavailableError
+from lzbench.backends.ort_backend import export_onnx
+from lzbench.registry import create_backend, list_backends
+
+torch.set_num_threads(1)
+
+
+class SmallSegNet(torch.nn.Module):
+    """Range-image-network shape: stem, strided block, bilinear upsample (align_corners=True), head."""
+
+    def __init__(self, c_in: int = 5, width: int = 8, classes: int = 3):
+        super().__init__()
+        self.stem = torch.nn.Sequential(torch.nn.Conv2d(c_in, width, 3, padding=1), torch.nn.BatchNorm2d(width),
+                                        torch.nn.Hardswish())
+        self.down = torch.nn.Sequential(torch.nn.Conv2d(width, 2 * width, 3, stride=2, padding=1),
+                                        torch.nn.BatchNorm2d(2 * width), torch.nn.LeakyReLU(0.1))
+        self.head = torch.nn.Conv2d(3 * width, classes, 1)
+
+    def forward(self, x):
+        a = self.stem(x)
+        b = torch.nn.functional.interpolate(self.down(a), size=a.shape[2:], mode="bilinear", align_corners=True)
+        return self.head(torch.cat([a, b], 1))
+
+
+@pytest.fixture(scope="module")
+def net_and_frames():
+    torch.manual_seed(0)
+    net = SmallSegNet()
+    with torch.no_grad():  # non-trivial batch-norm statistics, as a trained net has
+        for m in net.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.uniform_(-0.5, 0.5)
+                m.running_var.uniform_(0.5, 2.0)
+    net.eval()
+    rng = np.random.default_rng(0)
+    # "frames": smooth height fields with structure, not white noise
+    yy, xx = np.mgrid[0:32, 0:32] / 32.0
+    frames = []
+    for k in range(3):
+        base = np.sin(6 * xx + k) * np.cos(4 * yy - k)
+        img = np.stack([base, xx, yy, base * 0.5, rng.uniform(0, 1, (32, 32))]).astype(np.float32)
+        frames.append((img[None],))
+    with torch.inference_mode():
+        ref = [net(torch.from_numpy(f[0])).numpy() for f in frames]
+    return net, frames, ref
+
+
+def _agreement(out: list[np.ndarray], ref: list[np.ndarray]) -> float:
+    return float(np.mean([np.mean(o.argmax(1) == r.argmax(1)) for o, r in zip(out, ref)]))
+
+
+def test_backend_names_are_registered():
+    assert {"torch", "cpu-bf16", "onnxruntime", "ort-int8", "tensorrt"} <= set(list_backends())
+
+
+def test_torch_backend_is_eager_fp32(net_and_frames):
+    net, frames, ref = net_and_frames
+    b = create_backend("torch", threads=1)
+    b.load(net, frames[0])
+    for f, r in zip(frames, ref):
+        np.testing.assert_array_equal(b.predict(f), r)
+    assert b.describe()["precision"] == "fp32" and b.describe()["torch_threads"] == 1
+
+
+def test_onnxruntime_parity(net_and_frames, tmp_path):
+    net, frames, ref = net_and_frames
+    b = create_backend("onnxruntime", threads=1, model_path=tmp_path / "m.onnx")
+    b.load(net, frames[0])
+    out = [b.predict(f) for f in frames]
+    for o, r in zip(out, ref):
+        np.testing.assert_allclose(o, r, atol=1e-4, rtol=1e-4)
+    assert _agreement(out, ref) == 1.0
+    d = b.describe()
+    assert d["intra_op_threads"] == 1 and d["providers"] == ["CPUExecutionProvider"]
+    assert d["input_shapes"] == [[1, 5, 32, 32]] and d["exporter"] in ("dynamo", "torchscript")
+
+
+def test_cpu_bf16_parity_and_fp32_module_untouched(net_and_frames):
+    net, frames, ref = net_and_frames
+    b = create_backend("cpu-bf16", threads=1)
+    b.load(net, frames[0])
+    out = [b.predict(f) for f in frames]
+    scale = max(np.abs(r).max() for r in ref)
+    for o, r in zip(out, ref):
+        assert o.dtype == np.float32 and o.shape == r.shape
+        np.testing.assert_allclose(o, r, atol=0.05 * scale)
+        assert np.abs(o - r).max() > 0  # really ran in reduced precision
+    assert _agreement(out, ref) >= 0.98
+    # the backend works on a copy: the module the runner hands to the next backend is still fp32
+    assert next(net.parameters()).dtype == torch.float32 and next(net.parameters()).is_contiguous()
+    with torch.inference_mode():
+        np.testing.assert_array_equal(net(torch.from_numpy(frames[0][0])).numpy(), ref[0])
+
+
+def test_ort_int8_static_calibration(net_and_frames):
+    net, frames, ref = net_and_frames
+    b = create_backend("ort-int8", threads=1)
+    assert b.wants_calibration
+    b.calibration = frames
+    b.load(net, frames[0])
+    out = [b.predict(f) for f in frames]
+    assert _agreement(out, ref) >= 0.9
+    assert b.describe()["quantisation"].startswith("static QDQ") and b.describe()["precision"] == "int8"
+    import onnx
+
+    ops = {n.op_type for n in onnx.load(str(b.model_file)).graph.node}
+    assert {"QuantizeLinear", "DequantizeLinear"} <= ops
+
+
+def test_tensorrt_is_unavailable_here_with_a_clear_error(net_and_frames):
+    from lzbench.backends.trt_backend import TensorRTBackend
+
+    if TensorRTBackend.unavailable_reason() is None:
+        pytest.skip("TensorRT is installed here")
+    with pytest.raises(BackendUnavailableError, match="tensorrt.*unavailable here.*torch_tensorrt"):
+        create_backend("tensorrt").load(net_and_frames[0], net_and_frames[1][0])
+
+
+def test_export_is_checked_and_failures_leave_no_file(net_and_frames, tmp_path):
+    import onnx
+
+    net, frames, _ = net_and_frames
+    path = tmp_path / "net.onnx"
+    info = export_onnx(net, frames[0], path)
+    model = onnx.load(str(path))
+    dims = [d.dim_value for d in model.graph.input[0].type.tensor_type.shape.dim]
+    assert dims == [1, 5, 32, 32] and info["checker"] == "full_check ok"  # a fixed input shape
+
+    class Unexportable(torch.nn.Module):  # refuses both exporters, as an unsupported operator would
+        def forward(self, x):
+            if torch.jit.is_tracing() or torch.compiler.is_compiling() or torch.compiler.is_exporting():
+                raise RuntimeError("unsupported operator")
+            return x
+
+    bad = tmp_path / "bad.onnx"
+    with pytest.raises(Exception, match="ONNX export failed"):
+        export_onnx(Unexportable(), frames[0], bad)
+    assert not bad.exists() and not list(tmp_path.glob(".bad.onnx*"))
