@@ -54,6 +54,10 @@ EVAL_SEQUENCE = "00"
 FINISHED = ("ok", "parity-failed")
 
 
+class NotDeployable(LzbenchError):
+    """The method has no fixed network a backend could take (e.g. ConvPoint's sampler): skipped."""
+
+
 # ---- cells, plans, shards -------------------------------------------------------------------------
 def slug(name: str) -> str:
     """A file-name-safe form of a dataset argument (`semantickitti:/data/x` -> `semantickitti_data_x`)."""
@@ -87,17 +91,23 @@ def cell_sort_key(method: str, dataset: str, backend: str) -> tuple:
 
 
 def record_sort_key(rec: dict[str, Any]) -> tuple:
-    return (rec.get("kind") == "timing-only", *cell_sort_key(rec["method"], rec.get("dataset") or "",
-                                                             rec["backend"]))
+    return (
+        rec.get("kind") == "timing-only",
+        *cell_sort_key(rec["method"], rec.get("dataset") or "", rec["backend"]),
+    )
 
 
-def plan_cells(methods: Sequence[str], datasets: Sequence[str], backends: Sequence[str],
-               has_network: Callable[[str], bool]) -> list[Cell]:
+def plan_cells(
+    methods: Sequence[str],
+    datasets: Sequence[str],
+    backends: Sequence[str],
+    has_network: Callable[[str], bool],
+) -> list[Cell]:
     """Every (method, dataset, backend) cell, in canonical order; no-network methods get one cell."""
     cells = set()
     for m in methods:
         for d in datasets:
-            for b in (backends if has_network(m) else [NO_NETWORK_BACKEND]):
+            for b in backends if has_network(m) else [NO_NETWORK_BACKEND]:
                 cells.add(Cell(m, d, b))
     return sorted(cells, key=lambda c: cell_sort_key(*c.key))
 
@@ -121,11 +131,12 @@ def shard_cells(cells: Sequence[Cell], index: int, count: int) -> list[Cell]:
     return [c for c in cells if (c.method, c.dataset) in mine]
 
 
-def resolve_names(kind: str, requested: Iterable[str] | None, known: list[str],
-                  default: Sequence[str]) -> list[str]:
+def resolve_names(
+    kind: str, requested: Iterable[str] | None, known: list[str], default: Sequence[str]
+) -> list[str]:
     """Comma lists / globs -> names, in the order asked; an unmatched name raises UnknownNameError."""
     out: list[str] = []
-    for item in (requested or default):
+    for item in requested or default:
         for part in [p.strip() for p in str(item).split(",") if p.strip()]:
             base = part.partition(":")[0] if kind == "dataset" else part
             if kind == "dataset" and ":" in part:
@@ -151,7 +162,9 @@ class EvalItem:
 
 
 class DataSource(Protocol):
-    def items(self, dataset: Dataset, input_kind: str, split: str, scale: Scale, seed: int) -> list[EvalItem]: ...
+    def items(
+        self, dataset: Dataset, input_kind: str, split: str, scale: Scale, seed: int
+    ) -> list[EvalItem]: ...
 
 
 class PipelineSource:
@@ -167,8 +180,10 @@ class PipelineSource:
                 pose[:3, 3] = crop.cloud.origin
                 out.append(EvalItem(crop.cloud, i, float(crop.crop_ms), pose))
             return out
-        return [EvalItem(f.cloud, i, 0.0, f.pose, f.pose[:3, :3])
-                for i, f in enumerate(splits.raw_scans(dataset, split, scale))]
+        return [
+            EvalItem(f.cloud, i, 0.0, f.pose, f.pose[:3, :3])
+            for i, f in enumerate(splits.raw_scans(dataset, split, scale))
+        ]
 
 
 # ---- sites ----------------------------------------------------------------------------------------
@@ -191,17 +206,24 @@ def aggregate_sites(per_frame: Sequence[dict[str, dict[str, Any]]]) -> dict[str,
         rows = [frame[vehicle] for frame in per_frame if vehicle in frame]
         found = [r["site_found"] for r in rows if r.get("site_found") is not None]
         offset = [r["site_offset_m"] for r in rows if r.get("site_offset_m") is not None]
-        out[vehicle] = {"unsafe_site_rate": float(np.mean([r["unsafe_site"] for r in rows])),
-                        "site_found_rate": float(np.mean(found)) if found else None,
-                        "site_offset_m": float(np.mean(offset)) if offset else None,
-                        "crops": len(rows)}
+        out[vehicle] = {
+            "unsafe_site_rate": float(np.mean([r["unsafe_site"] for r in rows])),
+            "site_found_rate": float(np.mean(found)) if found else None,
+            "site_offset_m": float(np.mean(offset)) if offset else None,
+            "crops": len(rows),
+        }
     return out
 
 
 # ---- fitting --------------------------------------------------------------------------------------
 def checkpoint_key(method: Method, card: dict[str, Any], seed: int, scale: Scale) -> str:
-    material = {"method": method.config(), "input": method.input, "dataset": card, "seed": int(seed),
-                "scale": scale.as_dict()}
+    material = {
+        "method": method.config(),
+        "input": method.input,
+        "dataset": card,
+        "seed": int(seed),
+        "scale": scale.as_dict(),
+    }
     blob = json.dumps(material, sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:20]
 
@@ -219,8 +241,15 @@ class FitRunner:
     def path_for(self, method: Method, key: str) -> Path:
         return self.checkpoint_dir / f"{method.name}-{key}.pt"
 
-    def run(self, method: Method, card: dict[str, Any], scale: Scale, seed: int,
-            train: Sequence[PointCloud], val: Sequence[PointCloud]) -> dict[str, Any]:
+    def run(
+        self,
+        method: Method,
+        card: dict[str, Any],
+        scale: Scale,
+        seed: int,
+        train: Sequence[PointCloud],
+        val: Sequence[PointCloud],
+    ) -> dict[str, Any]:
         import torch
 
         key = checkpoint_key(method, card, seed, scale)
@@ -234,11 +263,23 @@ class FitRunner:
         t0 = time.perf_counter()
         report = method.fit(list(train), list(val), progress=self.progress) or {}
         seconds = time.perf_counter() - t0
-        fit = {**{k: v for k, v in report.items() if k != "seconds"}, "seconds": seconds,
-               "train_crops": len(train), "val_crops": len(val), "checkpoint_key": key}
-        blob = {"format": "lzbench-checkpoint/1", "method": method.name, "config": method.config(),
-                "init": {"scale": method.scale, "seed": method.seed, "options": method.options},
-                "key": key, "dataset": card.get("name"), "fit": fit, "state": method.state_dict()}
+        fit = {
+            **{k: v for k, v in report.items() if k != "seconds"},
+            "seconds": seconds,
+            "train_crops": len(train),
+            "val_crops": len(val),
+            "checkpoint_key": key,
+        }
+        blob = {
+            "format": "lzbench-checkpoint/1",
+            "method": method.name,
+            "config": method.config(),
+            "init": {"scale": method.scale, "seed": method.seed, "options": method.options},
+            "key": key,
+            "dataset": card.get("name"),
+            "fit": fit,
+            "state": method.state_dict(),
+        }
         with atomic_path(path) as tmp:
             torch.save(blob, tmp)
         return {**fit, "cached": False, "checkpoint": str(path)}
@@ -260,8 +301,9 @@ def load_checkpoint_method(path: str | Path, device: str = "cpu") -> Method:
     if not isinstance(saved, dict) or saved.get("format") != "lzbench-checkpoint/1":
         raise DataError(path, "not an lzbench checkpoint (written by `lzbench run`)")
     init = saved["init"]
-    method = create_method(saved["method"], scale=init["scale"], seed=init["seed"], device=device,
-                           **init["options"])
+    method = create_method(
+        saved["method"], scale=init["scale"], seed=init["seed"], device=device, **init["options"]
+    )
     method.load_state_dict(saved["state"])
     return method
 
@@ -279,12 +321,16 @@ class Stages:
 
 def method_stages(method: Method) -> Stages:
     """The method's own three stages (heuristics; the eager reference when there is no network)."""
-    return Stages(prepare=lambda cloud: (lambda i: (i, i))(method.prepare(cloud)),
-                  network=method.forward, finish=method.finish)
+    return Stages(
+        prepare=lambda cloud: (lambda i: (i, i))(method.prepare(cloud)),
+        network=method.forward,
+        finish=method.finish,
+    )
 
 
 def backend_stages(method: Method, backend: Any) -> Stages:
     """network_inputs is part of the projection step: the backend times the network alone."""
+
     def prepare(cloud: PointCloud) -> tuple[dict[str, Any], Any]:
         inputs = method.prepare(cloud)
         return inputs, method.network_inputs(inputs)
@@ -304,16 +350,23 @@ class EvalResult:
 class EvalRunner:
     """Validation frames through the three stages: labels, per-frame timings, metrics, sites."""
 
-    def __init__(self, warmup: int, metric_mode: str = "strict", material_names: dict[int, str] | None = None,
-                 site_fn: SiteFn | None = None, progress: bool = True):
+    def __init__(
+        self,
+        warmup: int,
+        metric_mode: str = "strict",
+        material_names: dict[int, str] | None = None,
+        site_fn: SiteFn | None = None,
+        progress: bool = True,
+    ):
         self.warmup = int(warmup)
         self.metric_mode = metric_mode
         self.material_names = material_names or {}
         self.site_fn = site_fn
         self.progress = progress
 
-    def _frame(self, stages: Stages, timer: StepTimer, item: EvalItem, warmup: bool,
-               method_name: str) -> tuple[np.ndarray, FrameTiming]:
+    def _frame(
+        self, stages: Stages, timer: StepTimer, item: EvalItem, warmup: bool, method_name: str
+    ) -> tuple[np.ndarray, FrameTiming]:
         cloud = item.cloud
         (inputs, args), projection_ms = timer(stages.prepare, cloud)
         outputs, network_ms = timer(stages.network, args)
@@ -321,17 +374,26 @@ class EvalRunner:
         labels = np.asarray(labels)
         if labels.shape != (len(cloud),):
             raise LzbenchError(f"method {method_name} returned {labels.shape} labels for {len(cloud)} points")
-        return labels, FrameTiming(item.index, len(cloud), item.crop_ms, projection_ms, network_ms,
-                                   reprojection_ms, warmup)
+        return labels, FrameTiming(
+            item.index, len(cloud), item.crop_ms, projection_ms, network_ms, reprojection_ms, warmup
+        )
 
-    def run(self, method_name: str, stages: Stages, items: Sequence[EvalItem], desc: str = "",
-            with_sites: bool = True) -> EvalResult:
+    def run(
+        self,
+        method_name: str,
+        stages: Stages,
+        items: Sequence[EvalItem],
+        desc: str = "",
+        with_sites: bool = True,
+    ) -> EvalResult:
         from tqdm import tqdm
 
         for item in items:
             check_cloud(item.cloud, f"validation cloud {item.index}")
             if item.cloud.labels is None:
-                raise DataError(None, f"validation cloud {item.index} has no labels: nothing to score against")
+                raise DataError(
+                    None, f"validation cloud {item.index} has no labels: nothing to score against"
+                )
         timer = StepTimer(stages.sync)
         timings: list[FrameTiming] = []
         # Warm-up: the first frames once through the whole pipeline (caches, allocator, lazy init),
@@ -341,12 +403,16 @@ class EvalRunner:
         conf = ConfusionMatrix(self.metric_mode)
         preds: list[np.ndarray] = []
         per_frame_sites = []
-        for item in tqdm(items, desc=desc or "evaluate", unit="frame", leave=False, disable=not self.progress):
+        for item in tqdm(
+            items, desc=desc or "evaluate", unit="frame", leave=False, disable=not self.progress
+        ):
             labels, t = self._frame(stages, timer, item, False, method_name)
             bad = ~np.isin(labels, (1, 2))
             if bad.any():
-                raise LzbenchError(f"method {method_name} returned labels {np.unique(labels[bad])[:5].tolist()} "
-                                   "outside {1 LZ, 2 non-LZ}")
+                raise LzbenchError(
+                    f"method {method_name} returned labels {np.unique(labels[bad])[:5].tolist()} "
+                    "outside {1 LZ, 2 non-LZ}"
+                )
             labels = labels.astype(np.uint8)
             timings.append(t)
             preds.append(labels)
@@ -360,38 +426,56 @@ class EvalRunner:
         return EvalResult(preds, timings, metrics, conf, aggregate_sites(per_frame_sites))
 
 
-def parity(labels: Sequence[np.ndarray], reference: Sequence[np.ndarray], miou: float,
-           reference_miou: float) -> dict[str, Any]:
+def parity(
+    labels: Sequence[np.ndarray], reference: Sequence[np.ndarray], miou: float, reference_miou: float
+) -> dict[str, Any]:
     a, b = np.concatenate(list(labels)), np.concatenate(list(reference))
     agreement = float(np.mean(a == b)) if len(a) else 1.0
     delta = abs(float(miou) - float(reference_miou))
-    return {"reference_backend": REFERENCE_BACKEND, "label_agreement": agreement, "miou_delta": delta,
-            "points": int(len(a)), "passed": bool(agreement >= PARITY_MIN_AGREEMENT and delta <= PARITY_MAX_MIOU_DELTA),
-            "thresholds": {"label_agreement": PARITY_MIN_AGREEMENT, "miou_delta": PARITY_MAX_MIOU_DELTA}}
+    return {
+        "reference_backend": REFERENCE_BACKEND,
+        "label_agreement": agreement,
+        "miou_delta": delta,
+        "points": int(len(a)),
+        "passed": bool(agreement >= PARITY_MIN_AGREEMENT and delta <= PARITY_MAX_MIOU_DELTA),
+        "thresholds": {"label_agreement": PARITY_MIN_AGREEMENT, "miou_delta": PARITY_MAX_MIOU_DELTA},
+    }
 
 
 # ---- the results file -----------------------------------------------------------------------------
 class ResultsStore:
     """OUT/results.json: refuses to overwrite, resumes, and rewrites itself atomically per cell."""
 
-    def __init__(self, out: str | Path, scale: str, seed: int, env: dict[str, Any], resume: bool = False,
-                 force: bool = False, log=print):
+    def __init__(
+        self,
+        out: str | Path,
+        scale: str,
+        seed: int,
+        env: dict[str, Any],
+        resume: bool = False,
+        force: bool = False,
+        log=print,
+    ):
         self.out = Path(out)
         self.path = self.out / "results.json"
         self.scale, self.seed = scale, int(seed)
         self.env = env
         self.records: list[dict[str, Any]] = []
         self.failures: list[dict[str, Any]] = []
+        self.skipped: list[dict[str, Any]] = []  # cells a backend cannot run (no fixed network)
         self.created = _now()
         if self.out.exists() and any(self.out.iterdir()):
             if not (resume or force):
-                raise OutputExistsError(f"{self.out} is not empty; pass --resume to continue that run or "
-                                        "--force to recompute (earlier results are never overwritten silently)")
+                raise OutputExistsError(
+                    f"{self.out} is not empty; pass --resume to continue that run or "
+                    "--force to recompute (earlier results are never overwritten silently)"
+                )
             if self.path.exists():
                 self._load(force, log)
             elif not force:
-                raise OutputExistsError(f"{self.out} is not empty and holds no results.json; "
-                                        "choose another --out or pass --force")
+                raise OutputExistsError(
+                    f"{self.out} is not empty and holds no results.json; choose another --out or pass --force"
+                )
 
     def _load(self, force: bool, log) -> None:
         try:
@@ -405,15 +489,27 @@ class ResultsStore:
         if other:
             s, sd = next(iter(other))
             if not force:
-                raise OutputExistsError(f"{self.path} holds results at scale {s!r} seed {sd}, not {self.scale!r} "
-                                        f"seed {self.seed}; choose another --out or pass --force")
+                raise OutputExistsError(
+                    f"{self.path} holds results at scale {s!r} seed {sd}, not {self.scale!r} "
+                    f"seed {self.seed}; choose another --out or pass --force"
+                )
             log(f"--force: dropping {len(runs)} earlier records of another scale/seed from {self.path}")
             return
         self.records = list(data.get("runs", []))
+        self.skipped = list(data.get("skipped", []))
         self.created = data.get("created", self.created)
 
     def finished(self, cell: Cell) -> bool:
+        if any(_rec_key(s) == cell.key for s in self.skipped):
+            return True
         return any(_rec_key(r) == cell.key and r.get("status", "ok") in FINISHED for r in self.records)
+
+    def skip(self, cell: Cell, reason: str) -> None:
+        self.skipped = [f for f in self.skipped if _rec_key(f) != cell.key]
+        self.skipped.append(
+            {"method": cell.method, "dataset": cell.dataset, "backend": cell.backend, "reason": reason}
+        )
+        self.save()
 
     def get(self, cell: Cell) -> dict[str, Any] | None:
         return next((r for r in self.records if _rec_key(r) == cell.key), None)
@@ -426,15 +522,23 @@ class ResultsStore:
 
     def fail(self, cell: Cell, error: str) -> None:
         self.failures = [f for f in self.failures if _rec_key(f) != cell.key]
-        self.failures.append({"method": cell.method, "dataset": cell.dataset, "backend": cell.backend,
-                              "error": error})
+        self.failures.append(
+            {"method": cell.method, "dataset": cell.dataset, "backend": cell.backend, "error": error}
+        )
         self.save()
 
     def document(self) -> dict[str, Any]:
-        doc = {"schema": SCHEMA, "created": self.created, "updated": _now(), "env": self.env,
-               "runs": sorted(self.records, key=record_sort_key)}
+        doc = {
+            "schema": SCHEMA,
+            "created": self.created,
+            "updated": _now(),
+            "env": self.env,
+            "runs": sorted(self.records, key=record_sort_key),
+        }
         if self.failures:
             doc["failures"] = sorted(self.failures, key=lambda f: cell_sort_key(*_rec_key(f)))
+        if self.skipped:
+            doc["skipped"] = sorted(self.skipped, key=lambda f: cell_sort_key(*_rec_key(f)))
         return doc
 
     def save(self) -> None:
@@ -470,8 +574,13 @@ class RunConfig:
 
 
 class Benchmark:
-    def __init__(self, config: RunConfig, source: DataSource | None = None, site_fn: SiteFn | None | str = "auto",
-                 log: Callable[[str], None] | None = None):
+    def __init__(
+        self,
+        config: RunConfig,
+        source: DataSource | None = None,
+        site_fn: SiteFn | None | str = "auto",
+        log: Callable[[str], None] | None = None,
+    ):
         from lzbench.registry import get_method_class, list_backends
 
         self.config = config
@@ -486,8 +595,9 @@ class Benchmark:
         self.source = source or PipelineSource()
         self.site_fn = default_site_fn() if site_fn == "auto" else site_fn
         self.log = log or _tqdm_log
-        self.fitter = FitRunner(config.checkpoint_dir or cache_dir() / "checkpoints", config.retrain,
-                                config.progress, self.log)
+        self.fitter = FitRunner(
+            config.checkpoint_dir or cache_dir() / "checkpoints", config.retrain, config.progress, self.log
+        )
         self.evaluations = 0  # eval passes run (tests count on it)
 
     # -- planning
@@ -549,21 +659,40 @@ class Benchmark:
         train = self.source.items(dataset, kind, "train", self.scale, c.seed)
         val = self.source.items(dataset, kind, "val", self.scale, c.seed)
         if not train or not val:
-            raise DataError(None, f"dataset {dname} gave {len(train)} train and {len(val)} val clouds for {kind}")
+            raise DataError(
+                None, f"dataset {dname} gave {len(train)} train and {len(val)} val clouds for {kind}"
+            )
         card = dataset.card()
         if dataset.kind == "real":  # real data without dataset.json is told apart by its folder
             card = {**card, "root": str(dataset.root)}
-        fit = self.fitter.run(method, card, self.scale, c.seed, [i.cloud for i in train], [i.cloud for i in val])
+        fit = self.fitter.run(
+            method, card, self.scale, c.seed, [i.cloud for i in train], [i.cloud for i in val]
+        )
         eval_rel = self._write_eval(dname, kind, val)
-        runner = EvalRunner(self.scale.warmup_frames, c.metric_mode, dataset.material_names, self.site_fn,
-                            c.progress)
+        runner = EvalRunner(
+            self.scale.warmup_frames, c.metric_mode, dataset.material_names, self.site_fn, c.progress
+        )
         reference: EvalResult | None = None
-        common = {"dataset": dname, "data": dataset.kind, "scale": c.scale, "seed": c.seed, "input": kind,
-                  "config": method.config(), "params": int(method.num_params()),
-                  "reference_params": int(getattr(method, "reference_params", 0)), "fit": fit, "eval": eval_rel}
+        common = {
+            "dataset": dname,
+            "data": dataset.kind,
+            "scale": c.scale,
+            "seed": c.seed,
+            "input": kind,
+            "config": method.config(),
+            "params": int(method.num_params()),
+            "reference_params": int(getattr(method, "reference_params", 0)),
+            "fit": fit,
+            "eval": eval_rel,
+        }
         for cell in group:
             try:
                 result, info = self._evaluate(method, cell, runner, train, val)
+            except NotDeployable as exc:
+                store.skip(cell, str(exc))
+                self.log(f"SKIPPED {cell}: {exc}")
+                bar.update(1)
+                continue
             except Exception as exc:  # noqa: BLE001 - a deployment backend failing must not stop the matrix
                 if cell.backend in (REFERENCE_BACKEND, NO_NETWORK_BACKEND):
                     raise
@@ -575,18 +704,34 @@ class Benchmark:
             par = None
             if cell.backend not in (REFERENCE_BACKEND, NO_NETWORK_BACKEND):
                 reference = reference or self._reference(method, dname, runner, val)
-                par = parity(result.predictions, reference.predictions, result.metrics["miou"],
-                             reference.metrics["miou"])
+                par = parity(
+                    result.predictions,
+                    reference.predictions,
+                    result.metrics["miou"],
+                    reference.metrics["miou"],
+                )
             elif cell.backend == REFERENCE_BACKEND:
-                par = {"reference_backend": REFERENCE_BACKEND, "label_agreement": 1.0, "miou_delta": 0.0,
-                       "points": int(sum(len(p) for p in result.predictions)), "passed": True, "reference": True}
+                par = {
+                    "reference_backend": REFERENCE_BACKEND,
+                    "label_agreement": 1.0,
+                    "miou_delta": 0.0,
+                    "points": int(sum(len(p) for p in result.predictions)),
+                    "passed": True,
+                    "reference": True,
+                }
             record = self._record(cell, common, result, info, par)
             store.put(record)
             bar.update(1)
             self._announce(cell, record)
 
-    def _evaluate(self, method: Method, cell: Cell, runner: EvalRunner, train: Sequence[EvalItem],
-                  val: Sequence[EvalItem]) -> tuple[EvalResult, dict[str, Any]]:
+    def _evaluate(
+        self,
+        method: Method,
+        cell: Cell,
+        runner: EvalRunner,
+        train: Sequence[EvalItem],
+        val: Sequence[EvalItem],
+    ) -> tuple[EvalResult, dict[str, Any]]:
         if cell.backend == NO_NETWORK_BACKEND:
             stages, info = method_stages(method), {"backend": NO_NETWORK_BACKEND, "threads": self.threads}
         else:
@@ -596,29 +741,35 @@ class Benchmark:
         self._write_cell_files(cell, result)
         return result, info
 
-    def _backend_stages(self, method: Method, name: str, val: Sequence[EvalItem],
-                        train: Sequence[EvalItem]) -> tuple[Stages, dict[str, Any]]:
+    def _backend_stages(
+        self, method: Method, name: str, val: Sequence[EvalItem], train: Sequence[EvalItem]
+    ) -> tuple[Stages, dict[str, Any]]:
         from lzbench.registry import create_backend
 
         network = method.network()
         if network is None:
             if name != REFERENCE_BACKEND:
-                raise LzbenchError(f"{method.name} exposes no network, so backend {name!r} cannot run it")
+                raise NotDeployable(f"{method.name} exposes no network, so backend {name!r} cannot run it")
             return method_stages(method), {"backend": name, "mode": "method.forward", "threads": self.threads}
         try:
             example = tuple(method.network_inputs(method.prepare(val[0].cloud)))
         except NotImplementedError:
             if name != REFERENCE_BACKEND:
-                raise LzbenchError(f"{method.name} gives no network_inputs, so backend {name!r} cannot run it") from None
+                raise NotDeployable(
+                    f"{method.name} gives no network_inputs, so backend {name!r} cannot run it"
+                ) from None
             return method_stages(method), {"backend": name, "mode": "method.forward", "threads": self.threads}
         backend = create_backend(name, threads=self.threads, device=self.config.device)
         if backend.wants_calibration:
-            backend.calibration = [tuple(method.network_inputs(method.prepare(i.cloud)))
-                                   for i in train[:CALIBRATION_FRAMES]]
+            backend.calibration = [
+                tuple(method.network_inputs(method.prepare(i.cloud))) for i in train[:CALIBRATION_FRAMES]
+            ]
         backend.load(network, example)
         return backend_stages(method, backend), backend.describe()
 
-    def _reference(self, method: Method, dname: str, runner: EvalRunner, val: Sequence[EvalItem]) -> EvalResult:
+    def _reference(
+        self, method: Method, dname: str, runner: EvalRunner, val: Sequence[EvalItem]
+    ) -> EvalResult:
         """Eager fp32 labels to check another backend against: from this OUT if the torch cell is
         finished there, else computed now (not recorded)."""
         cell = Cell(method.name, dname, REFERENCE_BACKEND)
@@ -643,7 +794,11 @@ class Benchmark:
         rel = f"eval/{slug(dname)}/{kind}"
         seq = self.config.out / rel / "sequences" / EVAL_SEQUENCE
         done = seq / "poses.txt"
-        if done.exists() and len(list((seq / "velodyne").glob("*.bin"))) == len(val) and not self.config.force:
+        if (
+            done.exists()
+            and len(list((seq / "velodyne").glob("*.bin"))) == len(val)
+            and not self.config.force
+        ):
             return rel
         for i, item in enumerate(val):
             write_frame(seq, i, item.cloud)
@@ -661,15 +816,30 @@ class Benchmark:
             write_predictions(seq, i, labels)
         write_timing_csv(out / "timings" / f"{cell.stem}.csv", result.timings)
 
-    def _record(self, cell: Cell, common: dict[str, Any], result: EvalResult, info: dict[str, Any],
-                par: dict[str, Any] | None) -> dict[str, Any]:
+    def _record(
+        self,
+        cell: Cell,
+        common: dict[str, Any],
+        result: EvalResult,
+        info: dict[str, Any],
+        par: dict[str, Any] | None,
+    ) -> dict[str, Any]:
         timing = summarise(result.timings, self.hardware)
         timing["threads"] = self.threads
         status = "ok" if par is None or par["passed"] else "parity-failed"
-        return {"method": cell.method, "backend": cell.backend, **common, "status": status,
-                "metrics": result.metrics, "sites": result.sites, "timing": timing, "parity": par,
-                "backend_info": info, "timing_csv": f"timings/{cell.stem}.csv",
-                "predictions": self._pred_rel(cell)}
+        return {
+            "method": cell.method,
+            "backend": cell.backend,
+            **common,
+            "status": status,
+            "metrics": result.metrics,
+            "sites": result.sites,
+            "timing": timing,
+            "parity": par,
+            "backend_info": info,
+            "timing_csv": f"timings/{cell.stem}.csv",
+            "predictions": self._pred_rel(cell),
+        }
 
     def _fail(self, store: ResultsStore, cell: Cell, error: str) -> None:
         store.fail(cell, error)
@@ -677,14 +847,18 @@ class Benchmark:
 
     def _announce(self, cell: Cell, rec: dict[str, Any]) -> None:
         m, t = rec["metrics"], rec["timing"]
-        line = (f"{cell}: mIoU {m['miou']:.3f}, accuracy {m['accuracy']:.3f}, runtime {t['runtime_ms']:.1f} ms "
-                f"({t['rate_hz']:.1f} Hz), end-to-end {t['end_to_end_ms']:.1f} ms")
+        line = (
+            f"{cell}: mIoU {m['miou']:.3f}, accuracy {m['accuracy']:.3f}, runtime {t['runtime_ms']:.1f} ms "
+            f"({t['rate_hz']:.1f} Hz), end-to-end {t['end_to_end_ms']:.1f} ms"
+        )
         par = rec.get("parity")
         if par and not par.get("reference"):
             line += f", parity {par['label_agreement']:.4%} / dmIoU {par['miou_delta']:.4f}"
         if rec["status"] == "parity-failed":
-            line = (f"PARITY FAILED {line}: needs >= {PARITY_MIN_AGREEMENT:.1%} label agreement and "
-                    f"mIoU within {PARITY_MAX_MIOU_DELTA} of eager fp32; marked 'parity-failed' in results.json")
+            line = (
+                f"PARITY FAILED {line}: needs >= {PARITY_MIN_AGREEMENT:.1%} label agreement and "
+                f"mIoU within {PARITY_MAX_MIOU_DELTA} of eager fp32; marked 'parity-failed' in results.json"
+            )
         self.log(line)
 
 
@@ -722,20 +896,30 @@ def merge_runs(inputs: Sequence[str | Path], out: str | Path, force: bool = Fals
         if doc.get("schema") != SCHEMA:
             raise DataError(p, f"schema {doc.get('schema')!r} is not {SCHEMA!r}")
         docs.append((p, doc))
-    scales = {(r.get("scale"), r.get("seed")) for _, d in docs for r in d.get("runs", [])
-              if r.get("kind") != "timing-only"}
+    scales = {
+        (r.get("scale"), r.get("seed"))
+        for _, d in docs
+        for r in d.get("runs", [])
+        if r.get("kind") != "timing-only"
+    }
     if len(scales) > 1:
-        raise LzbenchError(f"inputs mix scales/seeds {sorted(map(str, scales))}; merge runs of one scale and seed")
+        raise LzbenchError(
+            f"inputs mix scales/seeds {sorted(map(str, scales))}; merge runs of one scale and seed"
+        )
     env = next((d.get("env") for _, d in docs if d.get("runs")), docs[0][1].get("env"))
     seen: dict[tuple, Path] = {}
-    runs, failures = [], []
+    runs, failures, skipped = [], [], []
     for p, doc in docs:
         for rec in doc.get("runs", []):
-            key = (rec.get("kind", "run"), *_rec_key(rec), json.dumps(rec.get("env", {}), sort_keys=True)
-                   if rec.get("kind") == "timing-only" else "")
+            key = (
+                rec.get("kind", "run"),
+                *_rec_key(rec),
+                json.dumps(rec.get("env", {}), sort_keys=True) if rec.get("kind") == "timing-only" else "",
+            )
             if key in seen:
-                raise LzbenchError(f"{rec['method']}/{rec.get('dataset')}/{rec['backend']} is in both "
-                                   f"{seen[key]} and {p}")
+                raise LzbenchError(
+                    f"{rec['method']}/{rec.get('dataset')}/{rec['backend']} is in both {seen[key]} and {p}"
+                )
             seen[key] = p
             rec = dict(rec)
             if rec.get("kind") != "timing-only" and doc.get("env") != env:
@@ -744,10 +928,19 @@ def merge_runs(inputs: Sequence[str | Path], out: str | Path, force: bool = Fals
             _copy_run_files(p.parent, out, rec)
         finished = {_rec_key(r) for r in doc.get("runs", [])}
         failures.extend(f for f in doc.get("failures", []) if _rec_key(f) not in finished)
-    merged = {"schema": SCHEMA, "created": min((d.get("created") or _now()) for _, d in docs), "updated": _now(),
-              "env": env, "merged_from": [str(p) for p in paths], "runs": sorted(runs, key=record_sort_key)}
+        skipped.extend(doc.get("skipped", []))
+    merged = {
+        "schema": SCHEMA,
+        "created": min((d.get("created") or _now()) for _, d in docs),
+        "updated": _now(),
+        "env": env,
+        "merged_from": [str(p) for p in paths],
+        "runs": sorted(runs, key=record_sort_key),
+    }
     if failures:
         merged["failures"] = sorted(failures, key=lambda f: cell_sort_key(*_rec_key(f)))
+    if skipped:
+        merged["skipped"] = sorted(skipped, key=lambda f: cell_sort_key(*_rec_key(f)))
     write_json(out / "results.json", merged)
     return merged
 

@@ -156,7 +156,7 @@ def _check_xyz(xyz: np.ndarray, source: str | None = None) -> np.ndarray:
     if len(xyz) == 0:
         raise DataError(source, "no points: cannot select landing sites")
     xyz = xyz[:, :3].astype(np.float64, copy=False)
-    if not np.isfinite(xyz).all():
+    if not np.isfinite(xyz.sum()):  # one cheap sum is NaN/inf iff some coordinate is
         bad = int((~np.isfinite(xyz).all(axis=1)).sum())
         raise DataError(source, f"{bad} points have NaN/inf coordinates")
     return xyz
@@ -191,18 +191,19 @@ def rasterise(xyz: np.ndarray, cell: float = 0.5, slope_window: int = 3,
     if slope_window < 1 or slope_window % 2 == 0:
         raise DataError(source, f"slope_window must be an odd number of cells, got {slope_window}")
     xyz = _check_xyz(xyz, source)
-    lo = xyz[:, :2].min(axis=0)
-    hi = xyz[:, :2].max(axis=0)
+    # per column: numpy's axis-0 reduction over a strided (N, 2) view is ten times slower
+    lo = np.array([xyz[:, 0].min(), xyz[:, 1].min()])
+    hi = np.array([xyz[:, 0].max(), xyz[:, 1].max()])
     # Cells on multiples of `cell` (a translated cloud keeps its grid), plus one padding ring:
     # beyond the data is unknown, so clearance stops at its edge.
     origin = np.floor(lo / cell) * cell - cell
-    ix = np.floor((xyz[:, 0] - origin[0]) / cell).astype(np.int64)
-    iy = np.floor((xyz[:, 1] - origin[1]) / cell).astype(np.int64)
+    x = xyz[:, 0] - origin[0]  # contiguous columns: faster bincount weights
+    y = xyz[:, 1] - origin[1]
+    ix = np.floor(x / cell).astype(np.int64)
+    iy = np.floor(y / cell).astype(np.int64)
     nx = int(ix.max()) + 2
     ny = int(iy.max()) + 2
     flat = iy * nx + ix
-    x = xyz[:, 0] - origin[0]
-    y = xyz[:, 1] - origin[1]
     z_ref = float(xyz[:, 2].mean())
     z = xyz[:, 2] - z_ref
     size = ny * nx
@@ -227,8 +228,9 @@ def label_cells(grid: SiteGrid, labels: np.ndarray, ignore_unlabeled: bool = Fal
     labels = np.asarray(labels).ravel()
     if len(labels) != len(grid.cell_of_point):
         raise DataError(source, f"{len(labels)} labels for {len(grid.cell_of_point)} points")
-    if labels.size and int(labels.max()) > NON_LZ:
-        raise DataError(source, f"labels must be internal ids 0/1/2, found {int(labels.max())}")
+    if labels.size and (int(labels.max()) > NON_LZ or int(labels.min()) < 0):
+        bad = int(labels.max()) if int(labels.max()) > NON_LZ else int(labels.min())
+        raise DataError(source, f"labels must be internal ids 0/1/2, found {bad}")
     size = grid.shape[0] * grid.shape[1]
     keyed = grid.cell_of_point * 3 + labels.astype(np.int64)
     counts = np.bincount(keyed, minlength=size * 3).reshape(size, 3)
@@ -291,33 +293,51 @@ def sites_from_grid(lg: LabelGrid, vehicle: str | Vehicle, k: int = 5,
         return []
     xs, ys = grid.centres()
     nx = grid.shape[1]
-    cx = xs[idx % nx]
-    cy = ys[idx // nx]
     if position is None:
         px, py = (grid.bounds[0] + grid.bounds[2]) / 2, (grid.bounds[1] + grid.bounds[3]) / 2
     else:
         px, py = float(position[0]), float(position[1])
-    clearance = cand.clearance_m(idx)
-    # Whole cells: differences finer than the grid are not evidence, so distance decides them.
-    clearance_cells = np.floor(clearance / grid.cell + 1e-9)
-    dist = np.hypot(cx - px, cy - py)
-    area = cand.region_area_m2[cand.regions.ravel()[idx]]
-    separation = 2 * radius if min_separation_m is None else float(min_separation_m)
-    alive = np.ones(len(idx), bool)
+    root_d2 = np.sqrt(cand.d2.ravel()[idx])
+    # Rank key 1, clearance in whole cells: differences finer than the grid are not evidence, so
+    # distance decides them. Candidates are visited level by level, best level first (a stable
+    # integer sort); only the visited levels pay for the finer keys, so a large field costs about
+    # as little as a small one.
+    level = np.floor(root_d2 - HALF_DIAGONAL + 1e-9)
+    # int16 keys sort by radix (several times faster than int32's merge sort)
+    key_type = np.int16 if level.max(initial=0) < np.iinfo(np.int16).max else np.int32
+    by_level = np.argsort((-level).astype(key_type), kind="stable")
+    level_sorted = level[by_level]
+    starts = np.r_[0, np.flatnonzero(np.diff(level_sorted)) + 1, len(by_level)]
+    separation2 = (2 * radius if min_separation_m is None else float(min_separation_m)) ** 2
+    chosen_xy = np.empty((0, 2))
     sites: list[Site] = []
-    # Greedy suppression without sorting every candidate: each of the (at most k) rounds takes the
-    # lexicographic best alive candidate, (clearance cells desc, distance asc, area desc, index asc),
-    # by successive vectorised filters; idx is ascending, so the first survivor has the lowest index.
-    while len(sites) < k and alive.any():
-        best = alive & (clearance_cells == clearance_cells[alive].max())
-        best &= dist == dist[best].min()
-        best &= area == area[best].max()
-        i = int(np.argmax(best))
-        sites.append(Site(centre=(float(cx[i]), float(cy[i])), radius=radius, clearance_m=float(clearance[i]),
-                          slope_deg=_disc_slope_deg(grid, cx[i], cy[i], radius),
-                          score=float(clearance[i] / radius), rank=len(sites) + 1, distance_m=float(dist[i]),
-                          area_m2=float(area[i]), vehicle=vehicle.name))
-        alive &= (cx - cx[i]) ** 2 + (cy - cy[i]) ** 2 >= separation ** 2
+    for s0, s1 in zip(starts[:-1], starts[1:]):
+        if len(sites) >= k:
+            break
+        members = by_level[s0:s1]
+        flat = idx[members]
+        cx, cy = xs[flat % nx], ys[flat // nx]
+        if len(chosen_xy):  # drop the members whose clear area would overlap a chosen site's
+            d2_chosen = (cx[:, None] - chosen_xy[:, 0]) ** 2 + (cy[:, None] - chosen_xy[:, 1]) ** 2
+            keep = (d2_chosen >= separation2).all(axis=1)
+            members, flat, cx, cy = members[keep], flat[keep], cx[keep], cy[keep]
+        if len(members) == 0:
+            continue
+        dist2 = (cx - px) ** 2 + (cy - py) ** 2
+        area = cand.region_area_m2[cand.regions.ravel()[flat]]
+        order = np.lexsort((flat, -area, dist2))  # keys 2 and 3: nearer, then larger region; then index
+        members, cx, cy, dist2, area = members[order], cx[order], cy[order], dist2[order], area[order]
+        alive = np.ones(len(members), bool)
+        while len(sites) < k and alive.any():  # greedy suppression inside the level
+            i = int(np.argmax(alive))
+            clearance = float((root_d2[members[i]] - HALF_DIAGONAL) * grid.cell)
+            sites.append(Site(centre=(float(cx[i]), float(cy[i])), radius=radius, clearance_m=clearance,
+                              slope_deg=_disc_slope_deg(grid, cx[i], cy[i], radius),
+                              score=clearance / radius, rank=len(sites) + 1,
+                              distance_m=float(np.sqrt(dist2[i])), area_m2=float(area[i]),
+                              vehicle=vehicle.name))
+            alive &= (cx - cx[i]) ** 2 + (cy - cy[i]) ** 2 >= separation2
+        chosen_xy = np.array([s.centre for s in sites])
     return sites
 
 

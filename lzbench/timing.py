@@ -124,23 +124,26 @@ def summarise(frames: Sequence[FrameTiming], hardware: str | None = None) -> dic
     mean_runtime = float(runtime.mean())
     mean_e2e = float(end_to_end.mean())
     out: dict[str, Any] = {k: float(col[k].mean()) for k in STEPS}
-    out.update({
-        "inference_ms": float(inference.mean()),
-        "runtime_ms": mean_runtime,
-        "end_to_end_ms": mean_e2e,
-        "end_to_end_hz": 1000.0 / mean_e2e if mean_e2e > 0 else float("inf"),
-        # eq. 6: mean over frames of points_i / t_i, t_i the inference time of frame i
-        "throughput_pts_s": float(np.mean(points / np.maximum(inference / 1000.0, 1e-12))),
-        "rate_hz": 1000.0 / mean_runtime if mean_runtime > 0 else float("inf"),
-        **percentiles(runtime),
-        "runtime_std_ms": float(runtime.std()),
-        "frames": len(timed),
-        "warmup": warmup,
-        "points_per_frame": float(points.mean()),
-    })
+    out.update(
+        {
+            "inference_ms": float(inference.mean()),
+            "runtime_ms": mean_runtime,
+            "end_to_end_ms": mean_e2e,
+            "end_to_end_hz": 1000.0 / mean_e2e if mean_e2e > 0 else float("inf"),
+            # eq. 6: mean over frames of points_i / t_i, t_i the inference time of frame i
+            "throughput_pts_s": float(np.mean(points / np.maximum(inference / 1000.0, 1e-12))),
+            "rate_hz": 1000.0 / mean_runtime if mean_runtime > 0 else float("inf"),
+            **percentiles(runtime),
+            "runtime_std_ms": float(runtime.std()),
+            "frames": len(timed),
+            "warmup": warmup,
+            "points_per_frame": float(points.mean()),
+        }
+    )
     # Steps the paper leaves out, as a share of the honest end-to-end time (issue 6 item 7).
-    out["pipeline_overhead"] = float((col["crop_ms"] + col["projection_ms"] + col["reprojection_ms"]).sum()
-                                     / max(end_to_end.sum(), 1e-12))
+    out["pipeline_overhead"] = float(
+        (col["crop_ms"] + col["projection_ms"] + col["reprojection_ms"]).sum() / max(end_to_end.sum(), 1e-12)
+    )
     if hardware:
         out["hardware"] = hardware
     return out
@@ -183,7 +186,9 @@ def fix_threads(threads: int | None) -> int:
     return int(torch.get_num_threads())
 
 
-def gemm_rate(dtype: str = "float32", n: int = 2048, seconds: float = 1.0, threads: int | None = None) -> float:
+def gemm_rate(
+    dtype: str = "float32", n: int = 2048, seconds: float = 1.0, threads: int | None = None
+) -> float:
     """This CPU's measured dense matrix-multiply rate in GFLOP/s (n x n @ n x n, torch/oneDNN).
 
     The yardstick for "the network reaches X % of the machine": a convolution network cannot beat
@@ -241,9 +246,14 @@ def conv_flops(network: Any, example_inputs: tuple[np.ndarray, ...]) -> float:
 
 
 # ---- timing an exported model on its own (`lzbench time`) -------------------------------------------
-PROVIDERS = {"cpu": "CPUExecutionProvider", "cuda": "CUDAExecutionProvider",
-             "tensorrt": "TensorrtExecutionProvider", "openvino": "OpenVINOExecutionProvider",
-             "coreml": "CoreMLExecutionProvider", "dml": "DmlExecutionProvider"}
+PROVIDERS = {
+    "cpu": "CPUExecutionProvider",
+    "cuda": "CUDAExecutionProvider",
+    "tensorrt": "TensorrtExecutionProvider",
+    "openvino": "OpenVINOExecutionProvider",
+    "coreml": "CoreMLExecutionProvider",
+    "dml": "DmlExecutionProvider",
+}
 
 
 def provider_name(name: str) -> str:
@@ -275,9 +285,15 @@ def save_frames(path: str | Path, frames: Sequence[tuple[np.ndarray, ...]]) -> N
         np.savez(fh, **arrays)
 
 
-def time_onnx_model(model: str | Path, provider: str = "cpu", frames: int = 50, warmup: int = 10,
-                    threads: int | None = None, inputs: str | Path | None = None,
-                    hardware: str | None = None) -> dict[str, Any]:
+def time_onnx_model(
+    model: str | Path,
+    provider: str = "cpu",
+    frames: int = 50,
+    warmup: int = 10,
+    threads: int | None = None,
+    inputs: str | Path | None = None,
+    hardware: str | None = None,
+) -> dict[str, Any]:
     """Time an exported network with onnxruntime alone; returns a timing-only run record.
 
     Only the network step is measured here, so only network figures are written: nothing about
@@ -297,8 +313,11 @@ def time_onnx_model(model: str | Path, provider: str = "cpu", frames: int = 50, 
     sidecar_path = Path(str(model) + ".json")
     sidecar = json.loads(sidecar_path.read_text()) if sidecar_path.exists() else {}
     prov = provider_name(provider)
-    backend = OrtBackend(threads=threads, device="cuda" if prov != "CPUExecutionProvider" else "cpu",
-                         providers=[prov, "CPUExecutionProvider"] if prov != "CPUExecutionProvider" else [prov])
+    backend = OrtBackend(
+        threads=threads,
+        device="cuda" if prov != "CPUExecutionProvider" else "cpu",
+        providers=[prov, "CPUExecutionProvider"] if prov != "CPUExecutionProvider" else [prov],
+    )
     backend.open(model)
     active = backend.session.get_providers()
     if prov not in active:
@@ -319,14 +338,29 @@ def time_onnx_model(model: str | Path, provider: str = "cpu", frames: int = 50, 
         timer(backend.predict, real[k % len(real)])
     ms = [timer(backend.predict, real[k % len(real)])[1] for k in range(frames)]
     arr = np.asarray(ms)
-    timing = {"network_ms": float(arr.mean()), "network_std_ms": float(arr.std()),
-              **{f"network_{k}": v for k, v in percentiles(arr).items()},
-              "network_hz": 1000.0 / float(arr.mean()), "frames": frames, "warmup": warmup,
-              "measured_steps": ["network"], "inputs": source,
-              "hardware": hardware or (cpu_model() if prov == "CPUExecutionProvider"
-                                       else f"unnamed device via {prov} (pass --hardware)")}
-    return {"kind": "timing-only", "method": sidecar.get("method", model.stem),
-            "backend": f"onnxruntime-{provider.lower()}", "dataset": sidecar.get("dataset"),
-            "model": model.name, "precision": sidecar.get("precision", "fp32"),
-            "input_shapes": sidecar.get("input_shapes"), "providers": active, "timing": timing,
-            "env": environment(backend.threads, gpu=False)}
+    timing = {
+        "network_ms": float(arr.mean()),
+        "network_std_ms": float(arr.std()),
+        **{f"network_{k}": v for k, v in percentiles(arr).items()},
+        "network_hz": 1000.0 / float(arr.mean()),
+        "frames": frames,
+        "warmup": warmup,
+        "measured_steps": ["network"],
+        "inputs": source,
+        "hardware": hardware
+        or (
+            cpu_model() if prov == "CPUExecutionProvider" else f"unnamed device via {prov} (pass --hardware)"
+        ),
+    }
+    return {
+        "kind": "timing-only",
+        "method": sidecar.get("method", model.stem),
+        "backend": f"onnxruntime-{provider.lower()}",
+        "dataset": sidecar.get("dataset"),
+        "model": model.name,
+        "precision": sidecar.get("precision", "fp32"),
+        "input_shapes": sidecar.get("input_shapes"),
+        "providers": active,
+        "timing": timing,
+        "env": environment(backend.threads, gpu=False),
+    }

@@ -94,8 +94,9 @@ class PointCloud:
 class Frame:
     """One scan as the sensor reports it (sensor frame) and the sensor-to-world pose at its start.
 
-    pose: (4, 4) float64.  stamp: seconds.  poses_at: optional callable t -> (M, 4, 4) giving the
-    interpolated pose at per-point times, for motion compensation (lzbench.pipeline.mapping).
+    pose: (4, 4) float64.  stamp: seconds.  end_pose: the pose at the scan's end (the next scan's
+    start pose when read from poses.txt), which lzbench.pipeline.mapping interpolates towards at
+    per-point times for motion compensation.
     """
 
     cloud: PointCloud

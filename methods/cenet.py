@@ -16,8 +16,9 @@ the trained LZ model. With 3 outputs (unlabeled, LZ, non-LZ) and the auxiliary h
 
 Where the paper and the code differ, both are options (defaults follow the paper's stated intent):
 - `winner`: "highest" (paper: the point closest to the airborne sensor, i.e. the highest) or
-  "nearest" (code: smallest range from the origin) or "lowest"; `scale` "minmax" (paper and code)
-  or "metric" with `pixel_m`; see `lzbench.pipeline.ortho`.
+  "nearest" (code: smallest range from the origin) or "lowest"; `ortho_scale` (the projection's
+  `scale`, renamed because `scale` names the benchmark scale) "minmax" (paper and code) or "metric"
+  with `pixel_m`; `size` the image edge (300); see `lzbench.pipeline.ortho`.
 - `backproject` (ortho): "pixel" (paper: each point takes its pixel's label) or "knn" (the code
   runs its KNN post-processing on the orthographic range image too).
 - `normalisation`: "train" (statistics of the training split's images; our default, since the code's
@@ -35,6 +36,8 @@ class weights 1 / (frequency + 0.001) from the training split's point labels); s
 from __future__ import annotations
 
 import copy
+import hashlib
+import json
 import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -108,7 +111,7 @@ COMMON_DEFAULTS: dict[str, Any] = {
     "epochs": 100, "batch_size": 6, "lr": 0.01, "min_lr": 1e-4, "warmup_epochs": 1.0, "cycle_epochs": 50,
     "momentum": 0.9, "weight_decay": 1e-4, "optimizer": "sgd",
     "lovasz_weight": 1.5, "boundary_weight": 1.0, "aux_weights": (1.0, 1.0, 1.0), "prob_clamp": None,
-    "select_on": "point", "amp": True, "augment": True, "drop_last": True,
+    "select_on": "point", "amp": True, "augment": True, "drop_last": True, "resume": True,
     "normalisation": "train", "argmax": "lz-nonlz",
     "knn": 7, "search": 7, "sigma": 1.0, "cutoff": 2.0, "fallback": "non-lz",
 }
@@ -254,6 +257,13 @@ class _CENetMethod(Method):
 
     def fit(self, train: Sequence[PointCloud], val: Sequence[PointCloud], *, progress: bool = True,
             workdir: Path | None = None) -> dict[str, Any]:
+        """Train on labelled clouds (map crops or raw scans), select on `val`; return a flat report.
+
+        Normalisation statistics ("train") and class weights come from `train`. The trainer's
+        checkpoint goes to `workdir` when given (kept); otherwise, with `resume=True`, to the cache
+        under a key of the settings and a fingerprint of the data, deleted once training finishes,
+        so an interrupted run picks up where it stopped and a finished one leaves nothing behind.
+        """
         t_start = time.perf_counter()
         train, val = list(train), list(val)
         if not train:
@@ -303,8 +313,15 @@ class _CENetMethod(Method):
             select_on=s["select_on"], amp=bool(s["amp"]), seed=self.seed, device=str(self.torch_device),
             min_lr=float(s["min_lr"]), cycle_epochs=s["cycle_epochs"], prob_clamp=s["prob_clamp"])
         trainer = Trainer(self.model, cfg, weights, ignore_index=UNLABELED)
-        checkpoint = None if workdir is None else Path(workdir) / f"{self.name}-trainer.pt"
+        checkpoint, temporary = None, False
+        if workdir is not None:
+            checkpoint = Path(workdir) / f"{self.name}-trainer.pt"
+        elif s["resume"]:
+            # keyed by the settings and the data, so an interrupted run resumes and no other does
+            checkpoint, temporary = self._resume_path(train, val), True
         result = trainer.fit(batches, validate if val else None, checkpoint=checkpoint, progress=progress)
+        if temporary and checkpoint is not None:
+            checkpoint.unlink(missing_ok=True)  # finished: the caller keeps state_dict(), not this
         self.model.eval()
         self.fitted = True
         self._deploy = None
@@ -313,12 +330,24 @@ class _CENetMethod(Method):
             "train_seconds": result["seconds"], "best_val_miou": result["best_val_miou"],
             "best_val_pixel_miou": result["best_val_pixel_miou"], "best_epoch": result["best_epoch"],
             "select_on": result["select_on"], "final_loss": result["final_loss"],
+            "first_loss": result["history"][0]["loss"] if result["history"] else None,
             "train_samples": len(train), "val_samples": len(val), "width": float(s["width"]),
             "params": self.num_params(), "steps": result["steps"], "device": result["device"],
             "amp": result["amp"], "resumed_from": result["resumed_from"],
             "class_weights": [round(float(w), 4) for w in weights],
             "normalisation": s["normalisation"],
         }
+
+
+    def _resume_path(self, train: Sequence[PointCloud], val: Sequence[PointCloud]) -> Path:
+        from lzbench.dataset import cache_dir
+
+        h = hashlib.sha256(json.dumps(self.config(), sort_keys=True, default=str).encode())
+        for c in [*train, *val]:  # a cheap fingerprint of the data: sizes, sums, label counts
+            h.update(np.array([len(c), *c.xyz.astype(np.float64).sum(axis=0), *c.origin]).tobytes())
+            h.update(np.bincount(c.labels, minlength=3).astype(np.int64).tobytes())
+        h.update(f"{len(train)}/{len(val)}".encode())
+        return cache_dir() / "checkpoints" / "resume" / f"{self.name}-{h.hexdigest()[:16]}.pt"
 
 
 class _EpochBatches:
@@ -379,7 +408,7 @@ class CENetOrtho(_CENetMethod):
     description: ClassVar[str] = ("CENet (ResNet-34, Hardswish, 3 aux heads) on the 300x300 orthographic "
                                   "image of 100 m map crops; the paper's method")
     DEFAULTS: ClassVar[dict[str, Any]] = {
-        "size": 300, "winner": "highest", "scale": "minmax", "pixel_m": None, "drop_index0": False,
+        "size": 300, "winner": "highest", "ortho_scale": "minmax", "pixel_m": None, "drop_index0": False,
         "backproject": "pixel",
     }
     SCALE_CONFIG: ClassVar[dict[str, dict[str, Any]]] = {
@@ -397,7 +426,7 @@ class CENetOrtho(_CENetMethod):
 
         s = self.settings
         return project_ortho(cloud.xyz, cloud.intensity, size=int(s["size"]), winner=s["winner"],
-                             scale=s["scale"], pixel_m=s["pixel_m"], drop_index0=bool(s["drop_index0"]))
+                             scale=s["ortho_scale"], pixel_m=s["pixel_m"], drop_index0=bool(s["drop_index0"]))
 
     def backproject(self, pixel_labels: np.ndarray, proj, cloud: PointCloud) -> np.ndarray:
         from lzbench.pipeline.ortho import backproject_ortho

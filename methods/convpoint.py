@@ -37,6 +37,10 @@ reference's ``scores[idx] += logits`` (numpy drops repeated indices within one a
 sample counts. Points never sampled take the scores of their nearest sampled point. The LZ test
 script's step is 8 m (the default); the ROS node and ConvPoint use 0.8 m (``test_step=0.8``).
 
+BatchNorm warm start (``bn_warm_start``, on by default): the first training batch sets the running
+statistics instead of PyTorch's initial mean 0 / variance 1, which short runs would otherwise carry
+into eval mode (see `ConvPoint.fit`); training steps are unchanged.
+
 Output classes: network class 0 is LZ (internal label 1), class 1 non-LZ (internal 2); points
 labelled 0 (unlabeled) are ignored in the loss and the metrics.
 
@@ -71,25 +75,27 @@ KNN_BACKENDS = ("auto", "torch", "kdtree")
 
 # Per-scale settings. `paper`: reference width, the paper's 3,000 points / batch 24, 100 epochs of
 # 100 iterations (the LZ code's iterations per epoch; the paper trains every method 100 epochs).
-# `quick` halves the width and uses a smaller batch so training takes minutes on 2 CPU cores;
-# `smoke` is for tests (a reduced point schedule, so tiny blocks work).
+# `quick` quarters the width and uses batch 8 so training takes minutes on 2 CPU cores, and slides
+# its blocks by 16 m (tiling) rather than the LZ script's 8 m; `smoke` is for tests (a reduced point
+# schedule, so tiny blocks work). With a step as large as the block, the reference grid (truncation
+# toward zero) leaves the ring around 0 uncovered (a double-width cell there), so those scales use the
+# cells' centres.
 SCALE_CONFIG: dict[str, dict[str, Any]] = {
     "smoke": {"width": 0.25, "npoints": 512, "batch_size": 4, "epochs": 2, "iters_per_epoch": 4,
               "schedule": (256, 128, 64, 32, 16, 8), "sampler": "random", "val_every": 1,
-              "max_val_crops": 2, "val_step": 16.0},
-    "quick": {"width": 0.5, "npoints": 3000, "batch_size": 8, "epochs": 10, "iters_per_epoch": 12,
-              "schedule": REFERENCE_SCHEDULE, "sampler": "random", "val_every": 5, "max_val_crops": 6,
-              "val_step": 16.0},
+              "max_val_crops": 2, "val_step": 16.0, "test_step": 16.0, "grid": "centred"},
+    "quick": {"width": 0.25, "npoints": 3000, "batch_size": 8, "epochs": 6, "iters_per_epoch": 10,
+              "schedule": REFERENCE_SCHEDULE, "sampler": "least-used", "val_every": 3, "max_val_crops": 3,
+              "val_step": 16.0, "test_step": 16.0, "grid": "centred"},
     "paper": {"width": 1.0, "npoints": 3000, "batch_size": 24, "epochs": 100, "iters_per_epoch": 100,
               "schedule": REFERENCE_SCHEDULE, "sampler": "least-used", "val_every": 1,
-              "max_val_crops": None, "val_step": 8.0},
+              "max_val_crops": None, "val_step": 8.0, "test_step": 8.0, "grid": "reference"},
 }
 
 DEFAULTS: dict[str, Any] = {
     "block_size": 16.0,
-    "test_step": 8.0,
     "test_batch": 8,
-    "grid": "reference",  # or "centred"
+    "bn_warm_start": True,
     "accumulate": "logits",  # or "softmax"
     "dropout": 0.5,
     "lr": 1e-3,
@@ -527,6 +533,15 @@ class ConvPoint(Method):
         epochs, every = int(self.options["epochs"]), max(1, int(self.options["val_every"]))
         best, best_state, history = -1.0, None, []
         bar = _progress(epochs, progress)
+        norms = [mod for mod in model.modules() if isinstance(mod, nn.modules.batchnorm._BatchNorm)]
+        if self.options["bn_warm_start"]:
+            # The first training batch sets the BatchNorm running statistics (momentum 1 once). The
+            # pre-BN activations of SegBig are tiny (variance ~1e-4 at cv0) while running_var starts
+            # at 1, so with momentum 0.1 eval mode is wrong for the first ~90 iterations; the
+            # reference (5,000 iterations) never notices, a minutes-long run does. Training itself is
+            # unchanged: train mode normalises with batch statistics.
+            for mod in norms:
+                mod.momentum = 1.0
         for epoch in range(epochs):
             rng = np.random.default_rng([self.seed, epoch])
             model.train()
@@ -541,6 +556,8 @@ class ConvPoint(Method):
                 loss.backward()
                 opt.step()
                 losses.append(float(loss.detach()))
+                for mod in norms:
+                    mod.momentum = 0.1  # PyTorch's default, as the reference
             entry: dict[str, float] = {"epoch": epoch, "loss": float(np.mean(losses))}
             if (epoch + 1) % every == 0 or epoch == epochs - 1:
                 model.eval()

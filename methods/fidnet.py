@@ -130,6 +130,32 @@ class FiDNetwork(nn.Module):
         return out
 
 
+class FiDLoss(nn.Module):
+    """FiDNet's training loss (methods.md §3a): the top 15 % of the per-pixel weighted CE, each
+    pixel weighted by mask * range / 100, plus 3 x Lovasz-softmax (class 0 ignored); auxiliary
+    heads, when present, get the same loss with weight 1."""
+
+    def __init__(self, class_weights: torch.Tensor, lovasz_weight: float = 3.0, top_fraction: float = 0.15):
+        super().__init__()
+        self.register_buffer("class_weights", torch.as_tensor(class_weights, dtype=torch.float32))
+        self.lovasz_weight, self.top_fraction = float(lovasz_weight), float(top_fraction)
+
+    def forward(self, outputs, labels: torch.Tensor, pixel_weights: torch.Tensor
+                ) -> tuple[torch.Tensor, dict[str, float]]:
+        from lzbench.nn.losses import lovasz_softmax, topk_weighted_cross_entropy
+
+        heads = [outputs] if isinstance(outputs, torch.Tensor) else list(outputs)
+        total = heads[0].new_zeros((), dtype=torch.float32)
+        parts = {"ce": 0.0, "lovasz": 0.0}
+        for logits in heads:
+            ce = topk_weighted_cross_entropy(logits, labels, self.class_weights, pixel_weights, self.top_fraction)
+            lov = lovasz_softmax(torch.softmax(logits.float(), dim=1), labels, ignore=UNLABELED)
+            total = total + ce + self.lovasz_weight * lov
+            parts["ce"] += float(ce.detach())
+            parts["lovasz"] += float(lov.detach())
+        return total, parts
+
+
 def pixel_labels(labels: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """(H, W) int64 label of each pixel's winning point, 0 where the pixel is empty."""
     lab = np.zeros(idx.shape, np.int64)
@@ -231,23 +257,33 @@ class FiDNet(Method):
         return self.finish(scores, inputs, cloud), inputs
 
     # ---- training ----------------------------------------------------------------------------
-    def _train_config(self, n_batches: int):
+    def _train_config(self):
         from lzbench.nn.trainer import TrainConfig
 
         o = self.options
-        fid = o["recipe"] == "fid"
+        epochs = int(o["epochs"])
+        if o["recipe"] == "fid":
+            # AdamW (wd 0.005) with FiD's manual table (peak 0.002), stretched from its 26 epochs
+            # over the run; the loss is `fid_loss` (handed to the trainer as loss_fn).
+            return TrainConfig(
+                epochs=epochs, batch_size=int(o["batch_size"]),
+                lr=float(o["lr"] if o["lr"] is not None else max(FID_LR_TABLE)), optimizer="adamw",
+                weight_decay=float(o["weight_decay"] if o["weight_decay"] is not None else 0.005),
+                schedule="fidnet-manual", cycle_epochs=float(epochs), lovasz_weight=3.0, boundary_weight=0.0,
+                select_on=o["select_on"], seed=self.seed, device=self.device)
+        # CENet's fid pipeline: SGD, warm-up 1 epoch 1e-4 -> 1e-2, cosine over half the run (LZ: 50 of
+        # 100 epochs), CE + Lovasz (1.5 with aux heads) + boundary loss.
         return TrainConfig(
-            epochs=int(o["epochs"]), batch_size=int(o["batch_size"]),
-            lr=float(o["lr"] if o["lr"] is not None else (max(FID_LR_TABLE) if fid else 0.01)),
-            optimizer="adamw" if fid else "sgd",
-            weight_decay=float(o["weight_decay"] if o["weight_decay"] is not None else (0.005 if fid else 1e-4)),
-            lovasz_weight=3.0 if fid else (1.5 if o["aux"] else 1.0),
-            boundary_weight=0.0 if fid else 1.0,
-            select_on=o["select_on"], seed=self.seed, device=self.device,
-        )
+            epochs=epochs, batch_size=int(o["batch_size"]), lr=float(o["lr"] if o["lr"] is not None else 0.01),
+            optimizer="sgd", weight_decay=float(o["weight_decay"] if o["weight_decay"] is not None else 1e-4),
+            schedule="warmup-cosine", cycle_epochs=max(1.0, epochs / 2), warmup_epochs=1.0 if epochs > 1 else 0.0,
+            lovasz_weight=1.5 if o["aux"] else 1.0, boundary_weight=1.0,
+            select_on=o["select_on"], seed=self.seed, device=self.device)
 
-    def _training_image(self, cloud: PointCloud, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """One augmented, normalised (5, H, W) image and its (H, W) pixel labels."""
+    def _training_image(self, cloud: PointCloud, rng: np.random.Generator
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One augmented, normalised (5, H, W) image, its (H, W) pixel labels and FiD's pixel
+        weights mask * range / 100."""
         xyz = cloud.xyz.astype(np.float32, copy=True)
         roll = 0
         if self.options["augment"]:
@@ -263,9 +299,11 @@ class FiDNet(Method):
         proj = self._project(xyz, cloud.intensity)
         image = normalise(proj.image, proj.mask, self.mean, self.std).astype(np.float32)
         labels = pixel_labels(cloud.labels.astype(np.int64), proj.idx)
+        weight = (proj.mask * np.maximum(proj.image[0], 0) / 100.0).astype(np.float32)
         if roll:
-            image, labels = np.roll(image, roll, axis=2), np.roll(labels, roll, axis=1)
-        return image, labels
+            image, labels, weight = (np.roll(image, roll, axis=2), np.roll(labels, roll, axis=1),
+                                     np.roll(weight, roll, axis=1))
+        return image, labels, weight
 
     def fit(self, train: Sequence[PointCloud], val: Sequence[PointCloud], *, progress: bool = True,
             workdir: Path | None = None) -> dict[str, Any]:
@@ -281,13 +319,12 @@ class FiDNet(Method):
         batch = int(self.options["batch_size"])
         n_batches = max(1, len(train) // batch)  # drop_last, as the reference loaders
 
-        def make_batches(epoch: int) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+        def make_batches(epoch: int) -> Iterator[tuple[torch.Tensor, ...]]:
             rng = np.random.default_rng([self.seed, epoch])
             order = rng.permutation(len(train))
             for b in range(n_batches):
-                pairs = [self._training_image(train[i], rng) for i in order[b * batch:(b + 1) * batch]]
-                yield (torch.from_numpy(np.stack([p[0] for p in pairs])),
-                       torch.from_numpy(np.stack([p[1] for p in pairs])))
+                items = [self._training_image(train[i], rng) for i in order[b * batch:(b + 1) * batch]]
+                yield tuple(torch.from_numpy(np.stack([it[j] for it in items])) for j in range(3))
 
         def validate(model: nn.Module) -> dict[str, float]:
             was_training = model.training
@@ -303,20 +340,35 @@ class FiDNet(Method):
             p = points.compute()
             return {"miou": p["miou"], "pixel_miou": pixels.compute()["miou"], "accuracy": p["accuracy"]}
 
-        config = self._train_config(n_batches)
+        config = self._train_config()
+        config.steps_per_epoch = n_batches
         torch.manual_seed(self.seed)
-        trainer = Trainer(self.model, config, class_weights=weights, ignore_index=UNLABELED)
+        if self.options["recipe"] == "fid":
+            loss_fn = FiDLoss(weights)
+        else:
+            from lzbench.nn.losses import SegmentationLoss
+
+            shared = SegmentationLoss(weights, UNLABELED, config.lovasz_weight, config.boundary_weight,
+                                      config.aux_weights)
+
+            def loss_fn(outputs, labels, pixel_weights):  # the pixel weights are FiD's only
+                return shared(outputs, labels)
+
+        trainer = Trainer(self.model, config, class_weights=weights, ignore_index=UNLABELED, loss_fn=loss_fn)
         checkpoint = None if workdir is None else Path(workdir) / "fidnet-train.pt"
         report = trainer.fit(make_batches, validate, checkpoint=checkpoint, progress=progress)
         self.model.eval()
+        self.history = report.get("history", [])
         return {
             "epochs": int(report.get("epochs", config.epochs)),
+            "first_loss": float(self.history[0]["loss"]) if self.history else float("nan"),
             "seconds": float(time.perf_counter() - start),
-            "best_val_miou": float(report.get("best_val_miou", report.get("best_miou", float("nan")))),
+            "best_val_miou": float(report["best_val_miou"]) if report.get("best_val_miou") is not None
+            else float("nan"),
             "train_samples": len(train), "val_samples": len(val),
             "width": float(self.options["width"]), "params": self.num_params(),
             "recipe": self.options["recipe"],
-            **{k: v for k, v in report.items() if isinstance(v, (int, float, str)) and k not in
+            **{k: v for k, v in report.items() if isinstance(v, int | float | str) and k not in
                ("epochs", "seconds", "best_val_miou")},
         }
 

@@ -116,8 +116,9 @@ def cell_statistics(xyz: np.ndarray, cell: float = 3.0, residual: str = "ssr", f
     xyz = np.asarray(xyz, dtype=np.float64)
     if xyz.ndim != 2 or xyz.shape[1] < 3 or len(xyz) == 0:
         raise DataError(source, f"need a non-empty (N, 3) cloud, got shape {xyz.shape}")
-    ix = np.floor((xyz[:, 0] - xyz[:, 0].min()) / cell).astype(np.int64)
-    iy = np.floor((xyz[:, 1] - xyz[:, 1].min()) / cell).astype(np.int64)
+    cols = [np.ascontiguousarray(xyz[:, i]) for i in range(3)]  # bincount weighs these faster
+    ix = np.floor((cols[0] - cols[0].min()) / cell).astype(np.int64)
+    iy = np.floor((cols[1] - cols[1].min()) / cell).astype(np.int64)
     nx = int(ix.max()) + 1
     flat = iy * nx + ix
     n_cells = nx * (int(iy.max()) + 1)
@@ -130,9 +131,7 @@ def cell_statistics(xyz: np.ndarray, cell: float = 3.0, residual: str = "ssr", f
     size = int(flat.max()) + 1
     n = np.bincount(flat, minlength=size).astype(np.float64)
     # centre each point on its cell's mean: the second moments then need no large cancellations
-    means = np.stack([np.bincount(flat, xyz[:, i], size) for i in range(3)], axis=1) / n[:, None]
-    d = xyz[:, :3] - means[flat]
-    dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
+    dx, dy, dz = (c - (np.bincount(flat, c, size) / n)[flat] for c in cols)
     sxx, syy, sxy = (np.bincount(flat, w, size) for w in (dx * dx, dy * dy, dx * dy))
     sxz, syz, szz = (np.bincount(flat, w, size) for w in (dx * dz, dy * dz, dz * dz))
     det = sxx * syy - sxy * sxy

@@ -18,15 +18,21 @@ class SmallSegNet(torch.nn.Module):
 
     def __init__(self, c_in: int = 5, width: int = 8, classes: int = 3):
         super().__init__()
-        self.stem = torch.nn.Sequential(torch.nn.Conv2d(c_in, width, 3, padding=1), torch.nn.BatchNorm2d(width),
-                                        torch.nn.Hardswish())
-        self.down = torch.nn.Sequential(torch.nn.Conv2d(width, 2 * width, 3, stride=2, padding=1),
-                                        torch.nn.BatchNorm2d(2 * width), torch.nn.LeakyReLU(0.1))
+        self.stem = torch.nn.Sequential(
+            torch.nn.Conv2d(c_in, width, 3, padding=1), torch.nn.BatchNorm2d(width), torch.nn.Hardswish()
+        )
+        self.down = torch.nn.Sequential(
+            torch.nn.Conv2d(width, 2 * width, 3, stride=2, padding=1),
+            torch.nn.BatchNorm2d(2 * width),
+            torch.nn.LeakyReLU(0.1),
+        )
         self.head = torch.nn.Conv2d(3 * width, classes, 1)
 
     def forward(self, x):
         a = self.stem(x)
-        b = torch.nn.functional.interpolate(self.down(a), size=a.shape[2:], mode="bilinear", align_corners=True)
+        b = torch.nn.functional.interpolate(
+            self.down(a), size=a.shape[2:], mode="bilinear", align_corners=True
+        )
         return self.head(torch.cat([a, b], 1))
 
 

@@ -763,3 +763,75 @@ def test_cleanup_helpers_leave_nothing(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.laz"]
     cloud = read_las(tmp_path / "a.laz")
     np.testing.assert_array_equal(cloud.materials, [2, 6])
+
+
+def test_pointcloud2_decoder_handles_padding_endianness_and_counts():
+    from lzbench.io.rosbag import decode_pointcloud2
+
+    # 2 rows x 3 points, big-endian, point_step 20 with a 2-vector field, rows padded by 4 bytes
+    dt = np.dtype({"names": ["x", "y", "z", "v"], "formats": [">f4", ">f4", ">f4", (">u2", (2,))],
+                   "offsets": [0, 4, 8, 12], "itemsize": 20})
+    rec = np.zeros(6, dt)
+    rec["x"] = np.arange(6)
+    rec["y"] = -np.arange(6)
+    rec["z"] = 0.5
+    rec["v"] = np.arange(12).reshape(6, 2)
+    rows = rec.tobytes()
+    data = rows[:60] + b"\xff" * 4 + rows[60:] + b"\xff" * 4
+    fields = [types.SimpleNamespace(name=n, offset=o, datatype=d, count=c)
+              for n, o, d, c in [("x", 0, 7, 1), ("y", 4, 7, 1), ("z", 8, 7, 1), ("v", 12, 4, 2)]]
+    msg = types.SimpleNamespace(fields=fields, point_step=20, row_step=64, width=3, height=2,
+                                is_bigendian=True, data=np.frombuffer(data, np.uint8))
+    out = decode_pointcloud2(msg)
+    np.testing.assert_array_equal(out["x"], np.arange(6))
+    np.testing.assert_array_equal(out["y"], -np.arange(6))
+    np.testing.assert_array_equal(out["v"], np.arange(12).reshape(6, 2))
+    msg.fields = [*fields, types.SimpleNamespace(name="x", offset=16, datatype=7, count=1)]
+    with pytest.raises(DataError, match="'x' appears twice"):
+        decode_pointcloud2(msg)
+    msg.fields = [types.SimpleNamespace(name="x", offset=0, datatype=9, count=1)]
+    with pytest.raises(DataError, match="unknown PointField datatype 9"):
+        decode_pointcloud2(msg)
+    msg.fields, msg.row_step = fields, 50
+    with pytest.raises(DataError, match="row_step 50 < width 3 x point_step 20"):
+        decode_pointcloud2(msg)
+
+
+def test_bag_extrinsic_and_every(tmp_path):
+    from lzbench.commands.importer import extrinsic_matrix
+    from lzbench.io.rosbag import BagScans
+
+    path, _ = _scene_bag(tmp_path, False)
+    ext = extrinsic_matrix([0.1, 0.0, -0.2, 0.0, 0.0, 90.0])
+    frames = list(BagScans(path, extrinsic=ext, every=2).frames())
+    assert len(frames) == 2 and frames[1].stamp == pytest.approx(100.2)
+    body = np.eye(4)
+    body[:3, 3] = [2.0, 0.0, 50.0]
+    np.testing.assert_allclose(frames[1].pose, body @ ext, atol=1e-6)
+    np.testing.assert_allclose(frames[1].pose[:3, 0], [0.0, 1.0, 0.0], atol=1e-9)  # yaw 90 degrees
+
+
+def test_import_refuses_an_empty_result(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert _cli("import", "las", str(LAZ), "--out", str(out), "--no-labels", "--min-tile-points",
+                "100000") == 2
+    assert "no tile has 100000 points or more" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+@needs_o3d
+def test_import_ply_with_asprs_classes_applies_the_las_rule(tmp_path):
+    pytest.importorskip("lzbench.pipeline.prelabel")
+    from lzbench.io.pointfiles import write_point_file
+
+    xyz, cls = _scene()
+    ply = tmp_path / "classified.ply"
+    write_point_file(ply, PointCloud(xyz=xyz.astype(np.float32), labels=cls.astype(np.uint8)))
+    out = tmp_path / "ds"
+    assert _cli("import", "ply", str(ply), "--out", str(out), "--label-ids", "asprs", "--tile-size", "0") == 0
+    info = json.loads((out / "dataset.json").read_text())
+    n = 48 * 48
+    assert info["sequences"]["00"]["labels"] == {"unlabeled": 10, "lz": n, "non_lz": 2 * n + 36 * 48}
+    assert info["label_rule"]["rule"] == "asprs" and info["materials"]["9"]["name"] == "water"
+    mats = np.fromfile(out / "sequences" / "00" / "materials" / "000000.bin", np.uint8)
+    np.testing.assert_array_equal(np.bincount(mats), np.bincount(cls))

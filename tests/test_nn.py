@@ -263,7 +263,8 @@ def _validate(x, labels):
 
 def _new_trainer(epochs=4, **kw):
     torch.manual_seed(0)
-    cfg = TrainConfig(**{"epochs": epochs, "batch_size": 4, "lr": 0.05, "boundary_weight": 0.0, "seed": 3, **kw})
+    settings = {"epochs": epochs, "batch_size": 4, "lr": 0.05, "boundary_weight": 0.0, "seed": 3}
+    cfg = TrainConfig(**{**settings, **kw})
     return Trainer(_PixelNet(), cfg, class_weights([0.0, 0.5, 0.5]))
 
 

@@ -379,3 +379,18 @@ def test_failed_cells_and_parity_failures_are_reported(tmp_path):
     md = (path.parent / "report.md").read_text()
     assert "FAILED cenet-ortho/holyrood-paradise-sim/tensorrt: ImportError: no tensorrt" in md
     assert "cenet-ortho/holyrood-paradise-sim/onnxruntime: parity check against torch failed" in md
+
+
+def test_missing_eval_or_predictions_leave_figures_out_with_a_note(tmp_path):
+    import shutil
+
+    path = write_example_run(tmp_path / "run", datasets=("holyrood-paradise-sim",), crops=1, points=1500)
+    run = path.parent
+    shutil.rmtree(run / "eval" / "holyrood-paradise-sim" / "raw-scan")
+    shutil.rmtree(run / "predictions" / "convpoint")
+    result = build_report([run], formats="md")
+    qual = [f for f in result.figures if f.section == "qualitative"]
+    assert [f.path.name for f in qual] == ["qualitative_holyrood-paradise-sim_smoke_map-crop_00_000000.png"]
+    md = (run / "report.md").read_text()
+    assert "raw-scan: no evaluated clouds on disk" in md
+    assert "convpoint/holyrood-paradise-sim/torch: no prediction file" in md

@@ -151,8 +151,12 @@ def make_cloud(rng: np.random.Generator, n: int = 400) -> PointCloud:
     obj = box | pole
     labels = np.where(obj, NON_LZ, LZ).astype(np.uint8)
     labels[:3] = 0  # a few unlabeled points, which never count
-    return PointCloud(np.c_[xy, z].astype(np.float32), intensity=rng.uniform(0, 1, n).astype(np.float32),
-                      labels=labels, materials=np.where(obj, 2, 1).astype(np.uint8))
+    return PointCloud(
+        np.c_[xy, z].astype(np.float32),
+        intensity=rng.uniform(0, 1, n).astype(np.float32),
+        labels=labels,
+        materials=np.where(obj, 2, 1).astype(np.uint8),
+    )
 
 
 def make_tree(root: Path, frames: int = 4) -> Path:
@@ -165,9 +169,17 @@ def make_tree(root: Path, frames: int = 4) -> Path:
             pose[:3, 3] = (i * 5.0, 0.0, 40.0)
             poses.append(pose)
         write_poses(root / "sequences" / seq / "poses.txt", np.stack(poses))
-    (root / "dataset.json").write_text(json.dumps({
-        "splits": {"train": ["00"], "val": ["01"]},
-        "materials": {"1": {"name": "grass", "landable": True}, "2": {"name": "roof", "landable": False}}}))
+    (root / "dataset.json").write_text(
+        json.dumps(
+            {
+                "splits": {"train": ["00"], "val": ["01"]},
+                "materials": {
+                    "1": {"name": "grass", "landable": True},
+                    "2": {"name": "roof", "landable": False},
+                },
+            }
+        )
+    )
     return root
 
 
@@ -186,8 +198,10 @@ class FakeSource:
 
 def fake_sites(xyz, pred, gt):
     unsafe = int(((pred == LZ) & (gt == NON_LZ)).any())
-    return {"m600": {"unsafe_site": unsafe, "site_found": 1, "site_offset_m": 0.5},
-            "bell412": {"unsafe_site": 0, "site_found": None, "site_offset_m": None}}
+    return {
+        "m600": {"unsafe_site": unsafe, "site_found": 1, "site_offset_m": 0.5},
+        "bell412": {"unsafe_site": 0, "site_found": None, "site_offset_m": None},
+    }
 
 
 @pytest.fixture
@@ -218,8 +232,15 @@ def toys(tmp_path, monkeypatch):
 
 
 def config(out: Path, **kw) -> RunConfig:
-    base = dict(methods=["toy-conv", "toy-heuristic"], datasets=["toy-kitti"], backends=["torch"], scale="smoke",
-                out=out, threads=1, progress=False)
+    base = dict(
+        methods=["toy-conv", "toy-heuristic"],
+        datasets=["toy-kitti"],
+        backends=["torch"],
+        scale="smoke",
+        out=out,
+        threads=1,
+        progress=False,
+    )
     base.update(kw)
     return RunConfig(**base)
 
@@ -228,14 +249,73 @@ def bench(cfg: RunConfig) -> Benchmark:
     return Benchmark(cfg, source=FakeSource(), site_fn=fake_sites, log=lambda msg: None)
 
 
-RUN_FIELDS = {"method", "dataset", "backend", "data", "scale", "seed", "input", "config", "params", "reference_params",
-              "fit", "metrics", "sites", "timing", "parity", "timing_csv", "predictions", "eval", "status"}
-METRIC_FIELDS = {"miou", "accuracy", "iou_lz", "iou_non_lz", "correct", "points", "precision", "recall", "f1",
-                 "unsafe_lz_rate", "missed_lz_rate", "mode", "per_material"}
-TIMING_FIELDS = {"crop_ms", "projection_ms", "network_ms", "reprojection_ms", "inference_ms", "runtime_ms",
-                 "end_to_end_ms", "end_to_end_hz", "throughput_pts_s", "rate_hz", "p50_ms", "p90_ms", "p99_ms",
-                 "frames", "warmup", "points_per_frame", "hardware"}
-ENV_FIELDS = {"cpu", "cores", "threads", "gpu", "platform", "python", "lzbench", "torch", "onnxruntime", "git_commit"}
+RUN_FIELDS = {
+    "method",
+    "dataset",
+    "backend",
+    "data",
+    "scale",
+    "seed",
+    "input",
+    "config",
+    "params",
+    "reference_params",
+    "fit",
+    "metrics",
+    "sites",
+    "timing",
+    "parity",
+    "timing_csv",
+    "predictions",
+    "eval",
+    "status",
+}
+METRIC_FIELDS = {
+    "miou",
+    "accuracy",
+    "iou_lz",
+    "iou_non_lz",
+    "correct",
+    "points",
+    "precision",
+    "recall",
+    "f1",
+    "unsafe_lz_rate",
+    "missed_lz_rate",
+    "mode",
+    "per_material",
+}
+TIMING_FIELDS = {
+    "crop_ms",
+    "projection_ms",
+    "network_ms",
+    "reprojection_ms",
+    "inference_ms",
+    "runtime_ms",
+    "end_to_end_ms",
+    "end_to_end_hz",
+    "throughput_pts_s",
+    "rate_hz",
+    "p50_ms",
+    "p90_ms",
+    "p99_ms",
+    "frames",
+    "warmup",
+    "points_per_frame",
+    "hardware",
+}
+ENV_FIELDS = {
+    "cpu",
+    "cores",
+    "threads",
+    "gpu",
+    "platform",
+    "python",
+    "lzbench",
+    "torch",
+    "onnxruntime",
+    "git_commit",
+}
 
 
 # ---- tests ------------------------------------------------------------------------------------------
@@ -401,8 +481,12 @@ def test_failing_parity_is_marked_loudly(toys):
     registry.register_backend("toy-flipped", lambda: FlippedBackend)
     logged = []
     try:
-        doc = Benchmark(config(toys / "run", methods=["toy-conv"], backends=["toy-flipped"]),
-                        source=FakeSource(), site_fn=None, log=logged.append).run()
+        doc = Benchmark(
+            config(toys / "run", methods=["toy-conv"], backends=["toy-flipped"]),
+            source=FakeSource(),
+            site_fn=None,
+            log=logged.append,
+        ).run()
     finally:
         registry._BACKENDS.pop("toy-flipped")
     rec = doc["runs"][0]
@@ -414,8 +498,11 @@ def test_failing_parity_is_marked_loudly(toys):
 def test_reference_metric_mode_and_summary_formulas(toys):
     doc = bench(config(toys / "run", methods=["toy-heuristic"], metric_mode="reference")).run()
     assert doc["runs"][0]["metrics"]["mode"] == "reference"
-    frames = [FrameTiming(0, 100, 1.0, 5.0, 10.0, 2.0, warmup=True),
-              FrameTiming(1, 1000, 1.0, 4.0, 8.0, 2.0), FrameTiming(2, 3000, 3.0, 6.0, 16.0, 4.0)]
+    frames = [
+        FrameTiming(0, 100, 1.0, 5.0, 10.0, 2.0, warmup=True),
+        FrameTiming(1, 1000, 1.0, 4.0, 8.0, 2.0),
+        FrameTiming(2, 3000, 3.0, 6.0, 16.0, 4.0),
+    ]
     t = summarise(frames)
     assert t["frames"] == 2 and t["warmup"] == 1
     assert t["inference_ms"] == pytest.approx(15.0) and t["runtime_ms"] == pytest.approx(17.0)
@@ -432,14 +519,45 @@ def test_cli_run_export_and_time(toys, monkeypatch, capsys):
     monkeypatch.setattr(runner_mod, "PipelineSource", FakeSource)
     monkeypatch.setattr(runner_mod, "default_site_fn", lambda: fake_sites)
     out = toys / "cli"
-    rc = main(["run", "--methods", "toy-*", "--datasets", "toy-kitti", "--scale", "smoke", "--out", str(out),
-               "--threads", "1", "--no-progress", "--device", "cpu"])
+    rc = main(
+        [
+            "run",
+            "--methods",
+            "toy-*",
+            "--datasets",
+            "toy-kitti",
+            "--scale",
+            "smoke",
+            "--out",
+            str(out),
+            "--threads",
+            "1",
+            "--no-progress",
+            "--device",
+            "cpu",
+        ]
+    )
     assert rc == 0
     doc = json.loads((out / "results.json").read_text())
     ckpt = next(r["fit"]["checkpoint"] for r in doc["runs"] if r["method"] == "toy-conv")
     model = toys / "toy.onnx"
-    assert main(["export", "toy-conv", "--checkpoint", ckpt, "--out", str(model), "--frames-from", "toy-kitti",
-                 "--frames", "2"]) == 0
+    assert (
+        main(
+            [
+                "export",
+                "toy-conv",
+                "--checkpoint",
+                ckpt,
+                "--out",
+                str(model),
+                "--frames-from",
+                "toy-kitti",
+                "--frames",
+                "2",
+            ]
+        )
+        == 0
+    )
     assert model.exists() and model.with_suffix(".inputs.npz").exists()
     assert main(["export", "toy-conv", "--checkpoint", ckpt, "--out", str(model)]) == 2  # no silent overwrite
     assert main(["time", str(model), "--frames", "3", "--warmup", "1", "--threads", "1"]) == 0
@@ -449,3 +567,15 @@ def test_cli_run_export_and_time(toys, monkeypatch, capsys):
     assert rec["timing"]["inputs"].startswith("real frames (2)") and "runtime_ms" not in rec["timing"]
     merged = merge_runs([out, model.with_suffix(".timing.json")], toys / "with-timing")
     assert [r.get("kind", "run") for r in merged["runs"]][-1] == "timing-only"
+
+
+def test_method_without_a_fixed_network_is_skipped_not_failed(toys, monkeypatch):
+    monkeypatch.setattr(ToyConv, "network", lambda self: None)  # as ConvPoint: no exportable graph
+    out = toys / "run"
+    doc = bench(config(out, methods=["toy-conv"], backends=["torch", "cpu-bf16"])).run()
+    assert [r["backend"] for r in doc["runs"]] == ["torch"]
+    assert doc["runs"][0]["backend_info"]["mode"] == "method.forward"
+    assert [s["backend"] for s in doc["skipped"]] == ["cpu-bf16"] and "failures" not in doc
+    b = bench(config(out, methods=["toy-conv"], backends=["torch", "cpu-bf16"], resume=True))
+    b.run()
+    assert b.evaluations == 0

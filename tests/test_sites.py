@@ -208,6 +208,8 @@ def test_site_selection_is_translation_invariant_and_checks_input():
     assert [s.clearance_m for s in a] == pytest.approx([s.clearance_m for s in b])
     with pytest.raises(DataError, match="labels"):
         select_sites(xyz, labels[:-1], "m600")
+    with pytest.raises(DataError, match="0/1/2"):
+        select_sites(xyz, np.full(len(xyz), 44), "m600")  # on-disk ids, not internal ones
     with pytest.raises(DataError, match="no points"):
         select_sites(np.zeros((0, 3)), np.zeros(0, np.uint8), "m600")
     with pytest.raises(DataError, match="NaN"):

@@ -45,8 +45,12 @@ class Backend(ABC):
 
     def describe(self) -> dict[str, Any]:
         """Provider, precision, threads: recorded in results.json."""
-        return {"backend": self.name, "precision": self.precision, "threads": self.threads,
-                "device": self.device}
+        return {
+            "backend": self.name,
+            "precision": self.precision,
+            "threads": self.threads,
+            "device": self.device,
+        }
 
     def synchronize(self) -> None:
         """Wait for queued device work (CUDA); timing calls this around every measured step."""

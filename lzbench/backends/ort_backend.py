@@ -44,8 +44,9 @@ def _quiet_exporter() -> Iterator[None]:
         log.setLevel(level)
 
 
-def export_onnx(network: Any, example_inputs: tuple[np.ndarray, ...], path: str | Path,
-                opset: int = OPSET) -> dict[str, Any]:
+def export_onnx(
+    network: Any, example_inputs: tuple[np.ndarray, ...], path: str | Path, opset: int = OPSET
+) -> dict[str, Any]:
     """Export `network` at the fixed shape of `example_inputs` to `path` (atomically) and check it.
 
     Tries the torch.export-based exporter first and falls back to the TorchScript one, which still
@@ -59,8 +60,12 @@ def export_onnx(network: Any, example_inputs: tuple[np.ndarray, ...], path: str 
     names = input_names(len(args))
     errors = []
     for exporter in ("dynamo", "torchscript"):
-        kwargs: dict[str, Any] = {"dynamo": exporter == "dynamo", "opset_version": opset,
-                                  "input_names": names, "output_names": ["logits"]}
+        kwargs: dict[str, Any] = {
+            "dynamo": exporter == "dynamo",
+            "opset_version": opset,
+            "input_names": names,
+            "output_names": ["logits"],
+        }
         if exporter == "dynamo":
             kwargs.update(external_data=False, verbose=False)
         try:
@@ -71,8 +76,13 @@ def export_onnx(network: Any, example_inputs: tuple[np.ndarray, ...], path: str 
         except Exception as exc:  # noqa: BLE001 - any exporter failure means: try the next one
             errors.append(f"{exporter}: {type(exc).__name__}: {(str(exc).splitlines() or [''])[0][:200]}")
             continue
-        return {"exporter": exporter, "opset": opset, "inputs": names,
-                "input_shapes": [list(a.shape) for a in example_inputs], "checker": "full_check ok"}
+        return {
+            "exporter": exporter,
+            "opset": opset,
+            "inputs": names,
+            "input_shapes": [list(a.shape) for a in example_inputs],
+            "checker": "full_check ok",
+        }
     raise LzbenchError(f"ONNX export failed: {'; '.join(errors)}")
 
 
@@ -96,8 +106,13 @@ class OrtBackend(Backend):
     name = "onnxruntime"
     precision = "fp32"
 
-    def __init__(self, threads: int | None = None, device: str = "cpu", model_path: str | Path | None = None,
-                 providers: Sequence[Any] | None = None):
+    def __init__(
+        self,
+        threads: int | None = None,
+        device: str = "cpu",
+        model_path: str | Path | None = None,
+        providers: Sequence[Any] | None = None,
+    ):
         super().__init__(threads, device)
         self.model_path = Path(model_path) if model_path else None
         self.providers = list(providers) if providers else cpu_providers(device)
@@ -132,8 +147,9 @@ class OrtBackend(Backend):
         import onnxruntime as ort
 
         self.model_file = Path(path)
-        self.session = ort.InferenceSession(str(path), sess_options=session_options(self.threads, ort),
-                                            providers=self.providers)
+        self.session = ort.InferenceSession(
+            str(path), sess_options=session_options(self.threads, ort), providers=self.providers
+        )
         self.input_names = [i.name for i in self.session.get_inputs()]
         self.input_shapes = [i.shape for i in self.session.get_inputs()]
         self.input_types = [i.type for i in self.session.get_inputs()]
@@ -194,10 +210,16 @@ class OrtInt8Backend(OrtBackend):
         static = self.mode == "static" or (self.mode == "auto" and frames)
         if static:
             names = input_names(len(example_inputs))
-            q.quantize_static(str(prep), str(out), _FrameReader(names, frames or [example_inputs]),
-                              quant_format=q.QuantFormat.QDQ, per_channel=True,
-                              activation_type=q.QuantType.QUInt8, weight_type=q.QuantType.QInt8,
-                              calibrate_method=q.CalibrationMethod.MinMax)
+            q.quantize_static(
+                str(prep),
+                str(out),
+                _FrameReader(names, frames or [example_inputs]),
+                quant_format=q.QuantFormat.QDQ,
+                per_channel=True,
+                activation_type=q.QuantType.QUInt8,
+                weight_type=q.QuantType.QInt8,
+                calibrate_method=q.CalibrationMethod.MinMax,
+            )
             self.quant_mode = f"static QDQ, per-channel, MinMax over {len(frames) or 1} frames"
         else:
             q.quantize_dynamic(str(prep), str(out), per_channel=True, weight_type=q.QuantType.QInt8)

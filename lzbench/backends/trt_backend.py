@@ -51,8 +51,10 @@ class TensorRTBackend(Backend):
             providers = "onnxruntime providers: " + ", ".join(ort.get_available_providers())
         except ImportError:
             pass
-        return (f"neither onnxruntime's TensorrtExecutionProvider ({providers}) nor torch_tensorrt is "
-                "installed; install onnxruntime-gpu with TensorRT or torch-tensorrt on a CUDA machine")
+        return (
+            f"neither onnxruntime's TensorrtExecutionProvider ({providers}) nor torch_tensorrt is "
+            "installed; install onnxruntime-gpu with TensorRT or torch-tensorrt on a CUDA machine"
+        )
 
     def load(self, network: Any, example_inputs: tuple[np.ndarray, ...]) -> None:
         reason = self.unavailable_reason()
@@ -60,9 +62,15 @@ class TensorRTBackend(Backend):
             raise BackendUnavailableError(self.name, reason)
         if _ort_has_trt():
             self.route = "onnxruntime TensorrtExecutionProvider"
-            self._ort = OrtBackend(self.threads, self.device, providers=[
-                ("TensorrtExecutionProvider", {"trt_fp16_enable": self.fp16}),
-                "CUDAExecutionProvider", "CPUExecutionProvider"])
+            self._ort = OrtBackend(
+                self.threads,
+                self.device,
+                providers=[
+                    ("TensorrtExecutionProvider", {"trt_fp16_enable": self.fp16}),
+                    "CUDAExecutionProvider",
+                    "CPUExecutionProvider",
+                ],
+            )
             self._ort.load(network, example_inputs)
             return
         import torch
@@ -73,8 +81,10 @@ class TensorRTBackend(Backend):
         net = network.eval().to("cuda")
         precisions = {torch.half, torch.float} if self.fp16 else {torch.float}
         self._trt = torch_tensorrt.compile(
-            net, inputs=[torch_tensorrt.Input(tuple(a.shape), dtype=torch.float32) for a in example_inputs],
-            enabled_precisions=precisions)
+            net,
+            inputs=[torch_tensorrt.Input(tuple(a.shape), dtype=torch.float32) for a in example_inputs],
+            enabled_precisions=precisions,
+        )
 
     def predict(self, inputs: tuple[np.ndarray, ...]) -> np.ndarray:
         if hasattr(self, "_ort"):

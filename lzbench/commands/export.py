@@ -20,8 +20,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("method", help="registered method name (must match the checkpoint)")
     p.add_argument("--checkpoint", type=Path, required=True, help="checkpoint written by `lzbench run`")
     p.add_argument("--out", type=Path, required=True, help="ONNX file to write")
-    p.add_argument("--frames-from", default=None, metavar="DATASET",
-                   help="also save real network inputs from this dataset's validation split")
+    p.add_argument(
+        "--frames-from",
+        default=None,
+        metavar="DATASET",
+        help="also save real network inputs from this dataset's validation split",
+    )
     p.add_argument("--frames", type=int, default=10, help="how many frames --frames-from saves (default 10)")
     p.add_argument("--scale", default=None, help="scale of --frames-from data (default: the checkpoint's)")
     p.add_argument("--seed", type=int, default=0)
@@ -71,14 +75,24 @@ def run(args: argparse.Namespace) -> int:
         dataset.ensure_ready()
         items = PipelineSource().items(dataset, method.input, "val", scale, args.seed)[: args.frames]
         frames = [tuple(method.network_inputs(method.prepare(i.cloud))) for i in items]
-    example = frames[0] if frames else tuple(method.network_inputs(method.prepare(example_cloud(method.input))))
+    example = (
+        frames[0] if frames else tuple(method.network_inputs(method.prepare(example_cloud(method.input))))
+    )
     info = export_onnx(network, example, args.out)
-    sidecar = {"method": method.name, "config": method.config(), "checkpoint": str(args.checkpoint),
-               "dataset": args.frames_from, "precision": "fp32", **info}
+    sidecar = {
+        "method": method.name,
+        "config": method.config(),
+        "checkpoint": str(args.checkpoint),
+        "dataset": args.frames_from,
+        "precision": "fp32",
+        **info,
+    }
     write_text(str(args.out) + ".json", json.dumps(sidecar, indent=2, default=str) + "\n")
     if frames:
         save_frames(args.out.with_suffix(".inputs.npz"), frames)
-    print(f"wrote {args.out} ({info['exporter']} exporter, opset {info['opset']}, input "
-          f"{' '.join('x'.join(map(str, s)) for s in info['input_shapes'])})"
-          + (f" and {len(frames)} real frames" if frames else ""))
+    print(
+        f"wrote {args.out} ({info['exporter']} exporter, opset {info['opset']}, input "
+        f"{' '.join('x'.join(map(str, s)) for s in info['input_shapes'])})"
+        + (f" and {len(frames)} real frames" if frames else "")
+    )
     return 0

@@ -89,8 +89,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("PLY/PCD")
     g.add_argument("--intensity-field", help="intensity attribute (default: intensity, reflectivity, ...)")
     g.add_argument("--label-field", help="label attribute (default: label, labels, class, ...)")
-    g.add_argument("--label-ids", choices=("auto", "internal", "semantickitti", "binary"), default="auto",
-                   help="how labels are coded: 0/1/2, 0/44/70 or 0 unlandable / 1 landable (auto)")
+    g.add_argument("--label-ids", choices=("auto", "internal", "semantickitti", "binary", "asprs"),
+                   default="auto", help="how labels are coded: 0/1/2, 0/44/70, 0 unlandable / 1 landable, "
+                                        "or ASPRS classes (then the LAS label rule applies) (auto)")
     g.add_argument("--labels-txt", type=Path, help="labels from a text file, one per line (ConvPoint-ROS)")
     g.add_argument("--nan", choices=("error", "drop"), default=None,
                    help="NaN points: error (PLY/PCD default) or drop (bag default)")
@@ -138,12 +139,27 @@ def _write_tiles(seq_dir: Path, tiles: list, schema) -> np.ndarray:
     return poses
 
 
-def import_las(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any]:
-    from lzbench.io.las import LAS_INTENSITY_MAX, AsprsLabelRule, asprs_name, read_las, split_tiles
+def _asprs_rule(args: argparse.Namespace):
+    from lzbench.io.las import AsprsLabelRule
 
-    rule = AsprsLabelRule(landable_classes=args.landable_classes, vegetation_classes=args.vegetation_classes,
+    return AsprsLabelRule(landable_classes=args.landable_classes, vegetation_classes=args.vegetation_classes,
                           low_vegetation_m=args.low_vegetation, ignore_classes=args.ignore_classes,
                           unknown=args.unknown)
+
+
+def _materials(classes: np.ndarray, rule) -> tuple[dict[str, dict], dict[str, int]]:
+    from lzbench.io.las import asprs_name
+
+    codes, counts = np.unique(classes, return_counts=True)
+    legend = {str(int(c)): {"name": asprs_name(int(c)), "landable": int(c) in rule.landable_classes}
+              for c in codes}
+    return legend, {str(int(c)): int(n) for c, n in zip(codes, counts)}
+
+
+def import_las(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any]:
+    from lzbench.io.las import LAS_INTENSITY_MAX, read_las, split_tiles
+
+    rule = _asprs_rule(args)
     cloud = read_las(args.inputs, chunk_size=args.chunk_size, origin=args.origin,
                      intensity_max=args.intensity_max or LAS_INTENSITY_MAX,
                      drop_withheld=not args.keep_withheld)
@@ -153,12 +169,9 @@ def import_las(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any
     if not tiles:
         raise DataError(args.inputs[0], f"no tile has {args.min_tile_points} points or more")
     _write_tiles(seq_dir, tiles, schema)
-    classes, counts = np.unique(cloud.materials, return_counts=True)
-    materials = {str(int(c)): {"name": asprs_name(int(c)), "landable": int(c) in rule.landable_classes}
-                 for c in classes}
+    materials, classes = _materials(cloud.materials, rule)
     return {"origin": cloud.origin, "frames": len(tiles), "points": len(cloud),
-            "tile_size": args.tile_size, "poses": "tile centres",
-            "classes": {str(int(c)): int(n) for c, n in zip(classes, counts)},
+            "tile_size": args.tile_size, "poses": "tile centres", "classes": classes,
             "label_rule": {"rule": "none"} if args.no_labels else rule.to_dict(),
             "materials": materials, **_label_counts(cloud.labels)}
 
@@ -171,17 +184,24 @@ def import_pointfile(args: argparse.Namespace, seq_dir: Path, schema) -> dict[st
                             label_field=args.label_field, label_ids=args.label_ids,
                             labels_txt=args.labels_txt, intensity_max=args.intensity_max,
                             nan=args.nan or "error", origin=args.origin)
-    if args.no_labels:
-        cloud.labels = None
+    extra: dict[str, Any] = {}
+    if args.label_ids == "asprs":  # ASPRS classes in the file: the LAS rule makes the labels
+        asprs = _asprs_rule(args)
+        if not args.no_labels:
+            cloud.labels = asprs.apply(cloud.xyz, cloud.materials, source=args.inputs[0])
+        extra["materials"], extra["classes"] = _materials(cloud.materials, asprs)
+        rule = asprs.to_dict() if not args.no_labels else {"rule": "none"}
+    elif cloud.labels is not None and not args.no_labels:
+        rule = {"rule": "file-labels", "label_ids": args.label_ids,
+                "source": str(args.labels_txt) if args.labels_txt else "point attribute"}
+    else:
+        cloud.labels, rule = None, {"rule": "none"}
     tiles = split_tiles(cloud, args.tile_size, args.min_tile_points)
     if not tiles:
         raise DataError(args.inputs[0], f"no tile has {args.min_tile_points} points or more")
     _write_tiles(seq_dir, tiles, schema)
-    rule = ({"rule": "file-labels", "label_ids": args.label_ids,
-             "source": str(args.labels_txt) if args.labels_txt else "point attribute"}
-            if cloud.labels is not None else {"rule": "none"})
     return {"origin": cloud.origin, "frames": len(tiles), "points": len(cloud), "tile_size": args.tile_size,
-            "poses": "tile centres", "label_rule": rule, **_label_counts(cloud.labels)}
+            "poses": "tile centres", "label_rule": rule, **extra, **_label_counts(cloud.labels)}
 
 
 def import_bag(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any]:
@@ -294,6 +314,7 @@ def run(args: argparse.Namespace) -> int:
             if tmp.exists():
                 shutil.rmtree(tmp)
     share = info.get("lz_share")
-    print(f"imported {info['points']:,} points as {info['frames']} scans into {out}/sequences/{seq}"
+    scans = f"{info['frames']} scan" + ("" if info["frames"] == 1 else "s")
+    print(f"imported {info['points']:,} points as {scans} into {out}/sequences/{seq}"
           + (f" (LZ share {share:.3f})" if share is not None else ""))
     return 0

@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from lzbench.errors import DataError, OutputExistsError
-    from lzbench.fsutil import write_text
+    from lzbench.fsutil import atomic_path, write_text
     from lzbench.io.semantickitti import SequenceDir, read_bin, write_label, write_poses
     from lzbench.labels import LabelSchema
     from lzbench.pipeline.prelabel import prelabel
@@ -90,9 +90,9 @@ def run(args: argparse.Namespace) -> int:
     for i, (scan, labels) in enumerate(zip(scans, per_scan)):
         stem = f"{i:06d}"
         target = out / "velodyne" / f"{stem}.bin"
-        target.parent.mkdir(parents=True, exist_ok=True)
-        if target.resolve() != scan.resolve():
-            shutil.copyfile(scan, target)
+        if not target.exists() or target.resolve() != scan.resolve():
+            with atomic_path(target) as tmp:
+                shutil.copyfile(scan, tmp)
         write_label(labels_dir / f"{stem}.label", labels, schema)
     write_poses(out / "poses.txt", poses)
     write_text(out / "calib.txt", _IDENTITY_CALIB)

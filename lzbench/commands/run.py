@@ -28,25 +28,49 @@ def _shard(text: str) -> tuple[int, int]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--methods", default=None,
-                   help="comma list or globs, e.g. 'scherer,cenet-*' (default: every registered method)")
-    p.add_argument("--datasets", default=None,
-                   help="comma list; real data as semantickitti:PATH (default: the three synthetic presets)")
+    p.add_argument(
+        "--methods",
+        default=None,
+        help="comma list or globs, e.g. 'scherer,cenet-*' (default: every registered method)",
+    )
+    p.add_argument(
+        "--datasets",
+        default=None,
+        help="comma list; real data as semantickitti:PATH (default: the three synthetic presets)",
+    )
     p.add_argument("--scale", default="quick", help="smoke | quick | paper (default: quick)")
-    p.add_argument("--backend", "--backends", dest="backends", default="torch",
-                   help="comma list of torch, cpu-bf16, onnxruntime, ort-int8, tensorrt (default: torch); "
-                        "methods without a network run once under 'numpy'")
+    p.add_argument(
+        "--backend",
+        "--backends",
+        dest="backends",
+        default="torch",
+        help="comma list of torch, cpu-bf16, onnxruntime, ort-int8, tensorrt (default: torch); "
+        "methods without a network run once under 'numpy'",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, required=True, help="run folder")
     p.add_argument("--resume", action="store_true", help="continue a run in OUT, skipping finished cells")
     p.add_argument("--force", action="store_true", help="recompute the cells even if OUT holds them")
     p.add_argument("--retrain", action="store_true", help="ignore cached checkpoints and fit again")
-    p.add_argument("--shard", type=_shard, default=(0, 1), metavar="I/N",
-                   help="run share I of N (0 <= I < N) of the (method, dataset) groups; combine with 'lzbench merge'")
-    p.add_argument("--threads", type=int, default=None,
-                   help="intra-op threads for torch and onnxruntime (default: the CPUs this process may use)")
-    p.add_argument("--metric-mode", default="strict", choices=["strict", "reference"],
-                   help="strict: predicting 'unlabeled' is an error (default); reference: the paper code's ioueval")
+    p.add_argument(
+        "--shard",
+        type=_shard,
+        default=(0, 1),
+        metavar="I/N",
+        help="run share I of N (0 <= I < N) of the (method, dataset) groups; combine with 'lzbench merge'",
+    )
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="intra-op threads for torch and onnxruntime (default: the CPUs this process may use)",
+    )
+    p.add_argument(
+        "--metric-mode",
+        default="strict",
+        choices=["strict", "reference"],
+        help="strict: predicting 'unlabeled' is an error (default); reference: the paper code's ioueval",
+    )
     p.add_argument("--device", default="auto", help="cpu, cuda or auto (cuda when available) for training")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
@@ -58,27 +82,46 @@ def run(args: argparse.Namespace) -> int:
     from lzbench.scales import get_scale
 
     get_scale(args.scale)
-    methods = resolve_names("method", [args.methods] if args.methods else None, list_methods(), list_methods())
-    datasets = resolve_names("dataset", [args.datasets] if args.datasets else None, list_datasets(),
-                             DEFAULT_DATASETS)
+    methods = resolve_names(
+        "method", [args.methods] if args.methods else None, list_methods(), list_methods()
+    )
+    datasets = resolve_names(
+        "dataset", [args.datasets] if args.datasets else None, list_datasets(), DEFAULT_DATASETS
+    )
     backends = [b.strip() for b in args.backends.split(",") if b.strip()]
     device = args.device
     if device == "auto":
         import torch
 
         device = "cuda" if torch.cuda.is_available() else "cpu"
-    config = RunConfig(methods=methods, datasets=datasets, backends=backends, scale=args.scale, seed=args.seed,
-                       out=args.out, resume=args.resume, force=args.force, retrain=args.retrain, shard=args.shard,
-                       threads=args.threads or usable_cores(), metric_mode=args.metric_mode, device=device,
-                       progress=not args.no_progress)
+    config = RunConfig(
+        methods=methods,
+        datasets=datasets,
+        backends=backends,
+        scale=args.scale,
+        seed=args.seed,
+        out=args.out,
+        resume=args.resume,
+        force=args.force,
+        retrain=args.retrain,
+        shard=args.shard,
+        threads=args.threads or usable_cores(),
+        metric_mode=args.metric_mode,
+        device=device,
+        progress=not args.no_progress,
+    )
     doc = Benchmark(config).run()
     failed = [r for r in doc["runs"] if r.get("status") == "parity-failed"]
     errors = doc.get("failures", [])
     print(f"results: {args.out / 'results.json'} ({len(doc['runs'])} records)")
     for r in failed:
         p = r["parity"]
-        print(f"PARITY FAILED: {r['method']} / {r['dataset']} / {r['backend']}: label agreement "
-              f"{p['label_agreement']:.4%}, mIoU delta {p['miou_delta']:.4f}")
+        print(
+            f"PARITY FAILED: {r['method']} / {r['dataset']} / {r['backend']}: label agreement "
+            f"{p['label_agreement']:.4%}, mIoU delta {p['miou_delta']:.4f}"
+        )
+    for sk in doc.get("skipped", []):
+        print(f"skipped: {sk['method']} / {sk['dataset']} / {sk['backend']}: {sk['reason']}")
     for f in errors:
         print(f"FAILED: {f['method']} / {f['dataset']} / {f['backend']}: {f['error']}")
     return 1 if failed or errors else 0

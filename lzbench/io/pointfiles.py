@@ -9,6 +9,8 @@ file with one integer per line (ConvPoint-ROS's `<name>_labels.txt`). Label ids 
 - `internal`: 0 unlabeled, 1 LZ, 2 non-LZ;
 - `semantickitti`: the on-disk ids 0 / 44 / 70 (through the label schema);
 - `binary`: ConvPoint's 0 unlandable / 1 landable;
+- `asprs`: ASPRS class codes (a LAS file exported to PLY/PCD): kept as `materials`, no labels; the
+  importer then applies the ASPRS rule of lzbench.io.las, as for LAS;
 - `auto` (default): `semantickitti` if the values lie in {0, 44, 70} and use 44 or 70, `internal`
   if they lie in {0, 1, 2}; any other set of values is an error, since guessing which of 0/1 means
   "landable" would silently invert the ground truth (`binary` must be asked for).
@@ -32,7 +34,7 @@ from lzbench.types import LZ, NON_LZ, PointCloud
 
 INTENSITY_FIELDS = ("intensity", "reflectivity", "remission", "scalar_intensity", "i")
 LABEL_FIELDS = ("label", "labels", "class", "classification", "semantic", "scalar_label")
-LABEL_IDS = ("auto", "internal", "semantickitti", "binary")
+LABEL_IDS = ("auto", "internal", "semantickitti", "binary", "asprs")
 FORMATS = {".ply": "ply", ".pcd": "pcd"}
 
 # float32 keeps ~1 mm up to 1e4 m; beyond that coordinates are shifted to a local origin
@@ -132,6 +134,10 @@ def convert_label_ids(raw: np.ndarray, label_ids: str = "auto", source: str | Pa
         else:
             raise DataError(source, f"label values {sorted(values)[:8]} are neither internal (0/1/2) nor "
                                     "SemanticKITTI (0/44/70); say which with label_ids ('binary' for 0/1)")
+    if label_ids == "asprs":
+        if (raw > 255).any():
+            raise DataError(source, f"ASPRS class codes are 0..255, got {int(raw.max())}")
+        return raw.astype(np.uint8)
     if label_ids == "semantickitti":
         return (schema or LabelSchema.default()).to_internal(raw.astype(np.uint32), source=source)
     if label_ids == "internal":
@@ -199,12 +205,15 @@ def read_point_file(path: str | Path, intensity_field: str | None = None, label_
             top = float(np.nanmax(inten)) if len(inten) else 0.0
             scale = 1.0 if top <= 1.0 else 255.0 if top <= 255.0 else 65535.0
         kw["intensity"] = np.clip(inten / scale, 0.0, 1.0).astype(np.float32)
+    target = "materials" if label_ids == "asprs" else "labels"
     if labels_txt is not None:
-        kw["labels"] = convert_label_ids(read_labels_txt(labels_txt, len(xyz)), label_ids, labels_txt)
+        kw[target] = convert_label_ids(read_labels_txt(labels_txt, len(xyz)), label_ids, labels_txt)
     else:
         l_name = _pick(list(attrs), label_field, LABEL_FIELDS, "label", path)
         if l_name is not None:
-            kw["labels"] = convert_label_ids(attrs[l_name].reshape(len(xyz), -1)[:, 0], label_ids, path)
+            kw[target] = convert_label_ids(attrs[l_name].reshape(len(xyz), -1)[:, 0], label_ids, path)
+        elif label_ids == "asprs":
+            raise DataError(path, f"label_ids 'asprs' but no class field; the file has {', '.join(attrs)}")
     bad = ~np.isfinite(xyz).all(axis=1)
     if bad.any():
         if nan == "error":

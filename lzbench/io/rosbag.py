@@ -32,6 +32,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -83,8 +84,10 @@ def livox_types(package: str = "livox_ros_driver") -> dict:
     return types
 
 
+@lru_cache(maxsize=2)
 def default_typestore(ros2: bool):
-    """Noetic or Humble standard types plus the Livox types, for bags that embed no definitions."""
+    """Noetic or Humble standard types plus the Livox types, for bags that embed no definitions.
+    Cached: building a store parses every .msg text, a few tenths of a second; it is only read."""
     from rosbags.typesys import Stores, get_typestore
 
     store = get_typestore(Stores.ROS2_HUMBLE if ros2 else Stores.ROS1_NOETIC)
@@ -453,20 +456,23 @@ class BagScans:
         except Exception as exc:  # rosbags raises assorted errors on malformed bytes
             raise DataError(self.path, f"cannot decode a {msgtype} message: {exc}") from exc
 
-    def read_poses(self) -> PoseInterpolator | None:
+    def read_poses(self, reader: Any = None) -> PoseInterpolator | None:
+        """The pose topic's poses (None when there is none), from an open reader or a new one."""
         if self.pose_topic == "none":
             return None
-        with _reader(self.path) as reader:
-            conns = [c for c in reader.connections if c.topic == self.pose_topic]
-            get = POSE_TYPES[self.topics[self.pose_topic]]
-            times, mats = [], []
-            for conn, _, raw in _messages(reader, conns, self.path):
-                msg = self._deserialize(reader, raw, conn.msgtype)
-                try:
-                    mats.append(_pose_matrix(get(msg)))
-                except ValueError as exc:
-                    raise DataError(self.path, f"{self.pose_topic}: {exc}") from exc
-                times.append(_stamp(msg.header))
+        if reader is None:
+            with _reader(self.path) as own:
+                return self.read_poses(own)
+        conns = [c for c in reader.connections if c.topic == self.pose_topic]
+        get = POSE_TYPES[self.topics[self.pose_topic]]
+        times, mats = [], []
+        for conn, _, raw in _messages(reader, conns, self.path):
+            msg = self._deserialize(reader, raw, conn.msgtype)
+            try:
+                mats.append(_pose_matrix(get(msg)))
+            except ValueError as exc:
+                raise DataError(self.path, f"{self.pose_topic}: {exc}") from exc
+            times.append(_stamp(msg.header))
         if not times:
             raise DataError(self.path, f"pose topic {self.pose_topic!r} has no messages")
         return PoseInterpolator(np.array(times), np.array(mats), self.path)
@@ -484,56 +490,59 @@ class BagScans:
         return _livox_fields(meta, pts, where)
 
     def frames(self) -> Iterator[Frame]:
-        poses = self.read_poses()
+        with _reader(self.path) as reader:
+            yield from self._frames(reader)
+
+    def _frames(self, reader: Any) -> Iterator[Frame]:
+        poses = self.read_poses(reader)
         self.stats = {"messages": 0, "frames": 0, "points": 0, "dropped_nan": 0, "dropped_origin": 0,
                       "dropped_no_pose": 0, "empty": 0, "cloud_topic": self.cloud_topic,
                       "cloud_type": self.cloud_type, "pose_topic": self.pose_topic,
                       "poses": "identity" if poses is None else "interpolated"}
         ext = np.eye(4) if self.extrinsic is None else self.extrinsic
-        with _reader(self.path) as reader:
-            conns = [c for c in reader.connections if c.topic == self.cloud_topic]
-            for index, (conn, bag_ns, raw) in enumerate(_messages(reader, conns, self.path)):
-                self.stats["messages"] += 1
-                if index % self.every:
+        conns = [c for c in reader.connections if c.topic == self.cloud_topic]
+        for index, (conn, bag_ns, raw) in enumerate(_messages(reader, conns, self.path)):
+            self.stats["messages"] += 1
+            if index % self.every:
+                continue
+            if self.max_frames is not None and self.stats["frames"] >= self.max_frames:
+                break
+            where = f"{self.path} [{self.cloud_topic} message {index}]"
+            f = self._decode(reader, conn, raw, index)
+            xyz = f["xyz"]
+            finite = np.isfinite(xyz).all(axis=1)
+            if not finite.all() and self.nan == "error":
+                raise DataError(where, f"{int((~finite).sum())} points have NaN/inf coordinates")
+            xyz0 = np.where(finite[:, None], xyz, 0.0)
+            keep = finite & (np.einsum("ij,ij->i", xyz0, xyz0) > self.min_range ** 2)
+            self.stats["dropped_nan"] += int((~finite).sum())
+            self.stats["dropped_origin"] += int((finite & ~keep).sum())
+            if not keep.any():
+                self.stats["empty"] += 1
+                continue
+            f = {k: v[keep] for k, v in f.items()}
+            abs_t = f.get("abs_time")
+            start = float(abs_t.min()) if abs_t is not None else 1e-9 * bag_ns
+            end = float(abs_t.max()) if abs_t is not None else start
+            if poses is not None:
+                if not poses.covers(np.array([start]), self.pose_tolerance_s)[0]:
+                    self.stats["dropped_no_pose"] += 1
                     continue
-                if self.max_frames is not None and self.stats["frames"] >= self.max_frames:
-                    break
-                where = f"{self.path} [{self.cloud_topic} message {index}]"
-                f = self._decode(reader, conn, raw, index)
-                xyz = f["xyz"]
-                finite = np.isfinite(xyz).all(axis=1)
-                if not finite.all() and self.nan == "error":
-                    raise DataError(where, f"{int((~finite).sum())} points have NaN/inf coordinates")
-                xyz0 = np.where(finite[:, None], xyz, 0.0)
-                keep = finite & (np.einsum("ij,ij->i", xyz0, xyz0) > self.min_range ** 2)
-                self.stats["dropped_nan"] += int((~finite).sum())
-                self.stats["dropped_origin"] += int((finite & ~keep).sum())
-                if not keep.any():
-                    self.stats["empty"] += 1
-                    continue
-                f = {k: v[keep] for k, v in f.items()}
-                abs_t = f.get("abs_time")
-                start = float(abs_t.min()) if abs_t is not None else 1e-9 * bag_ns
-                end = float(abs_t.max()) if abs_t is not None else start
-                if poses is not None:
-                    if not poses.covers(np.array([start]), self.pose_tolerance_s)[0]:
-                        self.stats["dropped_no_pose"] += 1
-                        continue
-                    pose, end_pose = poses.at(np.array([start, end])) @ ext
-                else:
-                    pose, end_pose = np.eye(4), None
-                inten = f.get("intensity")
-                if inten is not None:
-                    inten = np.clip(inten / self.intensity_max, 0, 1).astype(np.float32)
-                cloud = PointCloud(
-                    xyz=f["xyz"].astype(np.float32), intensity=inten,
-                    time=None if abs_t is None else (abs_t - start),
-                    ring=f.get("ring"))
-                frame = Frame(cloud=cloud, pose=pose, stamp=start, index=self.stats["frames"],
-                              sequence=self.sequence, end_pose=end_pose)
-                self.stats["frames"] += 1
-                self.stats["points"] += len(cloud)
-                yield frame
+                pose, end_pose = poses.at(np.array([start, end])) @ ext
+            else:
+                pose, end_pose = np.eye(4), None
+            inten = f.get("intensity")
+            if inten is not None:
+                inten = np.clip(inten / self.intensity_max, 0, 1).astype(np.float32)
+            cloud = PointCloud(
+                xyz=f["xyz"].astype(np.float32), intensity=inten,
+                time=None if abs_t is None else (abs_t - start),
+                ring=f.get("ring"))
+            frame = Frame(cloud=cloud, pose=pose, stamp=start, index=self.stats["frames"],
+                          sequence=self.sequence, end_pose=end_pose)
+            self.stats["frames"] += 1
+            self.stats["points"] += len(cloud)
+            yield frame
         if self.stats["frames"] == 0:
             st = self.stats
             raise DataError(self.path, f"no usable scans on {self.cloud_topic!r}: {st['messages']} messages, "

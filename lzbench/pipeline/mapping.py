@@ -87,12 +87,27 @@ def compensate_motion(xyz: np.ndarray, pose0: np.ndarray, pose1: np.ndarray, s: 
 
 @dataclass
 class _Chunk:
-    keys: np.ndarray  # (n,) int64 sorted cell keys
-    xyz: np.ndarray  # (n, 3) float64 world coordinates, in key order
+    """Points sorted by cell key; `cells` the distinct keys, `starts` (len(cells) + 1) their offsets.
+    Columns are separate contiguous float64 arrays so masks and copies run at memory speed."""
+
+    cells: np.ndarray
+    starts: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
     fields: dict[str, np.ndarray] = field(default_factory=dict)
 
     def __len__(self) -> int:
-        return len(self.keys)
+        return len(self.x)
+
+    @classmethod
+    def from_sorted(cls, keys: np.ndarray, x, y, z, fields) -> _Chunk:
+        first = np.flatnonzero(np.diff(keys)) + 1
+        starts = np.concatenate([[0], first, [len(keys)]]).astype(np.int64)
+        return cls(cells=keys[starts[:-1]], starts=starts, x=x, y=y, z=z, fields=fields)
+
+    def keys(self) -> np.ndarray:
+        return np.repeat(self.cells, np.diff(self.starts))
 
 
 class PointMap:
@@ -176,7 +191,8 @@ class PointMap:
             return
         keys = self._keys(world[:, 0], world[:, 1])
         order = np.argsort(keys, kind="stable")
-        chunk = _Chunk(keys=keys[order], xyz=world[order], fields={k: v[order] for k, v in values.items()})
+        chunk = _Chunk.from_sorted(keys[order], world[order, 0], world[order, 1], world[order, 2],
+                                   {k: v[order] for k, v in values.items()})
         lo, hi = world.min(axis=0), world.max(axis=0)
         self.x_min, self.x_max = min(self.x_min, lo[0]), max(self.x_max, hi[0])
         self.y_min, self.y_max = min(self.y_min, lo[1]), max(self.y_max, hi[1])
@@ -188,11 +204,12 @@ class PointMap:
 
     @staticmethod
     def _merge(chunks: list[_Chunk]) -> _Chunk:
-        keys = np.concatenate([c.keys for c in chunks])
+        keys = np.concatenate([c.keys() for c in chunks])
         order = np.argsort(keys, kind="stable")  # timsort: sorted runs merge in linear time
-        cat = lambda arrs: np.concatenate(arrs)[order]  # noqa: E731
-        return _Chunk(keys=keys[order], xyz=cat([c.xyz for c in chunks]),
-                      fields={k: cat([c.fields[k] for c in chunks]) for k in chunks[0].fields})
+        cat = lambda arrs: np.concatenate(arrs).take(order)  # noqa: E731
+        return _Chunk.from_sorted(keys.take(order), cat([c.x for c in chunks]), cat([c.y for c in chunks]),
+                                  cat([c.z for c in chunks]),
+                                  fields={k: cat([c.fields[k] for c in chunks]) for k in chunks[0].fields})
 
     def compact(self) -> None:
         """Merge every chunk into one (fastest queries)."""
@@ -231,21 +248,20 @@ class PointMap:
         pieces: list[tuple[_Chunk, int, int, np.ndarray | None]] = []
         total = 0
         for chunk in self._chunks:
-            cuts = np.searchsorted(chunk.keys, bounds.ravel()).reshape(-1, 4)
+            cuts = chunk.starts[np.searchsorted(chunk.cells, bounds.ravel())].reshape(-1, 4)
             if cx2 == cx1:  # one cell column: its first and last cell are the same
                 cuts[:, 1] = cuts[:, 2] = cuts[:, 3]
             for (a, m1, m2, b), edge in zip(cuts.tolist(), edge_row.tolist()):
                 if b <= a:
                     continue
-                spans = [(a, b)] if edge else [(a, m1), (m1, m2), (m2, b)]
-                for j, (p, q) in enumerate(spans):
+                for j, (p, q) in enumerate([(a, b)] if edge else [(a, m1), (m1, m2), (m2, b)]):
                     if q <= p:
                         continue
                     if not edge and j == 1:
                         pieces.append((chunk, p, q, None))
                         total += q - p
                         continue
-                    xs, ys = chunk.xyz[p:q, 0], chunk.xyz[p:q, 1]
+                    xs, ys = chunk.x[p:q], chunk.y[p:q]
                     keep = (xs >= x1) & (xs < x2)
                     if edge:
                         keep &= (ys >= y1) & (ys < y2)
@@ -259,16 +275,13 @@ class PointMap:
         kw = {k: np.empty(total, _FIELD_DTYPES[k]) for k in names}
         off = 0
         for chunk, p, q, sel in pieces:
-            if sel is None:
-                n = q - p
-                np.subtract(chunk.xyz[p:q], origin, out=xyz[off:off + n], casting="unsafe")
-                for k in names:
-                    kw[k][off:off + n] = chunk.fields[k][p:q]
-            else:
-                n = len(sel)
-                np.subtract(chunk.xyz[p:q][sel], origin, out=xyz[off:off + n], casting="unsafe")
-                for k in names:
-                    kw[k][off:off + n] = chunk.fields[k][p:q][sel]
+            n = q - p if sel is None else len(sel)
+            dst = slice(off, off + n)
+            for axis, (col, o) in enumerate(((chunk.x, cx), (chunk.y, cy), (chunk.z, z0))):
+                src = col[p:q] if sel is None else col[p:q].take(sel)
+                np.subtract(src, o, out=xyz[dst, axis], casting="unsafe")
+            for k in names:
+                kw[k][dst] = chunk.fields[k][p:q] if sel is None else chunk.fields[k][p:q].take(sel)
             off += n
         return PointCloud(xyz, origin=origin, **kw)
 
@@ -277,7 +290,7 @@ class PointMap:
         names = self.fields or ()
         if not self._chunks:
             return PointCloud(np.zeros((0, 3)), **{k: np.zeros(0, _FIELD_DTYPES[k]) for k in names})
-        xyz = np.concatenate([c.xyz for c in self._chunks])
+        xyz = np.column_stack([np.concatenate([getattr(c, a) for c in self._chunks]) for a in "xyz"])
         return PointCloud(xyz, **{k: np.concatenate([c.fields[k] for c in self._chunks]) for k in names})
 
 

@@ -264,6 +264,23 @@ def _draw_sites(
     return len(sites)
 
 
+def _mark_sites(
+    ax: Any, xyz: np.ndarray, labels: np.ndarray, gt: np.ndarray, vehicle: str, cell: float
+) -> int | None:
+    n = _draw_sites(ax, xyz, labels, gt, vehicle, cell)
+    if n == 0:  # say so: an empty panel would read as "not computed"
+        ax.text(
+            0.02,
+            0.02,
+            f"no {vehicle} site",
+            transform=ax.transAxes,
+            fontsize=8,
+            color="white",
+            bbox={"facecolor": "black", "alpha": 0.6, "pad": 2},
+        )
+    return n
+
+
 @dataclass
 class QualitativeInput:
     dataset: str
@@ -330,14 +347,14 @@ def qualitative_figure(
     axs[0, 1].set_title("ground truth", fontsize=9)
     sites_drawn = False
     if vehicle:
-        sites_drawn = _draw_sites(axs[0, 1], cloud.xyz, gt, gt, vehicle, cell) is not None
+        sites_drawn = _mark_sites(axs[0, 1], cloud.xyz, gt, gt, vehicle, cell) is not None
     _materials_panel(axs[1, 1], td, cloud, imshow)
     for j, (r, pred) in enumerate(preds, start=2):
         axs[0, j].imshow(td.colours(_label_rgb(pred)), **imshow)
         unsafe = int(error_classes(pred, gt)["unsafe"].sum())
         axs[0, j].set_title(f"{r.method} ({r.backend})", fontsize=9)
         if vehicle:
-            _draw_sites(axs[0, j], cloud.xyz, pred, gt, vehicle, cell)
+            _mark_sites(axs[0, j], cloud.xyz, pred, gt, vehicle, cell)
         axs[1, j].imshow(td.colours(_error_rgb(pred, gt)), **imshow)
         scored = int((gt != UNLABELED).sum())
         acc = float(error_classes(pred, gt)["correct"].sum()) / max(scored, 1)

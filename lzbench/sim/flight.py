@@ -18,7 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 G = 9.81
 
@@ -33,11 +33,36 @@ class Trajectory:
         return len(self.times)
 
     def interpolate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Body positions (N, 3) and rotation matrices (N, 3, 3) at times t (linear + slerp)."""
+        """Body positions (N, 3) and rotation matrices (N, 3, 3) at times t: linear in position,
+        slerp in rotation, R(t) = R_k exp(s log(R_k^T R_k+1)), between the two keys around t."""
         t = np.clip(np.asarray(t, np.float64), self.times[0], self.times[-1])
         pos = np.stack([np.interp(t, self.times, self.positions[:, a]) for a in range(3)], axis=1)
-        rot = Slerp(self.times, self.rotations)(t).as_matrix()
-        return pos, rot
+        k = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, len(self.times) - 2)
+        s = (t - self.times[k]) / (self.times[k + 1] - self.times[k])
+        if self._rel is None:
+            self._mats = self.rotations.as_matrix()
+            self._rel = (self.rotations[:-1].inv() * self.rotations[1:]).as_rotvec()
+        rv = self._rel[k] * s[:, None]
+        return pos, self._mats[k] @ rodrigues(rv)
+
+    _rel: np.ndarray | None = None
+    _mats: np.ndarray | None = None
+
+    def rotate_in_scan(self, k: int, s: np.ndarray, body_vectors: np.ndarray) -> np.ndarray:
+        """Body vectors (N, 3) of rays fired at fractions s (N,) of the interval from key k to k+1,
+        rotated to world: R_k exp(s log(R_k^T R_k+1)) v, without building N matrices."""
+        if self._rel is None:
+            self._mats = self.rotations.as_matrix()
+            self._rel = (self.rotations[:-1].inv() * self.rotations[1:]).as_rotvec()
+        w = self._rel[k]
+        theta = float(np.linalg.norm(w))
+        v = body_vectors
+        if theta > 1e-12:
+            axis = w / theta
+            a = s[:, None] * theta
+            cos_a, sin_a = np.cos(a), np.sin(a)
+            v = v * cos_a + np.cross(axis, v) * sin_a + np.outer(v @ axis, axis) * (1 - cos_a)
+        return v @ self._mats[k].T
 
     def sensor_poses(self, mount: np.ndarray, lever_arm=(0.0, 0.0, -0.2)) -> np.ndarray:
         """(K, 4, 4) sensor-to-world (scene-local) poses at the key times."""
@@ -50,6 +75,18 @@ class Trajectory:
     @property
     def speed(self) -> np.ndarray:
         return np.linalg.norm(np.diff(self.positions, axis=0), axis=1) / np.diff(self.times)
+
+
+def rodrigues(rotvec: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotation matrices of rotation vectors (vectorised Rodrigues formula)."""
+    theta = np.linalg.norm(rotvec, axis=1)
+    small = theta < 1e-12
+    k = rotvec / np.where(small, 1.0, theta)[:, None]
+    K = np.zeros((len(rotvec), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    st, ct = np.sin(theta)[:, None, None], (1 - np.cos(theta))[:, None, None]
+    return np.eye(3)[None] + st * K + ct * (K @ K)
 
 
 # ---- paths (dense xy polylines at fixed spacing, z separately) ----------------------------------

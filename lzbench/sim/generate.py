@@ -71,7 +71,9 @@ class SequencePlan:
         return f"{self.index:02d}"
 
 
-def plan(preset: Preset, scale: str, seed: int) -> list[SequencePlan]:
+def plan(preset: Preset, scale: str, seed: int, scans: int | None = None) -> list[SequencePlan]:
+    """The sequences of a preset: train parts, then the same parts over new terrain for val.
+    `scans` overrides the scale's scans per sequence (tests, quick looks)."""
     get_scale(scale)
     out = []
     for s_i, split in enumerate(("train", "val")):
@@ -79,7 +81,7 @@ def plan(preset: Preset, scale: str, seed: int) -> list[SequencePlan]:
             idx = s_i * len(preset.parts) + p_i
             key = (int(seed), zlib.crc32(preset.name.encode()), zlib.crc32(part.name.encode()), s_i)
             out.append(SequencePlan(idx, split, part, p_i, make_sensor(part.sensor, **part.sensor_overrides),
-                                    part.scans[scale], key))
+                                    int(scans) if scans else part.scans[scale], key))
     return out
 
 
@@ -125,7 +127,6 @@ def build_world(preset: Preset, sp: SequencePlan) -> World:
     origin = (sp.index * SEQUENCE_SPACING_M + lo[0], lo[1], 0.0)
     scene = Scene.flat(float(size[0]), float(size[1]), part.res, origin=origin, name=part.name)
     part.layout(scene, path_local, rng)
-    scene.height = np.maximum(scene.height, scene.ground - 0.0) if False else scene.height
     ground_z = float(np.median(scene.sample_ground(path_local[:, 0], path_local[:, 1])))
     traj = fl.fly(path_local, part.altitude, part.speed, sp.n_scans, sensor.scan_period, ground_z=ground_z)
     return World(scene=scene, hf=Heightfield(scene.height, scene.res), grid=lz_grid(scene, preset.label_rule),
@@ -156,13 +157,13 @@ def simulate(world: World, seed_key: tuple[int, ...], progress: bool = False) ->
     for b0 in range(0, n_scans, per_batch):
         scans = range(b0, min(b0 + per_batch, n_scans))
         firings = [template if template is not None else sensor.firings(traj.times[s]) for s in scans]
-        t_abs = np.concatenate([traj.times[s] + f.time for s, f in zip(scans, firings)])
-        pos, rot = traj.interpolate(t_abs)
-        R = rot @ mount  # sensor-to-world per firing
-        f_dir = np.concatenate([f.direction for f in firings])
-        f_org = np.concatenate([f.origin for f in firings])
-        d = np.einsum("nij,nj->ni", R, f_dir)
-        o = pos + np.einsum("nij,j->ni", rot, lever) + np.einsum("nij,nj->ni", R, f_org)
+        o_parts, d_parts = [], []
+        for s, f in zip(scans, firings):
+            frac = f.time / (traj.times[s + 1] - traj.times[s])
+            d_parts.append(traj.rotate_in_scan(s, frac, f.direction @ mount.T))
+            pos = traj.positions[s] + frac[:, None] * (traj.positions[s + 1] - traj.positions[s])
+            o_parts.append(pos + traj.rotate_in_scan(s, frac, f.origin @ mount.T + lever))
+        o, d = np.concatenate(o_parts), np.concatenate(d_parts)
         hits = world.hf.cast(o, d, sensor.max_range_m)
         start = 0
         for s, f in zip(scans, firings):
@@ -185,8 +186,10 @@ def simulate(world: World, seed_key: tuple[int, ...], progress: bool = False) ->
 
 
 def generate(preset_name: str, scale: str, seed: int, out: str | Path, force: bool = False,
-             progress: bool = True, pose_noise: bool = False, preview: bool = False) -> Path:
-    """Write the preset's tree to `out` (atomically: a temporary sibling renamed at the end)."""
+             progress: bool = True, pose_noise: bool = False, preview: bool = False,
+             scans: int | None = None) -> Path:
+    """Write the preset's tree to `out` (atomically: a temporary sibling renamed at the end).
+    `scans` overrides the scans per sequence (the scale's numbers otherwise)."""
     preset = get_preset(preset_name)
     out = Path(out)
     if out.exists() and not force:
@@ -197,7 +200,7 @@ def generate(preset_name: str, scale: str, seed: int, out: str | Path, force: bo
         shutil.rmtree(tmp)
     t0 = time.perf_counter()
     try:
-        info = _write_tree(preset, scale, int(seed), tmp, progress, pose_noise, preview)
+        info = _write_tree(preset, scale, int(seed), tmp, progress, pose_noise, preview, scans)
         info["seconds"] = round(time.perf_counter() - t0, 2)
         write_json(tmp / "generation.json", {"seconds": info["seconds"]})  # timing kept out of dataset.json
         if out.exists():
@@ -214,9 +217,9 @@ def generate(preset_name: str, scale: str, seed: int, out: str | Path, force: bo
 
 
 def _write_tree(preset: Preset, scale: str, seed: int, root: Path, progress: bool, pose_noise: bool,
-                preview: bool) -> dict:
+                preview: bool, scans: int | None = None) -> dict:
     schema = LabelSchema.default()
-    plans = plan(preset, scale, seed)
+    plans = plan(preset, scale, seed, scans)
     sequences = {}
     used_materials: set[int] = set()
     totals = np.zeros(2, np.int64)
@@ -260,6 +263,7 @@ def _write_tree(preset: Preset, scale: str, seed: int, root: Path, progress: boo
     info = {
         "name": preset.name, "preset": preset.name, "kind": "synthetic", "description": preset.description,
         "scale": scale, "seed": seed, "generator_version": GENERATOR_VERSION, "splits": splits,
+        "scans_override": scans,
         "materials": legend(), "materials_present": sorted(int(m) for m in used_materials),
         "sensor": first.describe(), "label_rule": preset.label_rule.describe(), "pose_noise": bool(pose_noise),
         "points": int(totals[0]), "lz_share": round(float(totals[1]) / max(int(totals[0]), 1), 4),

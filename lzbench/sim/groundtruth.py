@@ -43,27 +43,24 @@ class LabelRule:
 
 def plane_fit_maps(height: np.ndarray, res: float, window_m: float) -> tuple[np.ndarray, np.ndarray]:
     """Slope (degrees) and residual std (m) of the least-squares plane over a square window
-    centred on every vertex, from box-filtered moments (exact for the interior; the edge rows use
-    the reflected surface)."""
+    centred on every vertex, from box-filtered moments. On a regular grid the window's x and y
+    offsets are uncorrelated with variance (w^2 - 1) / 12 res^2, so the plane's gradient is
+    cov(h, x) / var(x) and cov(h, y) / var(y). The outermost half-window (beyond any sensor's reach
+    by construction of the scenes) uses the reflected surface."""
     w = max(int(round(window_m / res)) | 1, 3)  # odd window in vertices
     h = np.asarray(height, np.float64)
     ny, nx = h.shape
-    # coordinates relative to each window centre: E[x] = 0, Var[x] = (w^2 - 1) / 12 * res^2
-    X = np.broadcast_to((np.arange(nx) * res)[None, :], h.shape)
-    Y = np.broadcast_to((np.arange(ny) * res)[:, None], h.shape)
     f = lambda a: ndimage.uniform_filter(a, size=w, mode="reflect")  # noqa: E731
-    mh = f(h)
-    var_x = (w * w - 1) / 12.0 * res * res
-    # with reflect mode the local mean of X is not exactly the centre near edges; use the filtered one
-    mx, my = f(np.array(X)), f(np.array(Y))
-    cov_hx = f(h * X) - mh * mx
-    cov_hy = f(h * Y) - mh * my
-    vx = f(np.array(X) ** 2) - mx * mx
-    vy = f(np.array(Y) ** 2) - my * my
-    vx = np.where(vx > 1e-12, vx, var_x)
-    vy = np.where(vy > 1e-12, vy, var_x)
-    gx, gy = cov_hx / vx, cov_hy / vy
-    var_h = f(h * h) - mh * mh
+    # offsets relative to the grid centre keep the products small (no cancellation)
+    X = ((np.arange(nx) - nx // 2) * res)[None, :]
+    Y = ((np.arange(ny) - ny // 2) * res)[:, None]
+    hc = h - float(np.median(h))
+    mh = f(hc)
+    var_xy = (w * w - 1) / 12.0 * res * res
+    cov_hx = f(hc * X) - mh * X
+    cov_hy = f(hc * Y) - mh * Y
+    gx, gy = cov_hx / var_xy, cov_hy / var_xy
+    var_h = f(hc * hc) - mh * mh
     resid = np.maximum(var_h - gx * cov_hx - gy * cov_hy, 0.0)
     slope = np.degrees(np.arctan(np.hypot(gx, gy)))
     return slope, np.sqrt(resid)

@@ -267,9 +267,8 @@ def layout_holyrood(scene: Scene, path: np.ndarray, rng) -> None:
     scene.material[armour] = mid("rock_armour")
     ground_level = ground_at(scene, cx, cy)
     scene.ground[water | armour] = np.minimum(scene.ground[water | armour], ground_level)
-    scene.height[:] = np.maximum(scene.ground, scene.height * 0 + scene.ground)
-    calm = np.zeros(scene.shape)
-    scene.height[water] = level + calm[water]
+    scene.height[:] = scene.ground
+    scene.height[water] = level
     scene.ground[water] = level - 4
     scene.material[water] = mid("water_calm")
     sc.add_boulders(scene, lambda x, y: (x > np.interp(y, np.arange(len(shore_x)) * scene.res, shore_x) - 7)
@@ -306,7 +305,7 @@ def layout_lighthouse(scene: Scene, path: np.ndarray, rng) -> None:
                     & (x - (cx + 25 + 10 * np.sin(y / 35.0)) < 4),
                     cx - 10, 0, cx + 60, scene.size[1], int(scene.size[1] * 3), size=(1.0, 3.0),
                     height=(0.5, 2.0), material="snowy_rock", rng=rng)
-    sea(scene, rng, dist > 3, level=float(np.percentile(scene.ground, 5)) - 1.0 if False else -1.5, amplitude=0.5)
+    sea(scene, rng, dist > 3, level=-1.5, amplitude=0.5)
     # the helipad on the headland, packed snow, a lighthouse, rough heath, grass
     hx, hy = cx - 35, cy
     level = ground_at(scene, hx, hy)
@@ -347,21 +346,35 @@ def layout_taxiway(scene: Scene, path: np.ndarray, rng) -> None:
         for s in np.arange(-L / 2, L / 2, 30.0):
             o2 = side * 14.0
             sc.add_pole(scene, cx + s * np.cos(ang) - o2 * np.sin(ang), cy + s * np.sin(ang) + o2 * np.cos(ang), 0.5)
-    # apron with parked aircraft-sized boxes and hangars on one side
-    off = 60.0
-    ax, ay = cx - off * np.sin(ang), cy + off * np.cos(ang)
-    sc.paint_rect(scene, ax, ay, 160, 60, ang, "concrete", level=level, blend=6.0)
-    for k in range(-2, 3):
-        s = k * 32.0
-        sc.raise_box(scene, ax + s * np.cos(ang) - 10 * np.sin(ang), ay + s * np.sin(ang) + 10 * np.cos(ang),
-                     12, 3, ang, 3.0, "vehicle", rounded=0.8)
-    for k in (-1, 0, 1):
-        s = k * 50.0
-        h = 95.0
-        sc.add_building(scene, cx + s * np.cos(ang) - h * np.sin(ang), cy + s * np.sin(ang) + h * np.cos(ang),
-                        40, 28, ang, rng.uniform(8, 12), "flat", rng=rng)
-    scatter_trees(scene, rng, 0, 0, *scene.size, 0.0015,
-                  avoid=lambda x, y: abs(-(x - cx) * np.sin(ang) + (y - cy) * np.cos(ang)) < 130)
+    # one side: a service road with traffic, a fence, the apron with parked aircraft, hangars
+    def at(s_along, off):
+        return cx + s_along * np.cos(ang) - off * np.sin(ang), cy + s_along * np.sin(ang) + off * np.cos(ang)
+    road(scene, rng, *at(-L / 2, 24.0), *at(L / 2, 24.0), width=7.0, traffic=0.03)
+    sc.add_fence(scene, *at(-L / 2, 29.0), *at(L / 2, 29.0), 2.0)
+    ax, ay = at(0.0, 52.0)
+    sc.paint_rect(scene, ax, ay, L, 40, ang, "concrete", level=level, blend=4.0)
+    for s_along in np.arange(-L / 2 + 20, L / 2 - 20, 28.0):
+        px, py = at(s_along + rng.uniform(-4, 4), 52.0 + rng.uniform(-6, 6))
+        sc.raise_box(scene, px, py, rng.uniform(10, 16), rng.uniform(2.5, 3.5), ang + rng.uniform(-0.3, 0.3),
+                     rng.uniform(2.5, 4.0), "vehicle", rounded=0.8)
+    for s_along in np.arange(-L / 2 + 30, L / 2 - 30, 55.0):
+        hx, hy = at(s_along, 90.0)
+        sc.add_building(scene, hx, hy, 40, 28, ang, rng.uniform(8, 12), "flat", rng=rng)
+    # other side: rough, unmown verge with a drainage ditch, then trees
+    vx, vy = at(0.0, -24.0)
+    sy, sx, X, Y = scene.window(*(np.minimum(at(-L / 2, -18.0), at(L / 2, -34.0)) - 2),
+                                *(np.maximum(at(-L / 2, -18.0), at(L / 2, -34.0)) + 2))
+    across = -(X - cx) * np.sin(ang) + (Y - cy) * np.cos(ang)
+    verge = (across < -17.0) & (across > -34.0)
+    bumps = sc.smooth_noise(X.shape, scene.res, 1.2, 0.22, rng)
+    scene.ground[sy, sx][verge] += bumps[verge]
+    scene.height[sy, sx][verge] = scene.ground[sy, sx][verge]
+    scene.material[sy, sx][verge] = mid("rough_ground")
+    ditch = (across < -26.0) & (across > -30.0)
+    scene.height[sy, sx][ditch] = level - 0.6
+    scene.material[sy, sx][ditch] = mid("water_calm")
+    scatter_trees(scene, rng, 0, 0, *scene.size, 0.01,
+                  avoid=lambda x, y: -(x - cx) * np.sin(ang) + (y - cy) * np.cos(ang) > -38)
 
 
 def layout_airport_town(scene: Scene, path: np.ndarray, rng) -> None:
@@ -376,30 +389,35 @@ def layout_airport_town(scene: Scene, path: np.ndarray, rng) -> None:
     road(scene, rng, cx - 400, cy - 120, cx + 400, cy - 120, width=24, traffic=0.03)  # highway
     runway = lambda x, y: abs(-(x - cx - 40 * np.cos(ang + 1.57)) * np.sin(ang)  # noqa: E731
                               + (y - cy - 40 * np.sin(ang + 1.57)) * np.cos(ang)) < 45 or abs(y - cy + 120) < 20
-    parcels(scene, rng, 48.0, {"block": 3, "house": 2, "lawn": 3, "parking": 1.5, "forest": 1.5, "field": 2},
-            skip=runway, road_width=8.0)
+    parcels(scene, rng, 48.0, {"block": 4, "house": 3, "lawn": 1.5, "parking": 1.5, "forest": 2.5, "field": 1,
+                               "pond": 0.5},
+            skip=runway, road_width=10.0)
 
 
 def layout_hkairport(scene: Scene, path: np.ndarray, rng) -> None:
     base_terrain(scene, rng, relief=0.3)
     cx, cy = path[:, 0].mean(), path[:, 1].mean()
     level = ground_at(scene, cx, cy)
-    sc.paint_rect(scene, cx, cy, 240, 80, 0.0, "grass", level=level, blend=15)
+    # the model airfield is small: a 200 x 22 m runway in a narrow grass strip, hemmed in by fish
+    # ponds, trees and the club's buildings (Yuen Long)
+    sc.paint_rect(scene, cx, cy, 240, 44, 0.0, "grass", level=level, blend=6)
     sc.paint_rect(scene, cx, cy, 200, 22, 0.0, "concrete", level=level)
     for s in np.arange(-90, 91, 12.0):
         sc.paint_rect(scene, cx + s, cy, 6.0, 0.4, 0.0, "runway_marking")
-    house(scene, rng, cx - 40, cy + 55, 0.0, flat=True, size=(24, 10))
-    parking_lot(scene, rng, cx + 10, cy + 58, 40, 16, fill=0.5)
-    road(scene, rng, cx - 400, cy + 75, cx + 400, cy + 75, width=7, traffic=0.02)
-    airfield = lambda x, y: abs(x - cx) < 140 and abs(y - cy) < 82  # noqa: E731
-    parcels(scene, rng, 40.0, {"pond": 3.5, "forest": 1.5, "field": 1.0, "house": 0.7, "lawn": 0.8},
+    sc.add_fence(scene, cx - 120, cy + 21, cx + 120, cy + 21, 1.5)
+    house(scene, rng, cx - 40, cy + 30, 0.0, flat=True, size=(24, 10))
+    parking_lot(scene, rng, cx + 10, cy + 31, 40, 14, fill=0.6)
+    road(scene, rng, cx - 400, cy + 44, cx + 400, cy + 44, width=7, traffic=0.03)
+    scatter_trees(scene, rng, cx - 400, cy - 34, cx + 400, cy - 24, 0.05)
+    airfield = lambda x, y: abs(x - cx) < 130 and abs(y - cy) < 50  # noqa: E731
+    parcels(scene, rng, 30.0, {"pond": 4.0, "forest": 1.5, "field": 0.8, "house": 0.7, "lawn": 0.5},
             skip=airfield)
 
 
 def layout_amtown(scene: Scene, path: np.ndarray, rng) -> None:
     base_terrain(scene, rng, relief=3.0)
-    parcels(scene, rng, 38.0, {"house": 3.5, "lawn": 2.0, "orchard": 1.0, "field": 3.0, "block": 0.6,
-                               "parking": 0.4, "pond": 0.3, "forest": 0.7},
+    parcels(scene, rng, 38.0, {"house": 3.0, "lawn": 2.0, "orchard": 0.8, "field": 4.0, "block": 0.5,
+                               "parking": 0.4, "pond": 0.3, "forest": 0.5},
             road_width=7.0)
     W, H = scene.size
     # a river across the town

@@ -82,7 +82,7 @@ class Heightfield:
 
     # ------------------------------------------------------------------------------------------
     def cast(self, origin: np.ndarray, direction: np.ndarray, t_max: float | np.ndarray,
-             max_iterations: int = 4000) -> Hits:
+             max_iterations: int = 4000, start_level: int = 5) -> Hits:
         """First intersection of rays `origin + t * direction` (both (N, 3), scene-local, unit
         directions) with the surface, for 0 <= t <= t_max. Rays leaving the grid miss.
 
@@ -123,7 +123,7 @@ class Heightfield:
             step_h = (self.res / np.maximum(np.maximum(np.abs(d64[0][ids]), np.abs(d64[1][ids])), 1e-12))
             step_h = step_h.astype(f32)
             inv_down = np.where(d64[2][ids] < 0, -1.0 / np.minimum(d64[2][ids], -1e-300), np.inf).astype(f32)
-        k = np.full(len(ids), self.levels - 1, np.int32)
+        k = np.full(len(ids), min(self.levels - 1, start_level), np.int32)
         top = self.levels - 1
         inv_res = f32(1.0 / self.res)
         ncx0, ncy0, width = f32(self.ncx0 - 1), f32(self.ncy0 - 1), self.width
@@ -131,7 +131,11 @@ class Heightfield:
         tol = f32(1e-4)  # well above float32 rounding of z (1.5e-5 m at 200 m)
         it = 0
         ray_steps = 0
-        while len(ids) and it < max_iterations:
+        # Finished rays are frozen (alive False) and dropped from the arrays only once a fifth of
+        # them are: compacting ~14 arrays on every iteration costs more than carrying a few.
+        alive = np.ones(len(ids), bool)
+        n_alive = len(ids)
+        while n_alive and it < max_iterations:
             it += 1
             ray_steps += len(ids)
             ix = np.minimum((ox + t * dx) * inv_res, ncx0).astype(np.int32)
@@ -145,6 +149,7 @@ class Heightfield:
             c = oz + t * dz
             c -= bound.take(idx)
             clear = c > tol  # a ray that just stepped down onto a bound must not creep towards it
+            clear &= alive
             dt_h = np.ldexp(step_h, k)
             with np.errstate(invalid="ignore"):
                 dt_v = c * inv_down
@@ -152,9 +157,11 @@ class Heightfield:
             t += np.where(clear, np.minimum(dt_h, dt_v), f32(0))
             fine = ~clear
             fine &= k == 0
+            fine &= alive
             k += np.where(clear & horiz, np.int32(1), np.int32(-1))
             np.clip(k, 0, top, out=k)
             done = t > tmax32
+            done &= alive
             f = np.flatnonzero(fine)
             if len(f):
                 g = ids.take(f)
@@ -167,12 +174,17 @@ class Heightfield:
                 miss = f[~got]
                 # step just past the cell's exit (relative nudge: float32 t must actually move)
                 t[miss] = ((tf[~got] + tau_out[~got]) * (1 + 1e-6) + 1e-5).astype(f32)
-            if done.any():
-                keep = np.flatnonzero(~done)
-                ids, t, k, tmax32 = ids.take(keep), t.take(keep), k.take(keep), tmax32.take(keep)
-                ox, oy, oz = ox.take(keep), oy.take(keep), oz.take(keep)
-                dx, dy, dz = dx.take(keep), dy.take(keep), dz.take(keep)
-                step_h, inv_down = step_h.take(keep), inv_down.take(keep)
+            n_done = int(np.count_nonzero(done))
+            if n_done:
+                alive &= ~done
+                n_alive -= n_done
+                if n_alive < 0.8 * len(ids):
+                    keep = np.flatnonzero(alive)
+                    ids, t, k, tmax32 = ids.take(keep), t.take(keep), k.take(keep), tmax32.take(keep)
+                    ox, oy, oz = ox.take(keep), oy.take(keep), oz.take(keep)
+                    dx, dy, dz = dx.take(keep), dy.take(keep), dz.take(keep)
+                    step_h, inv_down = step_h.take(keep), inv_down.take(keep)
+                    alive = np.ones(len(ids), bool)
         return Hits(t=t_hit, iterations=it, ray_steps=ray_steps)
 
     def _cell_root(self, o, d, t, t_left):

@@ -87,15 +87,17 @@ def bilinear(grid: np.ndarray, res: float, x: np.ndarray, y: np.ndarray) -> np.n
 # ---- noise -------------------------------------------------------------------------------------
 def smooth_noise(shape: tuple[int, int], res: float, wavelength: float, amplitude: float,
                  rng: np.random.Generator) -> np.ndarray:
-    """Band-limited noise with features about `wavelength` metres, std about `amplitude`."""
+    """Gaussian-filtered white noise with features about `wavelength` metres, std `amplitude`
+    (filtered in the Fourier domain: O(N log N) whatever the wavelength; periodic, which is harmless
+    for terrain)."""
     ny, nx = shape
-    step = max(wavelength / res / 2.0, 1.0)  # coarse lattice spacing in vertices
-    cy, cx = int(np.ceil((ny - 1) / step)) + 3, int(np.ceil((nx - 1) / step)) + 3
-    coarse = ndimage.gaussian_filter(rng.standard_normal((cy, cx)), 0.8, mode="wrap")
-    coarse /= coarse.std() + 1e-12
-    rows, cols = np.arange(ny) / step + 1.0, np.arange(nx) / step + 1.0
-    R, C = np.meshgrid(rows, cols, indexing="ij")
-    return amplitude * ndimage.map_coordinates(coarse, [R.ravel(), C.ravel()], order=3).reshape(ny, nx)
+    white = rng.standard_normal((ny, nx))
+    fy = np.fft.fftfreq(ny, d=res)[:, None]
+    fx = np.fft.rfftfreq(nx, d=res)[None, :]
+    sigma_f = 1.0 / (np.pi * wavelength)  # a Gaussian of std wavelength / (2 pi) in space... in frequency
+    spectrum = np.fft.rfft2(white) * np.exp(-(fx * fx + fy * fy) / (2 * sigma_f * sigma_f))
+    out = np.fft.irfft2(spectrum, s=(ny, nx))
+    return amplitude * out / (out.std() + 1e-12)
 
 
 def fractal_noise(shape, res, wavelengths, amplitudes, rng) -> np.ndarray:

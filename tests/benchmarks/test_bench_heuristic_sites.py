@@ -1,6 +1,7 @@
 """Speed of site selection and of the Scherer heuristic (pytest-benchmark; disabled by default).
 
 Run with:  .venv/bin/python -m pytest tests/benchmarks/test_bench_heuristic_sites.py --benchmark-enable
+(on a shared, busy machine add --benchmark-timer=time.process_time: CPU time, not queueing).
 Goal (issue 8): site selection on a 300 x 300 grid under 10 ms on one core. The grid stage
 (`sites_from_grid`: slope gate, distance transform, ranking, suppression) is what an autopilot
 repeats per vehicle; `rasterise` + `label_cells` bin the points once per cloud.
@@ -22,8 +23,14 @@ CELL = 0.5  # a 150 m x 150 m area
 def _scene(points_per_cell: int = 4, seed: int = 0):
     """Gently rolling LZ ground with round non-LZ obstacles and a few holes without returns."""
     rng = np.random.default_rng(seed)
-    n = GRID * GRID * points_per_cell
-    xy = rng.uniform(0, GRID * CELL, (n, 2))
+    # a jittered lattice, as a dense map crop is: every cell holds points (a uniform draw would
+    # leave ~2 % of cells empty, i.e. unknown, and no large site anywhere)
+    side = int(np.sqrt(points_per_cell))
+    pitch = CELL / side
+    lattice = (np.arange(GRID * side) + 0.5) * pitch
+    gx, gy = np.meshgrid(lattice, lattice)
+    xy = np.c_[gx.ravel(), gy.ravel()] + rng.uniform(-pitch / 2, pitch / 2, (gx.size, 2))
+    n = len(xy)
     z = 0.3 * np.sin(xy[:, 0] / 20) + 0.2 * np.cos(xy[:, 1] / 15) + rng.normal(0, 0.02, n)
     labels = np.full(n, LZ, np.uint8)
     keep = np.ones(n, bool)

@@ -1,0 +1,201 @@
+"""ConvPoint: exact SegBig parameter count, the continuous convolution's invariances, KNN against
+brute force, the reduction samplers, sliding-block score accumulation (every sample counts) and a
+short training run on a hand-made crop (flat ground is LZ, rough ground is not)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from lzbench.errors import DataError
+from lzbench.methods.convpoint import (
+    BlockIndex,
+    ConvPoint,
+    PtConv,
+    SegBig,
+    accumulate_block_scores,
+    block_centres,
+    farthest_point_sample,
+    fill_unsampled,
+    knn,
+    least_used_sample,
+    random_sample,
+)
+from lzbench.registry import create_method, get_method_class
+from lzbench.types import LZ, NON_LZ, PointCloud
+
+torch.set_num_threads(1)
+
+
+def rough_and_flat_crop(seed: int, size: float = 32.0, density: float = 2.0) -> PointCloud:
+    """A square crop centred on 0: flat ground (1 cm noise) for x < 0 is LZ, ground with 0-1.5 m of
+    random roughness for x >= 0 is non-LZ; a few points are unlabeled."""
+    rng = np.random.default_rng(seed)
+    n = int(size * size * density)
+    xy = rng.uniform(-size / 2, size / 2, (n, 2))
+    rough = xy[:, 0] >= 0
+    z = np.where(rough, rng.uniform(0, 1.5, n), rng.normal(0, 0.01, n))
+    labels = np.where(rough, NON_LZ, LZ).astype(np.uint8)
+    labels[rng.random(n) < 0.02] = 0
+    return PointCloud(np.column_stack([xy, z]).astype(np.float32), labels=labels)
+
+
+def test_reference_parameter_count():
+    # one constant input feature, 2 outputs: the LZ setting (methods.md §4.2)
+    assert sum(p.numel() for p in SegBig(1, 2).parameters()) == 2_328_754
+    assert sum(p.numel() for p in SegBig(1, 8).parameters()) == 2_329_528  # Semantic3D nocolor
+    assert ConvPoint.reference_params == 2_328_754
+    assert get_method_class("convpoint") is ConvPoint and ConvPoint.input == "map-crop"
+    assert ConvPoint(scale="smoke").network() is None  # the sampler does not export
+
+
+@pytest.mark.parametrize("backend", ["torch", "kdtree"])
+def test_knn_matches_brute_force(backend):
+    g = torch.Generator().manual_seed(0)
+    ref = torch.rand((2, 300, 3), generator=g) * 16 + 1000.0  # far from the origin on purpose
+    query = torch.rand((2, 70, 3), generator=g) * 16 + 1000.0
+    got = knn(query, ref, 5, max_elements=2000, backend=backend)  # forces many chunks
+    d = ((query.double()[:, :, None] - ref.double()[:, None]) ** 2).sum(-1)
+    want = d.topk(5, dim=2, largest=False).indices
+    assert got.shape == (2, 70, 5)
+    assert torch.equal(got, want)
+
+
+def test_knn_rejects_too_many_neighbours():
+    with pytest.raises(ValueError):
+        knn(torch.zeros(1, 2, 3), torch.zeros(1, 3, 3), 4)
+
+
+def test_first_mlp_layer_shortcut_equals_the_explicit_differences():
+    torch.manual_seed(0)
+    conv = PtConv(3, 5)
+    rel = torch.randn(2, 7, 4, 3, requires_grad=True)
+    fast, slow = conv._first_layer(rel), conv.reference_first_layer(rel)
+    torch.testing.assert_close(fast, slow, rtol=1e-5, atol=1e-5)
+    g_fast = torch.autograd.grad(fast.sum(), (conv.centers, conv.mlp[0].weight))
+    g_slow = torch.autograd.grad(slow.sum(), (conv.centers, conv.mlp[0].weight))
+    for a, b in zip(g_fast, g_slow):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
+
+
+def test_ptconv_is_translation_and_scale_invariant():
+    torch.manual_seed(0)
+    conv = PtConv(4, 6)
+    pts = torch.rand(1, 40, 3)
+    x = torch.randn(1, 40, 4)
+    nxt = pts[:, :10]
+    nbr = knn(nxt, pts, 8)
+    base = conv(x, pts, nbr, nxt)
+    shift = torch.tensor([100.0, -50.0, 7.0])
+    # neighbourhoods are normalised by their largest distance: moving or scaling them changes nothing
+    torch.testing.assert_close(conv(x, pts + shift, nbr, nxt + shift), base, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(conv(x, pts * 3.0, nbr, nxt * 3.0), base, rtol=1e-4, atol=1e-4)
+    # but the features matter, linearly
+    torch.testing.assert_close(conv(2 * x, pts, nbr, nxt), 2 * base, rtol=1e-4, atol=1e-4)
+
+
+def test_least_used_sampler_spreads_its_picks():
+    # points on a line, K = 3 (self and two neighbours): while unused points remain, a pick is
+    # never next to an earlier one; with m = N every point is picked once
+    line = torch.arange(30, dtype=torch.float32)[None, :, None].repeat(1, 1, 3)
+    nbr = knn(line, line, 3)
+    g = torch.Generator().manual_seed(1)
+    picks = least_used_sample(nbr, 8, g)[0]
+    gaps = (picks[:, None] - picks[None, :]).abs() + 100 * torch.eye(8, dtype=torch.long)
+    assert int(gaps.min()) >= 2
+    full = least_used_sample(nbr, 30, torch.Generator().manual_seed(2))[0]
+    assert sorted(full.tolist()) == list(range(30))
+
+
+def test_other_samplers_pick_distinct_points():
+    pts = torch.rand(2, 50, 3)
+    for picks in (farthest_point_sample(pts, 20, torch.Generator().manual_seed(0)),
+                  random_sample(2, 50, 20, torch.Generator().manual_seed(0))):
+        assert picks.shape == (2, 20)
+        assert all(len(set(row.tolist())) == 20 for row in picks)
+
+
+def test_segbig_runs_every_sampler_on_a_reduced_schedule():
+    for sampler in ("least-used", "fps", "random"):
+        torch.manual_seed(0)
+        net = SegBig(1, 2, width=0.125, schedule=(64, 32, 16, 8, 8, 4), sampler=sampler).eval()
+        pts = torch.rand(2, 80, 3) * 16
+        out = net(torch.ones(2, 80, 1), pts, torch.Generator().manual_seed(0))
+        assert out.shape == (2, 80, 2) and torch.isfinite(out).all()
+    with pytest.raises(ValueError):
+        net(torch.ones(1, 10, 1), torch.rand(1, 10, 3))  # fewer points than the first reduction
+
+
+def test_every_sample_counts_in_the_accumulated_scores():
+    # two blocks; point 0 is sampled twice in block 0, point 2 twice in block 1, point 3 never
+    idx = np.array([[0, 0, 1], [1, 2, 2]])
+    logits = np.array([[[1.0, 0.0], [2.0, 0.5], [0.0, 3.0]],
+                       [[0.0, 1.0], [4.0, 0.0], [1.0, 1.0]]])
+    scores, counts = accumulate_block_scores(4, idx, logits)
+    assert counts.tolist() == [2, 2, 2, 0]
+    np.testing.assert_allclose(scores, [[3.0, 0.5], [0.0, 4.0], [5.0, 1.0], [0.0, 0.0]])
+    # numpy's `a[idx] += b` (the reference) would have kept one sample of point 0: [2.0, 0.5]
+    probs, _ = accumulate_block_scores(4, idx, logits, mode="softmax")
+    np.testing.assert_allclose(probs.sum(axis=1), counts)
+    xyz = np.array([[0, 0, 0], [5, 0, 0], [10, 0, 0], [9, 0, 0]], float)
+    filled = fill_unsampled(xyz, scores, counts)
+    np.testing.assert_allclose(filled[3], scores[2])  # the nearest sampled point is point 2
+    np.testing.assert_allclose(filled[:3], scores[:3])
+
+
+def test_block_grid_and_box_queries():
+    xy = np.array([[-0.5, 3.0], [7.9, -8.1], [8.1, 0.0], [15.0, 15.0]])
+    # the code: unique(int(xy / step)) * step, truncating toward zero
+    assert block_centres(xy, 8.0).tolist() == [[0.0, -8.0], [0.0, 0.0], [8.0, 0.0], [8.0, 8.0]]
+    assert block_centres(xy, 8.0, "centred").tolist() == [[-4.0, 4.0], [4.0, -12.0], [12.0, 4.0],
+                                                          [12.0, 12.0]]
+    index = BlockIndex(xy)
+    assert index.box(0.0, 0.0, 8.0).tolist() == [0]  # |y| = 8.1 and |x| = 8.1 fall outside
+    assert index.box(8.0, 0.0, 8.0).tolist() == [2]
+    assert index.box(8.0, -8.0, 8.0).tolist() == [1]  # the box is strict: |y + 8| = 8 is out
+    assert sorted(index.box(4.0, 0.0, 20.0).tolist()) == [0, 1, 2, 3]
+
+
+def test_prediction_labels_every_point():
+    method = ConvPoint(scale="smoke", seed=0)
+    crop = rough_and_flat_crop(3)
+    pred = method.predict(crop)
+    assert pred.shape == (len(crop),) and pred.dtype == np.uint8
+    assert set(np.unique(pred)) <= {LZ, NON_LZ}
+    assert np.array_equal(pred, method.predict(crop))  # deterministic by seed
+
+
+def test_fit_rejects_bad_input():
+    method = ConvPoint(scale="smoke")
+    crop = rough_and_flat_crop(0)
+    with pytest.raises(DataError):
+        method.fit([crop.with_fields(labels=None)], [crop], progress=False)
+    with pytest.raises(DataError):
+        method.fit([], [crop], progress=False)
+    with pytest.raises(ValueError):
+        ConvPoint(scale="smoke", npoints=100)  # below the first reduction of the schedule
+
+
+def test_short_training_learns_flat_versus_rough():
+    train = [rough_and_flat_crop(s) for s in range(3)]
+    val = [rough_and_flat_crop(10)]
+    method = create_method("convpoint", scale="smoke", seed=0, epochs=6, iters_per_epoch=6, val_every=3)
+    report = method.fit(train, val, progress=False)
+    assert report["last_loss"] < 0.8 * report["first_loss"]
+    assert report["best_val_miou"] > 0.8  # a constant label gives at most ~0.34
+    assert report["iterations"] == 36 and report["params"] == method.num_params()
+    pred = method.predict(val[0])
+    labelled = val[0].labels > 0
+    assert (pred[labelled] == val[0].labels[labelled]).mean() > 0.9
+
+
+def test_training_is_deterministic_under_a_seed():
+    train, val = [rough_and_flat_crop(1)], [rough_and_flat_crop(2)]
+    states = []
+    for seed in (5, 5, 6):
+        method = create_method("convpoint", scale="smoke", seed=seed, epochs=1, iters_per_epoch=2)
+        method.fit(train, val, progress=False)
+        states.append(method.state_dict()["model"])
+    assert all(torch.equal(states[0][k], states[1][k]) for k in states[0])
+    assert not all(torch.equal(states[0][k], states[2][k]) for k in states[0])
