@@ -1,4 +1,6 @@
-"""The synthetic presets as datasets: `holyrood-paradise-sim`, `lighthouse-bell412-sim`, `hkairport-amtown-sim`.
+"""The synthetic presets as datasets.
+
+`holyrood-paradise-sim`, `lighthouse-bell412-sim` and `hkairport-amtown-sim`.
 
 Each generates its SemanticKITTI tree on first use (lzbench.sim.generate) into
 cache_dir()/data/<name>/<scale>-seed<seed>/ and then reads it back through exactly the code path
@@ -29,21 +31,32 @@ class SyntheticDataset(Dataset):
         if not (self.root / "dataset.json").exists():
             from lzbench.sim.generate import generate
 
-            generate(self.preset or self.name, self.scale, self.seed, self.root, force=True, progress=progress,
-                     scans=self.scans)
+            generate(
+                self.preset or self.name,
+                self.scale,
+                self.seed,
+                self.root,
+                force=True,
+                progress=progress,
+                scans=self.scans,
+            )
         return self.root
 
 
 @register_dataset("holyrood-paradise-sim")
 class HolyroodParadiseSim(SyntheticDataset):
     preset = "holyrood-paradise-sim"
-    description = "synthetic: VLP-16 on a hexacopter; football field, marine-base parking lot, water, rock armour"
+    description = (
+        "synthetic: VLP-16 on a hexacopter; football field, marine-base parking lot, water, rock armour"
+    )
 
 
 @register_dataset("lighthouse-bell412-sim")
 class LighthouseBell412Sim(SyntheticDataset):
     preset = "lighthouse-bell412-sim"
-    description = "synthetic: VLP-16; helipad, ocean, snowy rocks (28 m), taxiway (25 m), airport town loop (168 m)"
+    description = (
+        "synthetic: VLP-16; helipad, ocean, snowy rocks (28 m), taxiway (25 m), airport town loop (168 m)"
+    )
 
 
 @register_dataset("hkairport-amtown-sim")

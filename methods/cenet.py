@@ -111,7 +111,7 @@ COMMON_DEFAULTS: dict[str, Any] = {
     "epochs": 100, "batch_size": 6, "lr": 0.01, "min_lr": 1e-4, "warmup_epochs": 1.0, "cycle_epochs": 50,
     "momentum": 0.9, "weight_decay": 1e-4, "optimizer": "sgd",
     "lovasz_weight": 1.5, "boundary_weight": 1.0, "aux_weights": (1.0, 1.0, 1.0), "prob_clamp": None,
-    "select_on": "point", "amp": True, "augment": True, "drop_last": True, "resume": True,
+    "select_on": "point", "amp": True, "augment": True, "drop_last": True, "resume": True, "workers": 0,
     "normalisation": "train", "argmax": "lz-nonlz",
     "knn": 7, "search": 7, "sigma": 1.0, "cutoff": 2.0, "fallback": "non-lz",
 }
@@ -285,7 +285,8 @@ class _CENetMethod(Method):
         fixed = None if aug is not None else [(self._normalised(p), self._label_image(p, c.labels))
                                               for p, c in zip(train_proj, train)]
         del train_proj
-        batches = _EpochBatches(self, train, fixed, aug, int(s["batch_size"]), bool(s["drop_last"]))
+        batches = _EpochBatches(self, train, fixed, aug, int(s["batch_size"]), bool(s["drop_last"]),
+                                int(s["workers"]))
         val_inputs = [self.prepare(c) for c in val]
         val_pixel_labels = [self._label_image(inp["proj"], c.labels) for inp, c in zip(val_inputs, val)]
 
@@ -325,6 +326,7 @@ class _CENetMethod(Method):
         self.model.eval()
         self.fitted = True
         self._deploy = None
+        self.train_history = result["history"]  # per epoch: loss, lr, val metrics (not in the flat report)
         return {
             "epochs": result["epochs"], "seconds": time.perf_counter() - t_start,
             "train_seconds": result["seconds"], "best_val_miou": result["best_val_miou"],
@@ -353,15 +355,18 @@ class _CENetMethod(Method):
 class _EpochBatches:
     """The training batches of one epoch, built lazily (sized, so the trainer knows the step count).
 
-    Order and augmentation come from numpy's generator seeded with (seed, epoch), so an epoch is the
-    same whether or not the run was interrupted before it.
+    The order comes from numpy's generator seeded with (seed, epoch) and each sample's augmentation
+    from one seeded with (seed, epoch, position), so an epoch is the same whether or not the run was
+    interrupted before it, and whether its samples are built in order or by `workers` threads
+    (projection is numpy, which releases the GIL for most of its work). With workers, the next
+    batch is built while the network trains on the current one.
     """
 
     def __init__(self, method: _CENetMethod, clouds: list[PointCloud],
                  fixed: list[tuple[np.ndarray, np.ndarray]] | None, aug: AugmentConfig | None,
-                 batch_size: int, drop_last: bool):
+                 batch_size: int, drop_last: bool, workers: int = 0):
         self.method, self.clouds, self.fixed, self.aug = method, clouds, fixed, aug
-        self.batch_size = batch_size
+        self.batch_size, self.workers = batch_size, max(0, int(workers))
         n = len(clouds)
         # drop_last as the reference, but never down to zero batches on a tiny split
         self.n_batches = max(1, n // batch_size) if drop_last else -(-n // batch_size)
@@ -374,15 +379,38 @@ class _EpochBatches:
     def __len__(self) -> int:
         return self.n_batches
 
+    def _positions(self, b: int) -> range:
+        return range(b * self.batch_size, min((b + 1) * self.batch_size, len(self.clouds)))
+
+    def _sample(self, order: np.ndarray, p: int) -> tuple[np.ndarray, np.ndarray]:
+        if self.fixed is not None:
+            return self.fixed[order[p]]
+        rng = np.random.default_rng([self.method.seed, self.epoch, p])
+        return self.method._sample(self.clouds[order[p]], rng, self.aug)
+
+    @staticmethod
+    def _stack(samples: list[tuple[np.ndarray, np.ndarray]]) -> tuple[torch.Tensor, torch.Tensor]:
+        return (torch.from_numpy(np.stack([s[0] for s in samples])),
+                torch.from_numpy(np.stack([s[1] for s in samples])))
+
     def __iter__(self) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
-        rng = np.random.default_rng([self.method.seed, self.epoch])
-        order = rng.permutation(len(self.clouds))
-        for b in range(self.n_batches):
-            items = order[b * self.batch_size:(b + 1) * self.batch_size]
-            samples = [self.fixed[i] if self.fixed is not None else
-                       self.method._sample(self.clouds[i], rng, self.aug) for i in items]
-            yield (torch.from_numpy(np.stack([s[0] for s in samples])),
-                   torch.from_numpy(np.stack([s[1] for s in samples])))
+        order = np.random.default_rng([self.method.seed, self.epoch]).permutation(len(self.clouds))
+        if not self.workers or self.fixed is not None:
+            for b in range(self.n_batches):
+                yield self._stack([self._sample(order, p) for p in self._positions(b)])
+            return
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(self.workers) as pool:
+            def submit(b: int) -> list:
+                return [pool.submit(self._sample, order, p) for p in self._positions(b)]
+
+            pending = submit(0)
+            for b in range(self.n_batches):
+                samples = [f.result() for f in pending]
+                if b + 1 < self.n_batches:
+                    pending = submit(b + 1)  # built while the network trains on this batch
+                yield self._stack(samples)
 
 
 def _as_logits(outputs: Any) -> np.ndarray:
@@ -418,7 +446,8 @@ class CENetOrtho(_CENetMethod):
         "quick": {"width": 0.125, "size": 128, "epochs": 12, "batch_size": 4, "cycle_epochs": None,
                   "warmup_epochs": 1.0},
         # the paper (methods.md §1.6): full width, 300 x 300, 100 epochs, batch 6, two cosine cycles
-        "paper": {"width": 1.0, "size": 300, "epochs": 100, "batch_size": 6, "cycle_epochs": 50},
+        "paper": {"width": 1.0, "size": 300, "epochs": 100, "batch_size": 6, "cycle_epochs": 50,
+                  "workers": 6},
     }
 
     def project(self, cloud: PointCloud):
@@ -455,7 +484,7 @@ class CENetSpherical(_CENetMethod):
     SCALE_CONFIG: ClassVar[dict[str, dict[str, Any]]] = {
         "smoke": {"width": 0.125, "W": 256, "epochs": 2, "batch_size": 2, "cycle_epochs": None},
         "quick": {"width": 0.125, "W": 1024, "epochs": 12, "batch_size": 4, "cycle_epochs": None},
-        "paper": {"width": 1.0, "epochs": 100, "batch_size": 6, "cycle_epochs": 50},
+        "paper": {"width": 1.0, "epochs": 100, "batch_size": 6, "cycle_epochs": 50, "workers": 6},
     }
 
     def _projection_kwargs(self) -> dict[str, Any]:

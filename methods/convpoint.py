@@ -63,6 +63,7 @@ from scipy.spatial import cKDTree
 from torch import nn
 
 from lzbench.errors import DataError
+from lzbench.fsutil import atomic_path
 from lzbench.method import Method
 from lzbench.metrics import ConfusionMatrix
 from lzbench.registry import register_method
@@ -110,10 +111,11 @@ def knn(query: torch.Tensor, ref: torch.Tensor, k: int, max_elements: int = 1 <<
 
     Nearest first. ``backend="torch"`` computes exact squared distances in query chunks of at most
     `max_elements` distances (so memory stays bounded for large N), ``"kdtree"`` uses scipy's
-    cKDTree per cloud; ``"auto"`` picks kdtree for CPU tensors, torch on CUDA. Raises ValueError if k exceeds the number of reference points.
+    cKDTree per cloud; ``"auto"`` picks kdtree for CPU tensors, torch on CUDA.
+    Raises ValueError if k exceeds the number of reference points.
     """
     if query.ndim != 3 or ref.ndim != 3 or query.shape[0] != ref.shape[0] or query.shape[2] != ref.shape[2]:
-        raise ValueError(f"knn needs (B, M, D) and (B, N, D), got {tuple(query.shape)} and {tuple(ref.shape)}")
+        raise ValueError(f"knn needs (B, M, D) and (B, N, D), got {tuple(query.shape)}, {tuple(ref.shape)}")
     b, m, _ = query.shape
     n = ref.shape[1]
     if not 1 <= k <= n:
@@ -158,7 +160,8 @@ def _gather(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
 
 
 # ---- reduction samplers ----------------------------------------------------------------------------
-def least_used_sample(neighbours: torch.Tensor, m: int, generator: torch.Generator | None = None) -> torch.Tensor:
+def least_used_sample(neighbours: torch.Tensor, m: int,
+                      generator: torch.Generator | None = None) -> torch.Tensor:
     """The reference's spatially spread picker (module docstring), batched: (B, N, K) -> (B, m).
 
     Each pick is a point with the lowest use count (ties broken by a fixed random order per cloud);
@@ -181,7 +184,8 @@ def least_used_sample(neighbours: torch.Tensor, m: int, generator: torch.Generat
     return picks
 
 
-def farthest_point_sample(pts: torch.Tensor, m: int, generator: torch.Generator | None = None) -> torch.Tensor:
+def farthest_point_sample(pts: torch.Tensor, m: int,
+                          generator: torch.Generator | None = None) -> torch.Tensor:
     """Farthest point sampling (B, N, 3) -> (B, m) indices, from a random first point per cloud."""
     b, n, _ = pts.shape
     if m > n:
@@ -298,7 +302,8 @@ class SegBig(nn.Module):
         y = self.convs[name](x, pts, neighbours, next_pts)
         return F.relu(self.norms[name](y.transpose(1, 2)).transpose(1, 2))
 
-    def _reduce(self, pts: torch.Tensor, k: int, m: int | None, generator) -> tuple[torch.Tensor, torch.Tensor]:
+    def _reduce(self, pts: torch.Tensor, k: int, m: int | None,
+                generator: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:
         """(next points, their K neighbours among pts) for a reduction to m points (None: none)."""
         b, n, _ = pts.shape
         if m is None:
@@ -312,7 +317,8 @@ class SegBig(nn.Module):
         nxt = _gather(pts, pick)
         return nxt, knn(nxt, pts, k, backend=self.knn_backend)
 
-    def forward(self, x: torch.Tensor, pts: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, pts: torch.Tensor,
+                generator: torch.Generator | None = None) -> torch.Tensor:
         """x (B, N, Cin) features, pts (B, N, 3) -> logits (B, N, nc)."""
         if pts.shape[1] < self.schedule[0]:
             raise ValueError(f"SegBig needs at least {self.schedule[0]} points per block, got {pts.shape[1]}")
@@ -445,7 +451,8 @@ class ConvPoint(Method):
         with torch.no_grad():
             for s in range(0, len(pts), tb):
                 p = torch.from_numpy(pts[s:s + tb]).to(self.device)
-                out.append(model(torch.ones((*p.shape[:2], 1), device=self.device), p, generator).float().cpu())
+                ones = torch.ones((*p.shape[:2], 1), device=self.device)  # the constant feature
+                out.append(model(ones, p, generator).float().cpu())
         return torch.cat(out).numpy() if out else np.zeros((0, pts.shape[1], N_CLASSES), np.float32)
 
     def _sliding_blocks(self, cloud: PointCloud, step: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -575,11 +582,8 @@ class ConvPoint(Method):
         model.eval()
         self.history = history
         if workdir is not None:
-            import lzbench.fsutil as fsutil  # noqa: F401  (atomic writes of the checkpoint)
-
-            path = Path(workdir) / "convpoint.pt"
-            path.parent.mkdir(parents=True, exist_ok=True)
-            torch.save(self.state_dict(), path)
+            with atomic_path(Path(workdir) / "convpoint.pt") as tmp:
+                torch.save(self.state_dict(), tmp)
         return {
             "epochs": epochs, "seconds": float(time.perf_counter() - start), "best_val_miou": float(best),
             "train_samples": len(train), "val_samples": len(val), "width": float(self.options["width"]),

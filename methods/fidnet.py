@@ -52,7 +52,7 @@ from lzbench.nn.blocks import BasicConv2d, count_params, make_res_layer, scale_c
 from lzbench.pipeline.ortho import KITTI_MEAN, KITTI_STD, channel_stats, normalise
 from lzbench.pipeline.spherical import knn_backproject, nla_backproject, project_spherical, sensor_settings
 from lzbench.registry import register_method
-from lzbench.types import LZ, NON_LZ, UNLABELED, PointCloud
+from lzbench.types import NON_LZ, UNLABELED, PointCloud
 
 N_CLASSES = 3  # unlabeled (empty pixel), LZ, non-LZ: the reference keeps class 0 as an output
 
@@ -148,7 +148,8 @@ class FiDLoss(nn.Module):
         total = heads[0].new_zeros((), dtype=torch.float32)
         parts = {"ce": 0.0, "lovasz": 0.0}
         for logits in heads:
-            ce = topk_weighted_cross_entropy(logits, labels, self.class_weights, pixel_weights, self.top_fraction)
+            ce = topk_weighted_cross_entropy(logits, labels, self.class_weights, pixel_weights,
+                                             self.top_fraction)
             lov = lovasz_softmax(torch.softmax(logits.float(), dim=1), labels, ignore=UNLABELED)
             total = total + ce + self.lovasz_weight * lov
             parts["ce"] += float(ce.detach())
@@ -274,9 +275,11 @@ class FiDNet(Method):
         # CENet's fid pipeline: SGD, warm-up 1 epoch 1e-4 -> 1e-2, cosine over half the run (LZ: 50 of
         # 100 epochs), CE + Lovasz (1.5 with aux heads) + boundary loss.
         return TrainConfig(
-            epochs=epochs, batch_size=int(o["batch_size"]), lr=float(o["lr"] if o["lr"] is not None else 0.01),
-            optimizer="sgd", weight_decay=float(o["weight_decay"] if o["weight_decay"] is not None else 1e-4),
-            schedule="warmup-cosine", cycle_epochs=max(1.0, epochs / 2), warmup_epochs=1.0 if epochs > 1 else 0.0,
+            epochs=epochs, batch_size=int(o["batch_size"]),
+            lr=float(o["lr"] if o["lr"] is not None else 0.01), optimizer="sgd",
+            weight_decay=float(o["weight_decay"] if o["weight_decay"] is not None else 1e-4),
+            schedule="warmup-cosine", cycle_epochs=max(1.0, epochs / 2),
+            warmup_epochs=1.0 if epochs > 1 else 0.0,
             lovasz_weight=1.5 if o["aux"] else 1.0, boundary_weight=1.0,
             select_on=o["select_on"], seed=self.seed, device=self.device)
 
@@ -407,4 +410,4 @@ def _limit(clouds: list[PointCloud], n: int | None) -> list[PointCloud]:
     return [clouds[i] for i in pick]
 
 
-__all__ = ["FID_LR_TABLE", "FiDNet", "FiDNetwork", "SCALE_CONFIG", "argmax_lz", "pixel_labels", "LZ"]
+__all__ = ["FID_LR_TABLE", "FiDLoss", "FiDNet", "FiDNetwork", "SCALE_CONFIG", "argmax_lz", "pixel_labels"]

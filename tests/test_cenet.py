@@ -168,7 +168,7 @@ def test_short_training_drives_the_loss_down_and_beats_chance():
 
 def test_training_is_deterministic_under_a_seed():
     a, _, _ = _fit_ortho(seed=5, epochs=2, augment=True)
-    b, _, _ = _fit_ortho(seed=5, epochs=2, augment=True)
+    b, _, _ = _fit_ortho(seed=5, epochs=2, augment=True, workers=2)  # threads build the same samples
     c, _, _ = _fit_ortho(seed=6, epochs=2, augment=True)
     sa, sb, sc = a.state_dict()["model"], b.state_dict()["model"], c.state_dict()["model"]
     assert all(torch.equal(sa[k], sb[k]) for k in sa)

@@ -7,8 +7,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-
-from lzbench.errors import DataError
 from lzbench.methods.convpoint import (
     BlockIndex,
     ConvPoint,
@@ -22,6 +20,8 @@ from lzbench.methods.convpoint import (
     least_used_sample,
     random_sample,
 )
+
+from lzbench.errors import DataError
 from lzbench.registry import create_method, get_method_class
 from lzbench.types import LZ, NON_LZ, PointCloud
 

@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from lzbench.methods.fidnet import FiDLoss, FiDNet, FiDNetwork, argmax_lz, pixel_labels
 
 from lzbench.errors import DataError
-from lzbench.methods.fidnet import FiDLoss, FiDNet, FiDNetwork, argmax_lz, pixel_labels
 from lzbench.registry import create_method, get_method_class
 from lzbench.types import LZ, NON_LZ, PointCloud
 

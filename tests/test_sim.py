@@ -14,7 +14,7 @@ from lzbench.sim import scene as sc
 from lzbench.sim.flight import fly, line_path
 from lzbench.sim.generate import World, build_world, generate, get_preset, plan, simulate
 from lzbench.sim.materials import LANDABLE, mid
-from lzbench.sim.presets import PRESETS
+from lzbench.sim.presets import PRESETS, pond
 from lzbench.sim.raycast import Heightfield, brute_force_cast
 from lzbench.sim.sensors import VLP16, VLP16_ELEVATIONS_DEG, VLP16_VERT_OFFSET_M, LivoxAvia
 from lzbench.types import LZ, NON_LZ
@@ -41,8 +41,15 @@ def bumpy_scene(seed=0) -> sc.Scene:
 
 def make_world(scene, traj, sensor, grid=None) -> World:
     grid = np.ones(scene.shape, bool) if grid is None else grid
-    return World(scene=scene, hf=Heightfield(scene.height, scene.res), grid=grid, trajectory=traj, sensor=sensor,
-                 rule=gt.LabelRule(), ground_z=0.0)
+    return World(
+        scene=scene,
+        hf=Heightfield(scene.height, scene.res),
+        grid=grid,
+        trajectory=traj,
+        sensor=sensor,
+        rule=gt.LabelRule(),
+        ground_z=0.0,
+    )
 
 
 # ---- ray casting ---------------------------------------------------------------------------------
@@ -89,14 +96,19 @@ def test_vlp16_revolution_firings_and_elevations():
     # cast from a drone over flat ground: the points in the sensor frame lie on the 16 elevations
     s = sc.Scene.flat(260, 260, 0.5)
     traj = fly(line_path((130.0, 130.0), 0.0, 30.0), 30.0, 5.0, 2)
-    scans = list(simulate(make_world(s, traj, VLP16(mount_rpy_deg=(0.0, 90.0, 0.0), return_mode="strongest")),
-                          (0, 0)))
+    scans = list(
+        simulate(make_world(s, traj, VLP16(mount_rpy_deg=(0.0, 90.0, 0.0), return_mode="strongest")), (0, 0))
+    )
     cloud = scans[0].cloud
     assert 5_000 < len(cloud) <= 28_935
     ring = cloud.ring.astype(np.int64)
     laser_of_ring = np.argsort(VLP16_ELEVATIONS_DEG)
-    el = np.degrees(np.arctan2(cloud.xyz[:, 2] - VLP16_VERT_OFFSET_M[laser_of_ring[ring]],
-                               np.hypot(cloud.xyz[:, 0], cloud.xyz[:, 1])))
+    el = np.degrees(
+        np.arctan2(
+            cloud.xyz[:, 2] - VLP16_VERT_OFFSET_M[laser_of_ring[ring]],
+            np.hypot(cloud.xyz[:, 0], cloud.xyz[:, 1]),
+        )
+    )
     assert np.abs(el - (-15.0 + 2.0 * ring)).max() < 1e-3  # float32 storage only
     assert len(np.unique(ring)) == 16
     assert cloud.time.min() >= 0 and cloud.time.max() < 0.1
@@ -135,7 +147,7 @@ def test_label_rule_exact_clearance_and_slope():
     s.material[40, 40] = mid("road")  # one non-landable vertex in flat grass
     grid = gt.lz_grid(s, rule)
     i, j = np.mgrid[-6:7, -6:7]
-    inside = (i * i + j * j) * 0.25 ** 2 <= 1.5 ** 2
+    inside = (i * i + j * j) * 0.25**2 <= 1.5**2
     assert (~grid).sum() == inside.sum() == 113  # exactly the vertices within 1.5 m
     # a 10 degree plane fails the 5 degree slope limit everywhere, a 3 degree one passes
     for deg, expect in ((10.0, False), (3.0, True)):
@@ -151,9 +163,9 @@ def test_label_rule_exact_clearance_and_slope():
 def scene_with_traps():
     """Flat calm water, a flat roof, open grass and a concrete runway, all geometrically perfect."""
     s = sc.Scene.flat(200, 200, 0.25, material="grass")
-    sc.paint_rect(s, 150, 100, 80, 24, 0.0, "concrete")
-    sc.pond(s, np.random.default_rng(0), 60, 60, 18, 14)
-    sc.add_building(s, 60, 140, 30, 24, 0.0, 8.0, "flat")
+    sc.paint_rect(s, 108, 100, 40, 24, 0.0, "concrete")
+    pond(s, np.random.default_rng(0), 60, 66, 18, 14)
+    sc.add_building(s, 60, 134, 30, 24, 0.0, 8.0, "flat")
     return s
 
 
@@ -163,17 +175,20 @@ def test_water_and_flat_roofs_are_non_lz_grass_and_runway_lz():
     grid = gt.lz_grid(s, rule)
     slope, rough = gt.plane_fit_maps(s.height, s.res, rule.window_m)
     # the traps are geometrically perfect landing spots ...
-    for x, y in ((60, 60), (60, 140), (40, 40), (150, 100)):
+    for x, y in ((60, 66), (60, 134), (25, 100), (108, 100)):
         i, j = int(y / s.res), int(x / s.res)
         assert slope[i, j] < 0.01 and rough[i, j] < 1e-6
+
     # ... yet only grass and the runway are LZ
-    lab = lambda x, y, m: gt.label_points(s, grid, np.array([x]), np.array([y]), np.array([mid(m)], np.uint8))[0]  # noqa: E731
-    assert lab(60, 60, "water_calm") == NON_LZ
-    assert lab(60, 140, "roof_flat") == NON_LZ
-    assert lab(20, 20, "grass") == LZ
-    assert lab(150, 100, "concrete") == LZ
+    def lab(x, y, m):
+        return gt.label_points(s, grid, np.array([x]), np.array([y]), np.array([mid(m)], np.uint8))[0]
+
+    assert lab(60, 66, "water_calm") == NON_LZ
+    assert lab(60, 134, "roof_flat") == NON_LZ
+    assert lab(25, 100, "grass") == LZ
+    assert lab(108, 100, "concrete") == LZ
     # simulated points say the same, and water only answers near normal incidence
-    traj = fly(line_path((20.0, 100.0), 0.0, 200.0), 60.0, 8.0, 12)
+    traj = fly(line_path((55.0, 100.0), 0.0, 200.0), 70.0, 2.0, 12)
     clouds = [scan.cloud for scan in simulate(make_world(s, traj, LivoxAvia(), grid), (0, 2))]
     mats = np.concatenate([c.materials for c in clouds])
     labels = np.concatenate([c.labels for c in clouds])
@@ -203,18 +218,23 @@ def test_preset_lz_share_within_25_to_75_percent(name):
 
 
 def test_generate_layout_determinism_and_dataset(tmp_path, monkeypatch):
-    a = generate("holyrood-paradise-sim", "smoke", 3, tmp_path / "a", progress=False, scans=2)
-    b = generate("holyrood-paradise-sim", "smoke", 3, tmp_path / "b", progress=False, scans=2)
+    a = generate("hkairport-amtown-sim", "smoke", 3, tmp_path / "a", progress=False, scans=2)
+    b = generate("hkairport-amtown-sim", "smoke", 3, tmp_path / "b", progress=False, scans=2)
     files = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file() and p.name != "generation.json")
-    assert files == sorted(p.relative_to(b) for p in b.rglob("*") if p.is_file() and p.name != "generation.json")
+    assert files == sorted(
+        p.relative_to(b) for p in b.rglob("*") if p.is_file() and p.name != "generation.json"
+    )
     for rel in files:
         assert (a / rel).read_bytes() == (b / rel).read_bytes(), rel
     info = json.loads((a / "dataset.json").read_text())
     assert info["splits"] == {"train": ["00", "01"], "val": ["02", "03"]}
     for key in ("materials", "sensor", "label_rule", "preset", "scale", "seed", "generator_version"):
         assert key in info
-    assert info["materials"][str(mid("water_calm"))] == {**info["materials"][str(mid("water_calm"))],
-                                                          "name": "water_calm", "landable": False}
+    assert info["materials"][str(mid("water_calm"))] == {
+        **info["materials"][str(mid("water_calm"))],
+        "name": "water_calm",
+        "landable": False,
+    }
     assert (a / "labels.yaml").exists()
     seq = a / "sequences" / "00"
     n = (seq / "velodyne" / "000000.bin").stat().st_size // 16
@@ -230,12 +250,12 @@ def test_generate_layout_determinism_and_dataset(tmp_path, monkeypatch):
     from lzbench.errors import OutputExistsError
 
     with pytest.raises(OutputExistsError):
-        generate("holyrood-paradise-sim", "smoke", 3, a, progress=False, scans=2)
+        generate("hkairport-amtown-sim", "smoke", 3, a, progress=False, scans=2)
 
     # the registered dataset reads the tree back, with materials and labels
     from lzbench.registry import create_dataset
 
-    ds = create_dataset("holyrood-paradise-sim", root=a, scale="smoke", seed=3)
+    ds = create_dataset("hkairport-amtown-sim", root=a, scale="smoke", seed=3)
     assert ds.kind == "synthetic" and ds.ensure_ready() == a
     frames = list(ds.frames("train"))
     assert len(frames) == 4 and frames[0].cloud.materials is not None and frames[0].cloud.labels is not None
@@ -247,19 +267,22 @@ def test_dataset_generates_into_cache_atomically(tmp_path, monkeypatch):
     from lzbench.registry import create_dataset
     from lzbench.sim import generate as gen
 
-    ds = create_dataset("lighthouse-bell412-sim", scale="smoke", seed=1, scans=1)
-    assert ds.root == tmp_path / "data" / "lighthouse-bell412-sim" / "smoke-seed1"
-    real = gen._write_tree
+    ds = create_dataset("hkairport-amtown-sim", scale="smoke", seed=1, scans=1)
+    assert ds.root == tmp_path / "data" / "hkairport-amtown-sim" / "smoke-seed1"
+    real = gen.build_world
+    calls = []
 
-    def broken(*args, **kw):
-        real(*args, **kw)
-        raise KeyboardInterrupt  # interrupted after writing everything but before the rename
+    def interrupted(*args, **kw):
+        calls.append(1)
+        if len(calls) == 2:  # the first sequence is already on disk
+            raise KeyboardInterrupt
+        return real(*args, **kw)
 
-    monkeypatch.setattr(gen, "_write_tree", broken)
+    monkeypatch.setattr(gen, "build_world", interrupted)
     with pytest.raises(KeyboardInterrupt):
         ds.ensure_ready(progress=False)
     assert not ds.root.exists() and list(ds.root.parent.iterdir()) == []
-    monkeypatch.setattr(gen, "_write_tree", real)
+    monkeypatch.setattr(gen, "build_world", real)
     assert ds.ensure_ready(progress=False) == ds.root
     assert json.loads((ds.root / "dataset.json").read_text())["seed"] == 1
 
@@ -271,6 +294,21 @@ def test_cli_generate_refuses_existing_dir(tmp_path, capsys):
     out.mkdir()
     assert main(["generate", "hkairport-amtown-sim", "--scale", "smoke", "--out", str(out)]) == 2
     assert "--force" in capsys.readouterr().err
-    assert main(["generate", "hkairport-amtown-sim", "--scale", "smoke", "--scans", "1", "--quiet",
-                 "--out", str(out), "--force"]) == 0
+    assert (
+        main(
+            [
+                "generate",
+                "hkairport-amtown-sim",
+                "--scale",
+                "smoke",
+                "--scans",
+                "1",
+                "--quiet",
+                "--out",
+                str(out),
+                "--force",
+            ]
+        )
+        == 0
+    )
     assert (out / "dataset.json").exists()

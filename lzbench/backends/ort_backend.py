@@ -49,8 +49,9 @@ def export_onnx(
 ) -> dict[str, Any]:
     """Export `network` at the fixed shape of `example_inputs` to `path` (atomically) and check it.
 
-    Tries the torch.export-based exporter first and falls back to the TorchScript one, which still
-    handles some graphs the new one rejects; the record says which one wrote the file.
+    Tries the TorchScript exporter first (seconds for CENet, where the torch.export-based one takes
+    about a minute on these CPUs) and falls back to the dynamo exporter for graphs TorchScript cannot
+    trace; the record says which one wrote the file.
     """
     import onnx
     import torch
@@ -59,7 +60,7 @@ def export_onnx(
     args = tuple(torch.from_numpy(np.ascontiguousarray(a)) for a in example_inputs)
     names = input_names(len(args))
     errors = []
-    for exporter in ("dynamo", "torchscript"):
+    for exporter in ("torchscript", "dynamo"):
         kwargs: dict[str, Any] = {
             "dynamo": exporter == "dynamo",
             "opset_version": opset,

@@ -18,8 +18,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--out", required=True, help="output folder (the dataset root)")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
-    p.add_argument("--pose-noise", action="store_true",
-                   help="write poses with SLAM-like drift and jitter (scans are simulated with the true ones)")
+    p.add_argument(
+        "--pose-noise",
+        action="store_true",
+        help="write poses with SLAM-like drift and jitter (scans are simulated with the true ones)",
+    )
     p.add_argument("--preview", action="store_true", help="also write preview.png")
     p.add_argument("--scans", type=int, default=None, help="scans per sequence (default: the scale's)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -36,13 +39,27 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not args.force:
         raise OutputExistsError(f"{out} exists; use --force to replace it")
-    root = generate(args.preset, args.scale, args.seed, out, force=args.force, progress=not args.quiet,
-                    pose_noise=args.pose_noise, preview=args.preview, scans=args.scans)
+    root = generate(
+        args.preset,
+        args.scale,
+        args.seed,
+        out,
+        force=args.force,
+        progress=not args.quiet,
+        pose_noise=args.pose_noise,
+        preview=args.preview,
+        scans=args.scans,
+    )
     info = json.loads((root / "dataset.json").read_text())
     secs = json.loads((root / "generation.json").read_text())["seconds"]
-    print(f"{root}: {len(info['sequences'])} sequences, {info['points']:,} points, "
-          f"{info['lz_share']:.1%} LZ, {secs:.1f} s")
+    print(
+        f"{root}: {len(info['sequences'])} sequences, {info['points']:,} points, "
+        f"{info['lz_share']:.1%} LZ, {secs:.1f} s"
+    )
     for name, seq in info["sequences"].items():
-        print(f"  {name} {seq['split']:5s} {seq['part']:11s} {seq['scans']:5d} scans {seq['points']:>10,} points "
-              f"{seq['lz_share']:.1%} LZ")
+        print(
+            f"  {name} {seq['split']:5s} {seq['part']:11s} {seq['scans']:5d} scans "
+            f"{seq['points']:>10,} points "
+            f"{seq['lz_share']:.1%} LZ"
+        )
     return 0

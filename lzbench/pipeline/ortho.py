@@ -31,7 +31,6 @@ Normalisation (`normalise`) follows the code: ``(image - mean) / std``, then mul
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -50,7 +49,6 @@ AERIAL_MEAN = np.array([28.503746, -0.1384304, -0.38691378, 1.6081798, 0.3190076
 AERIAL_STD = np.array([14.835834, 24.094091, 18.331665, 6.144547, 0.18441187], dtype=np.float32)
 
 
-@dataclass
 class OrthoProjection:
     """The projected image and the point-to-pixel maps needed to bring pixel labels back to points.
 
@@ -60,19 +58,61 @@ class OrthoProjection:
     xyz: the input points (a reference, not a copy), so `range` can be computed when a KNN
     back-projection asks for it.  pixel_m: metres per pixel (x, y).  bounds: x_min, x_max, y_min, y_max
     of the image's footprint in the input frame.
+
+    `px` and `py` may be left out when `slot` is given: they are then derived from it on first use
+    (``slot % W``, ``slot // W``, -1 for the outside slot H * W) and kept. The projection plus
+    back-projection only needs `slot`, and writing two more (N,) int64 arrays would cost a third of
+    the projection's time.
     """
 
-    image: np.ndarray
-    mask: np.ndarray
-    idx: np.ndarray
-    px: np.ndarray
-    py: np.ndarray
-    channels: tuple[str, ...] = CHANNEL_NAMES
-    xyz: np.ndarray | None = None
-    pixel_m: tuple[float, float] = (0.0, 0.0)
-    bounds: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
-    slot: np.ndarray | None = None  # (N,) int64 flat pixel py * W + px, H * W for points outside
-    outside: int = 0  # how many points fell outside a metric image
+    def __init__(self, image: np.ndarray, mask: np.ndarray, idx: np.ndarray, px: np.ndarray | None = None,
+                 py: np.ndarray | None = None, channels: tuple[str, ...] = CHANNEL_NAMES,
+                 xyz: np.ndarray | None = None, pixel_m: tuple[float, float] = (0.0, 0.0),
+                 bounds: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+                 slot: np.ndarray | None = None, outside: int = 0):
+        if (px is None or py is None) and slot is None:
+            raise ValueError("an OrthoProjection needs px and py, or slot")
+        self.image, self.mask, self.idx = image, mask, idx
+        self._px, self._py = px, py
+        self.channels = tuple(channels)
+        self.xyz = xyz
+        self.pixel_m, self.bounds = pixel_m, bounds
+        self.slot = slot  # (N,) int64 flat pixel py * W + px, H * W for points outside
+        self.outside = outside  # how many points fell outside a metric image
+
+    def __repr__(self) -> str:
+        n = len(self.slot if self._px is None else self._px)
+        return (f"OrthoProjection(shape={self.shape}, points={n}, "
+                f"channels={self.channels}, pixel_m={self.pixel_m}, outside={self.outside})")
+
+    def _pixels_from_slot(self) -> None:
+        w = self.mask.shape[1]
+        py, px = np.divmod(self.slot, w)
+        if self.outside:
+            out = self.slot >= self.mask.size
+            px[out] = -1
+            py[out] = -1
+        self._px, self._py = px, py
+
+    @property
+    def px(self) -> np.ndarray:
+        if self._px is None:
+            self._pixels_from_slot()
+        return self._px
+
+    @px.setter
+    def px(self, value: np.ndarray) -> None:
+        self._px = value
+
+    @property
+    def py(self) -> np.ndarray:
+        if self._py is None:
+            self._pixels_from_slot()
+        return self._py
+
+    @py.setter
+    def py(self, value: np.ndarray) -> None:
+        self._py = value
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -155,20 +195,194 @@ def _metric_axis(values: np.ndarray, centre: float, pixel: float, n_pixels: int)
     return out
 
 
-def pixel_winners(slot: np.ndarray, key: np.ndarray, n_pixels: int, largest: bool) -> np.ndarray:
-    """(n_pixels,) int64: per flat pixel, the index of the point with the largest (or smallest) key.
+# Points per block of the chunked passes: a block's temporaries (a few float32 / int64 arrays of this
+# length) stay in L2 cache, so only the input and the per-point outputs travel through memory.
+_BLOCK = 1 << 14
+# Points per row of the (R, 3 * _LANES) view of an (N, 3) array that the extrema run on: reductions
+# over axis 0 of rows that long are contiguous SIMD loops, where a strided column costs ~6x as much.
+_LANES = 256
+_LOW32 = np.int64(0xFFFFFFFF)
 
-    `slot` is each point's flat pixel in [0, n_pixels]; slot n_pixels collects points outside the
-    image and is dropped. Ties go to the larger point index; pixels nobody hit hold -1. Vectorised in
-    three passes: a ufunc.at reduction for the best key, a comparison, and a fancy assignment (numpy
-    keeps the last of repeated indices, i.e. the largest point index).
+
+def _extrema(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(3,) min and (3,) max of an (N >= 1, 3) C-contiguous array per column, in one memory pass.
+
+    Bitwise the same values as ``xyz[:, k].min()`` (min and max are exact); NaN propagates likewise."""
+    n0 = len(xyz) - len(xyz) % _LANES
+    lo, hi = xyz[n0:].min(axis=0, initial=np.inf), xyz[n0:].max(axis=0, initial=-np.inf)
+    if n0:
+        rows = xyz[:n0].reshape(-1, 3 * _LANES)
+        step = max(_BLOCK // _LANES, 1)
+        row_lo, row_hi = rows[:step].min(axis=0), rows[:step].max(axis=0)
+        for r in range(step, len(rows), step):  # min and max of a block while it is in cache
+            blk = rows[r:r + step]
+            np.minimum(row_lo, blk.min(axis=0), out=row_lo)
+            np.maximum(row_hi, blk.max(axis=0), out=row_hi)
+        lo = np.minimum(lo, row_lo.reshape(_LANES, 3).min(axis=0))
+        hi = np.maximum(hi, row_hi.reshape(_LANES, 3).max(axis=0))
+    return lo.astype(xyz.dtype), hi.astype(xyz.dtype)
+
+
+def _pack_keys(values: np.ndarray, start: int, largest: bool, signed: bool, out: np.ndarray) -> np.ndarray:
+    """Pack float32 `values` of points start.. into int64 keys ordered like (value, point index).
+
+    The float's bits, as int32, order like the float once -0.0 is +0.0 (the caller adds +0.0, which
+    also makes equal floats equal bits) and, where negatives occur (`signed`), the 31 low bits of
+    negative values are flipped. The point index sits in the low 32 bits, reversed for a minimum, so
+    one max/min reduction finds the best value and, among exact ties, the largest index.
+    `values` is overwritten.
     """
+    bits = values.view(np.int32)
+    if signed:
+        flip = bits >> 31
+        flip &= 0x7FFFFFFF
+        bits ^= flip
+    np.copyto(out, bits, casting="unsafe")
+    out <<= 32
+    ids = np.arange(start, start + len(values), dtype=np.int64)
+    if largest:
+        out |= ids
+    else:
+        out += _LOW32 - ids
+    return out
+
+
+def _reduce_keys(best: np.ndarray, slot: np.ndarray, keys: np.ndarray, largest: bool) -> None:
+    (np.maximum if largest else np.minimum).at(best, slot, keys)
+
+
+def _new_best(n_pixels: int, largest: bool) -> np.ndarray:
+    # The sentinels are the keys of NaNs, which never reach the packed path (callers check for NaN).
+    info = np.iinfo(np.int64)
+    return np.full(n_pixels + 1, info.min if largest else info.max, np.int64)
+
+
+def _unpack_winners(best: np.ndarray, largest: bool) -> np.ndarray:
+    """(n_pixels,) int64 winner per pixel from packed keys, -1 where no key arrived (slot n dropped)."""
+    best = best[:-1]
+    empty = best == _new_best(0, largest)[0]
+    idx = best & _LOW32
+    if not largest:
+        np.subtract(_LOW32, idx, out=idx)
+    idx[empty] = -1
+    return idx
+
+
+def _pixel_winners_exact(slot: np.ndarray, key: np.ndarray, n_pixels: int, largest: bool) -> np.ndarray:
+    """The general rule for any key dtype (float64, or keys with NaN), in three passes: a ufunc.at
+    reduction for the best key, a comparison, and a fancy assignment (numpy keeps the last of repeated
+    indices, i.e. the largest point index). A pixel whose best key is NaN has no winner."""
     best = np.full(n_pixels + 1, -np.inf if largest else np.inf, dtype=key.dtype)
     (np.maximum if largest else np.minimum).at(best, slot, key)
     hits = np.flatnonzero(key == best.take(slot))
     idx = np.full(n_pixels + 1, -1, dtype=np.int64)
     idx[slot.take(hits)] = hits
     return idx[:n_pixels]
+
+
+def pixel_winners(slot: np.ndarray, key: np.ndarray, n_pixels: int, largest: bool) -> np.ndarray:
+    """(n_pixels,) int64: per flat pixel, the index of the point with the largest (or smallest) key.
+
+    `slot` is each point's flat pixel in [0, n_pixels]; slot n_pixels collects points outside the
+    image and is dropped. Ties go to the larger point index; pixels nobody hit hold -1. Float32 keys
+    without NaN take one packed (key, index) int64 reduction per cache-sized block; other keys take
+    `_pixel_winners_exact`, which gives the same result.
+    """
+    key = np.asarray(key)
+    n = len(key)
+    if key.dtype != np.float32 or n >= 1 << 32 or (n and np.isnan(key.min())):
+        return _pixel_winners_exact(slot, key, n_pixels, largest)
+    signed = bool(n) and key.min() < 0
+    best = _new_best(n_pixels, largest)
+    vals = np.empty(min(n, _BLOCK), np.float32)
+    packed = np.empty(len(vals), np.int64)
+    for s in range(0, n, _BLOCK):
+        e = min(s + _BLOCK, n)
+        v = np.add(key[s:e], np.float32(0), out=vals[:e - s])  # -0.0 becomes +0.0 (see _pack_keys)
+        _reduce_keys(best, slot[s:e], _pack_keys(v, s, largest, signed, packed[:e - s]), largest)
+    return _unpack_winners(best, largest)
+
+
+def _minmax_slots(xyz: np.ndarray, lo: np.ndarray, hi: np.ndarray, h: int, w: int, winner: str
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """The minmax pixels of every float32 point and the pixel winners, fused in one blocked pass.
+
+    Per block of points: each axis is ``((v - min) / (max - min)) * (n - 1)`` in float32 (the
+    reference's operations in its order, so pixel borders agree bit for bit) truncated toward zero;
+    ``slot = py * W + px``; and the winner's packed key (see `_pack_keys`) reduced into the pixel
+    table. A constant axis (one point, or all equal) maps to the middle pixel. Returns (slot, idx).
+    """
+    n = len(xyz)
+    one = np.float32(1)
+    # per axis: subtract, divide, multiply; a constant axis becomes 0 * 0 + the middle pixel
+    ops = []
+    for axis, size in ((0, w), (1, h)):
+        extent = hi[axis] - lo[axis]
+        if extent > 0:
+            ops.append((lo[axis], extent, np.float32(size - 1), np.float32(0)))
+        else:
+            ops.append((lo[axis], one, np.float32(0), np.float32((size - 1) // 2)))
+    # slot arithmetic in float32 is exact while H * W < 2^24; beyond that in float64
+    fdt = np.float32 if h * w < 1 << 24 else np.float64
+    largest = winner == "highest"
+    signed = winner != "nearest" and lo[2] < 0
+    slot = np.empty(n, np.int64)
+    best = _new_best(h * w, largest)
+    m = min(n, _BLOCK)
+    tx, ty, kv, tmp = (np.empty(m, np.float32) for _ in range(4))
+    sx, sy = np.empty(m, fdt), np.empty(m, fdt)
+    packed = np.empty(m, np.int64)
+    for s in range(0, n, _BLOCK):
+        e = min(s + _BLOCK, n)
+        k = e - s
+        blk = xyz[s:e]
+        for col, t, f, (lo_a, ext, scale, mid) in ((blk[:, 0], tx, sx, ops[0]), (blk[:, 1], ty, sy, ops[1])):
+            t = np.subtract(col, lo_a, out=t[:k])
+            t /= ext
+            t *= scale
+            np.trunc(t, out=t)  # the reference's int cast truncates toward zero
+            if mid:
+                t += mid
+            np.copyto(f[:k], t)
+        fx, fy = sx[:k], sy[:k]
+        fy *= w
+        fy += fx
+        np.copyto(slot[s:e], fy, casting="unsafe")
+        v = kv[:k]
+        if winner == "nearest":  # squared range, summed as `squared_range` does
+            np.multiply(blk[:, 0], blk[:, 0], out=v)
+            t = np.multiply(blk[:, 1], blk[:, 1], out=tmp[:k])
+            v += t
+            np.multiply(blk[:, 2], blk[:, 2], out=t)
+            v += t
+        else:
+            np.add(blk[:, 2], np.float32(0), out=v)  # -0.0 becomes +0.0 (see _pack_keys)
+        _reduce_keys(best, slot[s:e], _pack_keys(v, s, largest, signed, packed[:k]), largest)
+    return slot, _unpack_winners(best, largest)
+
+
+def _metric_pixels(x: np.ndarray, y: np.ndarray, h: int, w: int, pixel_m: float | None,
+                   centre: Sequence[float] | None):
+    """Metric-scale pixels: (px, py, outside count, pixel_m, bounds); outside points get -1 on both."""
+    if len(x):
+        x_lo, x_hi, y_lo, y_hi = x.min(), x.max(), y.min(), y.max()
+    else:
+        x_lo = x_hi = y_lo = y_hi = x.dtype.type(0)
+    cx, cy = ((float(x_lo) + float(x_hi)) / 2, (float(y_lo) + float(y_hi)) / 2) if centre is None \
+        else (float(centre[0]), float(centre[1]))
+    if pixel_m is None:
+        extent = max(float(x_hi - x_lo) / max(w - 1, 1), float(y_hi - y_lo) / max(h - 1, 1))
+        pixel_m = extent if extent > 0 else 1.0
+    if not pixel_m > 0:
+        raise ValueError(f"pixel_m must be positive, got {pixel_m}")
+    px, py = _metric_axis(x, cx, pixel_m, w), _metric_axis(y, cy, pixel_m, h)
+    out_mask = (px < 0) | (py < 0)
+    outside = int(out_mask.sum())
+    if outside:  # outside on either axis is outside: both become -1
+        px[out_mask] = -1
+        py[out_mask] = -1
+    bounds = (cx - w * pixel_m / 2, cx + w * pixel_m / 2, cy - h * pixel_m / 2, cy + h * pixel_m / 2)
+    return px, py, outside, pixel_m, bounds
 
 
 def project_ortho(xyz: np.ndarray, intensity: np.ndarray | None, size: int | Sequence[int] = 300,
@@ -199,40 +413,34 @@ def project_ortho(xyz: np.ndarray, intensity: np.ndarray | None, size: int | Seq
 
     x, y, z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
     outside = 0
+    px = py = flat_idx = None
+    if scale == "minmax" and n and xyz.dtype == np.float32 and n < 1 << 32:
+        # The hot path (float32 crops): pixels, slots and winners in one blocked pass over the points;
+        # px and py are derived from the slots only if asked for. NaN input takes the general path.
+        xyz_c = np.ascontiguousarray(xyz)
+        lo, hi = _extrema(xyz_c)
+        if not (np.isnan(lo).any() or np.isnan(hi).any()):
+            slot, flat_idx = _minmax_slots(xyz_c, lo, hi, h, w, winner)
+            x_lo, x_hi, y_lo, y_hi = lo[0], hi[0], lo[1], hi[1]
+    if flat_idx is None:
+        if scale == "minmax":
+            (px, x_lo, x_hi), (py, y_lo, y_hi) = _minmax_axis(x, w), _minmax_axis(y, h)
+        else:
+            px, py, outside, pixel_m, bounds = _metric_pixels(x, y, h, w, pixel_m, centre)
+        slot = py * w
+        slot += px
+        if outside:
+            slot[px < 0] = h * w
+        if winner == "nearest":
+            # squared range: the same order as the range without a square root per point
+            flat_idx = pixel_winners(slot, squared_range(xyz), h * w, largest=False)
+        else:
+            flat_idx = pixel_winners(slot, z, h * w, largest=winner == "highest")
     if scale == "minmax":
-        (px, x_lo, x_hi), (py, y_lo, y_hi) = _minmax_axis(x, w), _minmax_axis(y, h)
         pixel = (float(x_hi - x_lo) / max(w - 1, 1), float(y_hi - y_lo) / max(h - 1, 1))
         bounds = (float(x_lo), float(x_hi), float(y_lo), float(y_hi))
     else:
-        if n:
-            x_lo, x_hi, y_lo, y_hi = x.min(), x.max(), y.min(), y.max()
-        else:
-            x_lo = x_hi = y_lo = y_hi = xyz.dtype.type(0)
-        cx, cy = ((float(x_lo) + float(x_hi)) / 2, (float(y_lo) + float(y_hi)) / 2) if centre is None \
-            else (float(centre[0]), float(centre[1]))
-        if pixel_m is None:
-            extent = max(float(x_hi - x_lo) / max(w - 1, 1), float(y_hi - y_lo) / max(h - 1, 1))
-            pixel_m = extent if extent > 0 else 1.0
-        if not pixel_m > 0:
-            raise ValueError(f"pixel_m must be positive, got {pixel_m}")
-        px, py = _metric_axis(x, cx, pixel_m, w), _metric_axis(y, cy, pixel_m, h)
-        out_mask = (px < 0) | (py < 0)
-        outside = int(out_mask.sum())
-        if outside:  # outside on either axis is outside: both become -1
-            px[out_mask] = -1
-            py[out_mask] = -1
         pixel = (pixel_m, pixel_m)
-        bounds = (cx - w * pixel_m / 2, cx + w * pixel_m / 2, cy - h * pixel_m / 2, cy + h * pixel_m / 2)
-
-    slot = py * w
-    slot += px
-    if outside:
-        slot[px < 0] = h * w
-    if winner == "nearest":
-        # squared range: the same order as the range without a square root per point
-        flat_idx = pixel_winners(slot, squared_range(xyz), h * w, largest=False)
-    else:
-        flat_idx = pixel_winners(slot, z, h * w, largest=winner == "highest")
     if drop_index0:
         flat_idx[flat_idx == 0] = -1
     idx = flat_idx.reshape(h, w)

@@ -90,8 +90,9 @@ def rodrigues(rotvec: np.ndarray) -> np.ndarray:
 
 
 # ---- paths (dense xy polylines at fixed spacing, z separately) ----------------------------------
-def survey_path(start_xy, heading_deg: float, line_length: float, spacing: float, length: float,
-                ds: float = 0.05) -> np.ndarray:
+def survey_path(
+    start_xy, heading_deg: float, line_length: float, spacing: float, length: float, ds: float = 0.05
+) -> np.ndarray:
     """Lawnmower lines `line_length` long, `spacing` apart, joined by half-circle turns, cut to
     `length` metres of path. Returns (M, 2) points ds apart."""
     per_line = line_length + np.pi * spacing / 2
@@ -113,7 +114,9 @@ def survey_path(start_xy, heading_deg: float, line_length: float, spacing: float
     return np.stack([start_xy[0] + u * c - v * si, start_xy[1] + u * si + v * c], axis=1)
 
 
-def loop_path(centre_xy, radius: float, length: float, start_deg: float = 0.0, ds: float = 0.05) -> np.ndarray:
+def loop_path(
+    centre_xy, radius: float, length: float, start_deg: float = 0.0, ds: float = 0.05
+) -> np.ndarray:
     """Counter-clockwise circle of `radius`, `length` metres of it (several turns if longer)."""
     s = np.arange(0.0, length + ds, ds)
     a = np.radians(start_deg) + s / radius
@@ -127,9 +130,18 @@ def line_path(start_xy, heading_deg: float, length: float, ds: float = 0.05) -> 
 
 
 # ---- flying a path ------------------------------------------------------------------------------
-def fly(path_xy: np.ndarray, altitude: np.ndarray | float, speed: float, n_scans: int, scan_period: float = 0.1,
-        ground_z: float = 0.0, hover_s: float = 0.0, tilt_deg_per_mps: float = 1.0, max_tilt_deg: float = 12.0,
-        ds: float = 0.05) -> Trajectory:
+def fly(
+    path_xy: np.ndarray,
+    altitude: np.ndarray | float,
+    speed: float,
+    n_scans: int,
+    scan_period: float = 0.1,
+    ground_z: float = 0.0,
+    hover_s: float = 0.0,
+    tilt_deg_per_mps: float = 1.0,
+    max_tilt_deg: float = 12.0,
+    ds: float = 0.05,
+) -> Trajectory:
     """Fly `path_xy` (dense, ds apart) at `speed` and `altitude` above `ground_z` for `n_scans` scans.
 
     The path is flown from its start; if it is too short the vehicle hovers at its end (an
@@ -159,8 +171,14 @@ def fly(path_xy: np.ndarray, altitude: np.ndarray | float, speed: float, n_scans
     return Trajectory(times=times, positions=np.stack([x, y, z], axis=1), rotations=rot)
 
 
-def apply_pose_noise(poses: np.ndarray, rng: np.random.Generator, drift_per_100m: float = 0.3,
-                     yaw_drift_deg_per_100m: float = 0.2, jitter_m: float = 0.02, jitter_deg: float = 0.05) -> np.ndarray:
+def apply_pose_noise(
+    poses: np.ndarray,
+    rng: np.random.Generator,
+    drift_per_100m: float = 0.3,
+    yaw_drift_deg_per_100m: float = 0.2,
+    jitter_m: float = 0.02,
+    jitter_deg: float = 0.05,
+) -> np.ndarray:
     """Imitate SLAM error: drift growing as a random walk with distance flown, plus white jitter."""
     poses = np.array(poses, np.float64)
     step = np.r_[0.0, np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)]

@@ -80,8 +80,17 @@ def plan(preset: Preset, scale: str, seed: int, scans: int | None = None) -> lis
         for p_i, part in enumerate(preset.parts):
             idx = s_i * len(preset.parts) + p_i
             key = (int(seed), zlib.crc32(preset.name.encode()), zlib.crc32(part.name.encode()), s_i)
-            out.append(SequencePlan(idx, split, part, p_i, make_sensor(part.sensor, **part.sensor_overrides),
-                                    int(scans) if scans else part.scans[scale], key))
+            out.append(
+                SequencePlan(
+                    idx,
+                    split,
+                    part,
+                    p_i,
+                    make_sensor(part.sensor, **part.sensor_overrides),
+                    int(scans) if scans else part.scans[scale],
+                    key,
+                )
+            )
     return out
 
 
@@ -129,8 +138,15 @@ def build_world(preset: Preset, sp: SequencePlan) -> World:
     part.layout(scene, path_local, rng)
     ground_z = float(np.median(scene.sample_ground(path_local[:, 0], path_local[:, 1])))
     traj = fl.fly(path_local, part.altitude, part.speed, sp.n_scans, sensor.scan_period, ground_z=ground_z)
-    return World(scene=scene, hf=Heightfield(scene.height, scene.res), grid=lz_grid(scene, preset.label_rule),
-                 trajectory=traj, sensor=sensor, rule=preset.label_rule, ground_z=ground_z)
+    return World(
+        scene=scene,
+        hf=Heightfield(scene.height, scene.res),
+        grid=lz_grid(scene, preset.label_rule),
+        trajectory=traj,
+        sensor=sensor,
+        rule=preset.label_rule,
+        ground_z=ground_z,
+    )
 
 
 @dataclass
@@ -173,8 +189,14 @@ def simulate(world: World, seed_key: tuple[int, ...], progress: bool = False) ->
             ret = respond(scene, world.hf, sensor, o[sl], d[sl], hits.t[sl], rng)
             xyz = (ret.range[:, None] * f.direction[ret.firing] + f.origin[ret.firing]).astype(np.float32)
             labels = label_points(scene, world.grid, ret.world[:, 0], ret.world[:, 1], ret.material)
-            cloud = PointCloud(xyz=xyz, intensity=ret.intensity, time=f.time[ret.firing].astype(np.float64),
-                               ring=f.channel[ret.firing].astype(np.uint16), labels=labels, materials=ret.material)
+            cloud = PointCloud(
+                xyz=xyz,
+                intensity=ret.intensity,
+                time=f.time[ret.firing].astype(np.float64),
+                ring=f.channel[ret.firing].astype(np.uint16),
+                labels=labels,
+                materials=ret.material,
+            )
             world_xyz = ret.world + scene.origin
             pose = poses[s].copy()
             pose[:3, 3] += scene.origin
@@ -185,9 +207,17 @@ def simulate(world: World, seed_key: tuple[int, ...], progress: bool = False) ->
         bar.close()
 
 
-def generate(preset_name: str, scale: str, seed: int, out: str | Path, force: bool = False,
-             progress: bool = True, pose_noise: bool = False, preview: bool = False,
-             scans: int | None = None) -> Path:
+def generate(
+    preset_name: str,
+    scale: str,
+    seed: int,
+    out: str | Path,
+    force: bool = False,
+    progress: bool = True,
+    pose_noise: bool = False,
+    preview: bool = False,
+    scans: int | None = None,
+) -> Path:
     """Write the preset's tree to `out` (atomically: a temporary sibling renamed at the end).
     `scans` overrides the scans per sequence (the scale's numbers otherwise)."""
     preset = get_preset(preset_name)
@@ -216,8 +246,16 @@ def generate(preset_name: str, scale: str, seed: int, out: str | Path, force: bo
     return out
 
 
-def _write_tree(preset: Preset, scale: str, seed: int, root: Path, progress: bool, pose_noise: bool,
-                preview: bool, scans: int | None = None) -> dict:
+def _write_tree(
+    preset: Preset,
+    scale: str,
+    seed: int,
+    root: Path,
+    progress: bool,
+    pose_noise: bool,
+    preview: bool,
+    scans: int | None = None,
+) -> dict:
     schema = LabelSchema.default()
     plans = plan(preset, scale, seed, scans)
     sequences = {}
@@ -238,7 +276,9 @@ def _write_tree(preset: Preset, scale: str, seed: int, root: Path, progress: boo
             n_lz += int((scan.cloud.labels == LZ).sum())
             counts += np.bincount(scan.cloud.materials, minlength=256)
             if preview and sp.index == 0:
-                keep_preview.append((scan.world, scan.cloud.intensity, scan.cloud.materials, scan.cloud.labels))
+                keep_preview.append(
+                    (scan.world, scan.cloud.intensity, scan.cloud.materials, scan.cloud.labels)
+                )
         poses = np.asarray(poses)
         if len(poses) == 0:
             raise DataError(seq_dir, "no scans were simulated")
@@ -249,11 +289,20 @@ def _write_tree(preset: Preset, scale: str, seed: int, root: Path, progress: boo
         used_materials |= set(np.flatnonzero(counts).tolist())
         totals += (n_pts, n_lz)
         sequences[sp.name] = {
-            "part": sp.part.name, "split": sp.split, "description": sp.part.description,
-            "platform": sp.part.platform, "sensor": sp.sensor.describe(), "altitude_m": sp.part.altitude,
-            "speed_mps": sp.part.speed, "flight": sp.part.flight, "scans": int(len(poses)), "points": int(n_pts),
-            "lz_share": round(n_lz / max(n_pts, 1), 4), "world_origin": [float(v) for v in world.scene.origin],
-            "scene_size_m": [round(v, 2) for v in world.scene.size], "scene_res_m": world.scene.res,
+            "part": sp.part.name,
+            "split": sp.split,
+            "description": sp.part.description,
+            "platform": sp.part.platform,
+            "sensor": sp.sensor.describe(),
+            "altitude_m": sp.part.altitude,
+            "speed_mps": sp.part.speed,
+            "flight": sp.part.flight,
+            "scans": int(len(poses)),
+            "points": int(n_pts),
+            "lz_share": round(n_lz / max(n_pts, 1), 4),
+            "world_origin": [float(v) for v in world.scene.origin],
+            "scene_size_m": [round(v, 2) for v in world.scene.size],
+            "scene_res_m": world.scene.res,
             "material_points": {str(m): int(counts[m]) for m in np.flatnonzero(counts)},
         }
         if keep_preview:
@@ -261,12 +310,22 @@ def _write_tree(preset: Preset, scale: str, seed: int, root: Path, progress: boo
     splits = {s: [n for n, v in sequences.items() if v["split"] == s] for s in ("train", "val")}
     first = plans[0].sensor
     info = {
-        "name": preset.name, "preset": preset.name, "kind": "synthetic", "description": preset.description,
-        "scale": scale, "seed": seed, "generator_version": GENERATOR_VERSION, "splits": splits,
+        "name": preset.name,
+        "preset": preset.name,
+        "kind": "synthetic",
+        "description": preset.description,
+        "scale": scale,
+        "seed": seed,
+        "generator_version": GENERATOR_VERSION,
+        "splits": splits,
         "scans_override": scans,
-        "materials": legend(), "materials_present": sorted(int(m) for m in used_materials),
-        "sensor": first.describe(), "label_rule": preset.label_rule.describe(), "pose_noise": bool(pose_noise),
-        "points": int(totals[0]), "lz_share": round(float(totals[1]) / max(int(totals[0]), 1), 4),
+        "materials": legend(),
+        "materials_present": sorted(int(m) for m in used_materials),
+        "sensor": first.describe(),
+        "label_rule": preset.label_rule.describe(),
+        "pose_noise": bool(pose_noise),
+        "points": int(totals[0]),
+        "lz_share": round(float(totals[1]) / max(int(totals[0]), 1), 4),
         "sequences": sequences,
     }
     write_json(root / "dataset.json", info)
@@ -274,5 +333,7 @@ def _write_tree(preset: Preset, scale: str, seed: int, root: Path, progress: boo
     if preview_data is not None:
         from lzbench.sim.preview import preview_png
 
-        preview_png(root / "preview.png", *preview_data, title=f"{preset.name} ({scale}, seed {seed}), sequence 00")
+        preview_png(
+            root / "preview.png", *preview_data, title=f"{preset.name} ({scale}, seed {seed}), sequence 00"
+        )
     return info

@@ -36,9 +36,13 @@ class LabelRule:
     clearance_m: float = 1.5
 
     def describe(self) -> dict:
-        return {**asdict(self), "text": (
-            "LZ iff material landable AND plane-fit slope over a window_m square <= max_slope_deg "
-            "AND residual std <= max_roughness_m AND every vertex within clearance_m passes both")}
+        return {
+            **asdict(self),
+            "text": (
+                "LZ iff material landable AND plane-fit slope over a window_m square <= max_slope_deg "
+                "AND residual std <= max_roughness_m AND every vertex within clearance_m passes both"
+            ),
+        }
 
 
 def plane_fit_maps(height: np.ndarray, res: float, window_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -76,7 +80,9 @@ def lz_grid(scene: Scene, rule: LabelRule) -> np.ndarray:
     return safe
 
 
-def label_points(scene: Scene, grid: np.ndarray, x: np.ndarray, y: np.ndarray, materials: np.ndarray) -> np.ndarray:
+def label_points(
+    scene: Scene, grid: np.ndarray, x: np.ndarray, y: np.ndarray, materials: np.ndarray
+) -> np.ndarray:
     """(N,) uint8 internal labels for points with true scene-local (x, y) and their materials."""
     ny, nx = grid.shape
     j = np.clip(np.rint(x / scene.res).astype(np.int64), 0, nx - 1)

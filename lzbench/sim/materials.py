@@ -88,5 +88,12 @@ def mid(name: str) -> int:
 def legend(ids: np.ndarray | list[int] | None = None) -> dict[str, dict]:
     """dataset.json's `materials` entry: {"id": {"name", "landable", "reflectance", "kind"}}."""
     chosen = MATERIALS if ids is None else [BY_ID[int(i)] for i in sorted(set(int(i) for i in ids))]
-    return {str(m.id): {"name": m.name, "landable": m.landable, "reflectance": m.reflectance,
-                        "kind": KIND_NAMES[m.kind]} for m in chosen}
+    return {
+        str(m.id): {
+            "name": m.name,
+            "landable": m.landable,
+            "reflectance": m.reflectance,
+            "kind": KIND_NAMES[m.kind],
+        }
+        for m in chosen
+    }

@@ -77,8 +77,19 @@ def ground_at(scene: Scene, x, y) -> float:
     return float(scene.sample_ground(np.array([x]), np.array([y]))[0])
 
 
-def scatter_trees(scene: Scene, rng, x0, y0, x1, y1, density: float, material="tree",
-                  radius=(2.0, 4.5), height=(8.0, 18.0), avoid=None) -> None:
+def scatter_trees(
+    scene: Scene,
+    rng,
+    x0,
+    y0,
+    x1,
+    y1,
+    density: float,
+    material="tree",
+    radius=(2.0, 4.5),
+    height=(8.0, 18.0),
+    avoid=None,
+) -> None:
     n = rng.poisson(max(density * (x1 - x0) * (y1 - y0), 0))
     for _ in range(n):  # objects, not points
         x, y = rng.uniform(x0, x1), rng.uniform(y0, y1)
@@ -99,11 +110,22 @@ def parking_lot(scene: Scene, rng, cx, cy, length, width, angle=0.0, fill=0.6) -
         v = -width / 2 + 6 + r * 12
         for k in range(int((length - 4) // 3)):
             u = -length / 2 + 3 + k * 3
-            sc.paint_rect(scene, cx + u * ca - v * sa, cy + u * sa + v * ca, 0.12, 5.0, angle, "runway_marking")
+            sc.paint_rect(
+                scene, cx + u * ca - v * sa, cy + u * sa + v * ca, 0.12, 5.0, angle, "runway_marking"
+            )
             if rng.random() < fill:
                 du = u + 1.5
-                sc.raise_box(scene, cx + du * ca - v * sa, cy + du * sa + v * ca, 4.6, 1.8, angle + np.pi / 2,
-                             rng.uniform(1.4, 1.9), "vehicle", rounded=0.4)
+                sc.raise_box(
+                    scene,
+                    cx + du * ca - v * sa,
+                    cy + du * sa + v * ca,
+                    4.6,
+                    1.8,
+                    angle + np.pi / 2,
+                    rng.uniform(1.4, 1.9),
+                    "vehicle",
+                    rounded=0.4,
+                )
 
 
 def road(scene: Scene, rng, x0, y0, x1, y1, width=8.0, traffic=0.02) -> None:
@@ -116,8 +138,17 @@ def road(scene: Scene, rng, x0, y0, x1, y1, width=8.0, traffic=0.02) -> None:
     for _ in range(n):
         s = rng.uniform(-length / 2, length / 2)
         lane = rng.choice([-1, 1]) * width / 4
-        sc.raise_box(scene, cx + s * np.cos(ang) - lane * np.sin(ang), cy + s * np.sin(ang) + lane * np.cos(ang),
-                     rng.uniform(4.2, 12.0), rng.uniform(1.8, 2.5), ang, rng.uniform(1.4, 3.5), "vehicle", rounded=0.3)
+        sc.raise_box(
+            scene,
+            cx + s * np.cos(ang) - lane * np.sin(ang),
+            cy + s * np.sin(ang) + lane * np.cos(ang),
+            rng.uniform(4.2, 12.0),
+            rng.uniform(1.8, 2.5),
+            ang,
+            rng.uniform(1.4, 3.5),
+            "vehicle",
+            rounded=0.3,
+        )
 
 
 def pond(scene: Scene, rng, cx, cy, rx, ry, angle=0.0) -> None:
@@ -128,7 +159,7 @@ def pond(scene: Scene, rng, cx, cy, rx, ry, angle=0.0) -> None:
     u = ((X - cx) * ca + (Y - cy) * sa) / rx
     v = (-(X - cx) * sa + (Y - cy) * ca) / ry
     wobble = 1 + 0.12 * np.sin(3 * np.arctan2(v, u) + rng.uniform(0, 6))
-    inside = (u * u + v * v) < wobble ** 2
+    inside = (u * u + v * v) < wobble**2
     if not inside.any():
         return
     level = float(scene.ground[sy, sx][inside].min()) - 0.3
@@ -160,11 +191,14 @@ def house(scene: Scene, rng, cx, cy, angle=0.0, flat=False, size=None) -> None:
 
 
 def lawn_with_shrubs(scene, rng, x0, y0, x1, y1, shrub_density=0.0015):
-    scatter_trees(scene, rng, x0, y0, x1, y1, shrub_density, material="shrub", radius=(0.8, 1.8), height=(1.0, 2.5))
+    scatter_trees(
+        scene, rng, x0, y0, x1, y1, shrub_density, material="shrub", radius=(0.8, 1.8), height=(1.0, 2.5)
+    )
 
 
-def parcels(scene: Scene, rng, block: float, weights: dict[str, float], skip=None, road_width=0.0,
-            margin=0.0) -> None:
+def parcels(
+    scene: Scene, rng, block: float, weights: dict[str, float], skip=None, road_width=0.0, margin=0.0
+) -> None:
     """Fill the scene with square parcels of random land use (weights per use)."""
     W, H = scene.size
     uses = list(weights)
@@ -181,10 +215,24 @@ def parcels(scene: Scene, rng, block: float, weights: dict[str, float], skip=Non
             use = uses[int(rng.choice(len(uses), p=p))]
             fill_parcel(scene, rng, use, x0, y0, x1, y1)
             if road_width:
-                road(scene, rng, x0 - road_width / 2, y1 + road_width / 2, x1 + road_width / 2, y1 + road_width / 2,
-                     width=road_width)
-                road(scene, rng, x1 + road_width / 2, y0 - road_width / 2, x1 + road_width / 2, y1 + road_width / 2,
-                     width=road_width)
+                road(
+                    scene,
+                    rng,
+                    x0 - road_width / 2,
+                    y1 + road_width / 2,
+                    x1 + road_width / 2,
+                    y1 + road_width / 2,
+                    width=road_width,
+                )
+                road(
+                    scene,
+                    rng,
+                    x1 + road_width / 2,
+                    y0 - road_width / 2,
+                    x1 + road_width / 2,
+                    y1 + road_width / 2,
+                    width=road_width,
+                )
 
 
 def fill_parcel(scene: Scene, rng, use: str, x0, y0, x1, y1) -> None:
@@ -202,8 +250,18 @@ def fill_parcel(scene: Scene, rng, use: str, x0, y0, x1, y1) -> None:
     elif use == "house":
         house(scene, rng, cx + rng.uniform(-3, 3), cy + rng.uniform(-3, 3), rng.uniform(0, np.pi), flat=False)
         sc.add_fence(scene, x0 + 1, y0 + 1, x1 - 1, y0 + 1)
-        scatter_trees(scene, rng, x0, y0, x1, y1, 0.004, radius=(1.5, 3.0), height=(4, 9),
-                      avoid=lambda x, y: abs(x - cx) < 9 and abs(y - cy) < 9)
+        scatter_trees(
+            scene,
+            rng,
+            x0,
+            y0,
+            x1,
+            y1,
+            0.004,
+            radius=(1.5, 3.0),
+            height=(4, 9),
+            avoid=lambda x, y: abs(x - cx) < 9 and abs(y - cy) < 9,
+        )
     elif use == "block":
         house(scene, rng, cx, cy, 0.0, flat=True, size=(w * rng.uniform(0.5, 0.8), h * rng.uniform(0.5, 0.8)))
     elif use == "parking":
@@ -217,8 +275,17 @@ def fill_parcel(scene: Scene, rng, use: str, x0, y0, x1, y1) -> None:
         scene.height[sy, sx] += bumps
         scene.material[sy, sx] = mid("rough_ground")
     elif use == "rocks":
-        sc.add_boulders(scene, lambda x, y: np.ones(len(x), bool), x0, y0, x1, y1, int(w * h / 12),
-                        material="rock", rng=rng)
+        sc.add_boulders(
+            scene,
+            lambda x, y: np.ones(len(x), bool),
+            x0,
+            y0,
+            x1,
+            y1,
+            int(w * h / 12),
+            material="rock",
+            rng=rng,
+        )
     elif use == "concrete":
         sc.paint_rect(scene, cx, cy, w - 2, h - 2, 0.0, "concrete", level=ground_at(scene, cx, cy), blend=3.0)
     else:
@@ -230,8 +297,13 @@ def layout_paradise(scene: Scene, path: np.ndarray, rng) -> None:
     base_terrain(scene, rng, relief=1.2)
     cx, cy = path[:, 0].mean(), path[:, 1].mean()
     field_w, field_l = 68.0, 105.0
-    parcels(scene, rng, 36.0, {"forest": 4, "house": 2, "lawn": 2, "pond": 0.6, "field": 1.5},
-            skip=lambda x, y: abs(x - cx) < 80 and abs(y - cy) < 62)
+    parcels(
+        scene,
+        rng,
+        36.0,
+        {"forest": 4, "house": 2, "lawn": 2, "pond": 0.6, "field": 1.5},
+        skip=lambda x, y: abs(x - cx) < 80 and abs(y - cy) < 62,
+    )
     # the football field: flat, marked, with goals; a running track; vegetation round it
     level = ground_at(scene, cx, cy)
     sc.paint_rect(scene, cx, cy, field_l + 24, field_w + 20, 0.0, "bare_ground", level=level, blend=8.0)
@@ -245,11 +317,17 @@ def layout_paradise(scene: Scene, path: np.ndarray, rng) -> None:
         sc.add_pole(scene, gx, cy + 3.66, 2.44)
         sc.add_fence(scene, gx, cy - 3.66, gx, cy + 3.66, 0.4)
     for k in range(4):  # floodlight masts at the corners
-        sc.add_pole(scene, cx + (1 if k % 2 else -1) * (field_l / 2 + 9), cy + (1 if k // 2 else -1) * (field_w / 2 + 7), 14.0)
-    sc.add_fence(scene, cx - field_l / 2 - 11, cy - field_w / 2 - 9, cx + field_l / 2 + 11, cy - field_w / 2 - 9, 1.2)
-    ring = lambda x, y: (abs(x - cx) > field_l / 2 + 13 or abs(y - cy) > field_w / 2 + 11)  # noqa: E731
-    scatter_trees(scene, rng, cx - 80, cy - 62, cx + 80, cy + 62, 0.02,
-                  avoid=lambda x, y: not ring(x, y))
+        sc.add_pole(
+            scene,
+            cx + (1 if k % 2 else -1) * (field_l / 2 + 9),
+            cy + (1 if k // 2 else -1) * (field_w / 2 + 7),
+            14.0,
+        )
+    sc.add_fence(
+        scene, cx - field_l / 2 - 11, cy - field_w / 2 - 9, cx + field_l / 2 + 11, cy - field_w / 2 - 9, 1.2
+    )
+    ring = lambda x, y: abs(x - cx) > field_l / 2 + 13 or abs(y - cy) > field_w / 2 + 11  # noqa: E731
+    scatter_trees(scene, rng, cx - 80, cy - 62, cx + 80, cy + 62, 0.02, avoid=lambda x, y: not ring(x, y))
     house(scene, rng, cx - field_l / 2 - 4, cy + field_w / 2 + 16, 0.0, flat=True, size=(18, 9))  # club house
     parking_lot(scene, rng, cx + field_l / 2 - 5, cy + field_w / 2 + 18, 30, 14)
 
@@ -271,18 +349,35 @@ def layout_holyrood(scene: Scene, path: np.ndarray, rng) -> None:
     scene.height[water] = level
     scene.ground[water] = level - 4
     scene.material[water] = mid("water_calm")
-    sc.add_boulders(scene, lambda x, y: (x > np.interp(y, np.arange(len(shore_x)) * scene.res, shore_x) - 7)
-                    & (x < np.interp(y, np.arange(len(shore_x)) * scene.res, shore_x) + 1),
-                    cx + 20, 0, cx + 50, H, int(H * 4), size=(1.0, 2.4), height=(0.6, 1.6), material="rock_armour",
-                    rng=rng)
+    sc.add_boulders(
+        scene,
+        lambda x, y: (
+            (x > np.interp(y, np.arange(len(shore_x)) * scene.res, shore_x) - 7)
+            & (x < np.interp(y, np.arange(len(shore_x)) * scene.res, shore_x) + 1)
+        ),
+        cx + 20,
+        0,
+        cx + 50,
+        H,
+        int(H * 4),
+        size=(1.0, 2.4),
+        height=(0.6, 1.6),
+        material="rock_armour",
+        rng=rng,
+    )
     # the marine base: a big parking lot, sheds with flat roofs, a wharf, a road
     parking_lot(scene, rng, cx - 15, cy, 70, 60, 0.0, fill=0.55)
     for k in range(3):
         house(scene, rng, cx - 75, cy - 50 + k * 42, 0.0, flat=True, size=(30, 20))
     sc.paint_rect(scene, cx + 22, cy - 10, 16, 40, 0.0, "concrete", level=ground_at(scene, cx + 22, cy - 10))
     road(scene, rng, cx - 100, cy + 45, cx + 30, cy + 45, width=9, traffic=0.03)
-    parcels(scene, rng, 34.0, {"forest": 2, "house": 2, "lawn": 3, "rough": 0.7, "parking": 1},
-            skip=lambda x, y: x > cx - 95)
+    parcels(
+        scene,
+        rng,
+        34.0,
+        {"forest": 2, "house": 2, "lawn": 3, "rough": 0.7, "parking": 1},
+        skip=lambda x, y: x > cx - 95,
+    )
 
 
 def layout_lighthouse(scene: Scene, path: np.ndarray, rng) -> None:
@@ -301,10 +396,21 @@ def layout_lighthouse(scene: Scene, path: np.ndarray, rng) -> None:
     drop = np.clip((dist + 14) / 12.0, 0, 1)
     scene.ground -= 10.0 * drop
     scene.height[:] = scene.ground
-    sc.add_boulders(scene, lambda x, y: (x - (cx + 25 + 10 * np.sin(y / 35.0)) > -10)
-                    & (x - (cx + 25 + 10 * np.sin(y / 35.0)) < 4),
-                    cx - 10, 0, cx + 60, scene.size[1], int(scene.size[1] * 3), size=(1.0, 3.0),
-                    height=(0.5, 2.0), material="snowy_rock", rng=rng)
+    sc.add_boulders(
+        scene,
+        lambda x, y: (
+            (x - (cx + 25 + 10 * np.sin(y / 35.0)) > -10) & (x - (cx + 25 + 10 * np.sin(y / 35.0)) < 4)
+        ),
+        cx - 10,
+        0,
+        cx + 60,
+        scene.size[1],
+        int(scene.size[1] * 3),
+        size=(1.0, 3.0),
+        height=(0.5, 2.0),
+        material="snowy_rock",
+        rng=rng,
+    )
     sea(scene, rng, dist > 3, level=-1.5, amplitude=0.5)
     # the helipad on the headland, packed snow, a lighthouse, rough heath, grass
     hx, hy = cx - 35, cy
@@ -345,25 +451,40 @@ def layout_taxiway(scene: Scene, path: np.ndarray, rng) -> None:
         sc.paint_rect(scene, cx - off * np.sin(ang), cy + off * np.cos(ang), L, 0.3, ang, "runway_marking")
         for s in np.arange(-L / 2, L / 2, 30.0):
             o2 = side * 14.0
-            sc.add_pole(scene, cx + s * np.cos(ang) - o2 * np.sin(ang), cy + s * np.sin(ang) + o2 * np.cos(ang), 0.5)
+            sc.add_pole(
+                scene, cx + s * np.cos(ang) - o2 * np.sin(ang), cy + s * np.sin(ang) + o2 * np.cos(ang), 0.5
+            )
+
     # one side: a service road with traffic, a fence, the apron with parked aircraft, hangars
     def at(s_along, off):
         return cx + s_along * np.cos(ang) - off * np.sin(ang), cy + s_along * np.sin(ang) + off * np.cos(ang)
+
     road(scene, rng, *at(-L / 2, 24.0), *at(L / 2, 24.0), width=7.0, traffic=0.03)
     sc.add_fence(scene, *at(-L / 2, 29.0), *at(L / 2, 29.0), 2.0)
     ax, ay = at(0.0, 52.0)
     sc.paint_rect(scene, ax, ay, L, 40, ang, "concrete", level=level, blend=4.0)
     for s_along in np.arange(-L / 2 + 20, L / 2 - 20, 28.0):
         px, py = at(s_along + rng.uniform(-4, 4), 52.0 + rng.uniform(-6, 6))
-        sc.raise_box(scene, px, py, rng.uniform(10, 16), rng.uniform(2.5, 3.5), ang + rng.uniform(-0.3, 0.3),
-                     rng.uniform(2.5, 4.0), "vehicle", rounded=0.8)
+        sc.raise_box(
+            scene,
+            px,
+            py,
+            rng.uniform(10, 16),
+            rng.uniform(2.5, 3.5),
+            ang + rng.uniform(-0.3, 0.3),
+            rng.uniform(2.5, 4.0),
+            "vehicle",
+            rounded=0.8,
+        )
     for s_along in np.arange(-L / 2 + 30, L / 2 - 30, 55.0):
         hx, hy = at(s_along, 90.0)
         sc.add_building(scene, hx, hy, 40, 28, ang, rng.uniform(8, 12), "flat", rng=rng)
     # other side: rough, unmown verge with a drainage ditch, then trees
     vx, vy = at(0.0, -24.0)
-    sy, sx, X, Y = scene.window(*(np.minimum(at(-L / 2, -18.0), at(L / 2, -34.0)) - 2),
-                                *(np.maximum(at(-L / 2, -18.0), at(L / 2, -34.0)) + 2))
+    sy, sx, X, Y = scene.window(
+        *(np.minimum(at(-L / 2, -18.0), at(L / 2, -34.0)) - 2),
+        *(np.maximum(at(-L / 2, -18.0), at(L / 2, -34.0)) + 2),
+    )
     across = -(X - cx) * np.sin(ang) + (Y - cy) * np.cos(ang)
     verge = (across < -17.0) & (across > -34.0)
     bumps = sc.smooth_noise(X.shape, scene.res, 1.2, 0.22, rng)
@@ -373,8 +494,15 @@ def layout_taxiway(scene: Scene, path: np.ndarray, rng) -> None:
     ditch = (across < -26.0) & (across > -30.0)
     scene.height[sy, sx][ditch] = level - 0.6
     scene.material[sy, sx][ditch] = mid("water_calm")
-    scatter_trees(scene, rng, 0, 0, *scene.size, 0.01,
-                  avoid=lambda x, y: -(x - cx) * np.sin(ang) + (y - cy) * np.cos(ang) > -38)
+    scatter_trees(
+        scene,
+        rng,
+        0,
+        0,
+        *scene.size,
+        0.01,
+        avoid=lambda x, y: -(x - cx) * np.sin(ang) + (y - cy) * np.cos(ang) > -38,
+    )
 
 
 def layout_airport_town(scene: Scene, path: np.ndarray, rng) -> None:
@@ -383,15 +511,19 @@ def layout_airport_town(scene: Scene, path: np.ndarray, rng) -> None:
     cx, cy = path[:, 0].mean(), path[:, 1].mean()
     level = ground_at(scene, cx, cy)
     ang = rng.uniform(0, np.pi)
-    sc.paint_rect(scene, cx + 40 * np.cos(ang + 1.57), cy + 40 * np.sin(ang + 1.57), 900, 45, ang, "concrete",
-                  level=level, blend=20)
-    sc.paint_rect(scene, cx + 40 * np.cos(ang + 1.57), cy + 40 * np.sin(ang + 1.57), 900, 1.0, ang, "runway_marking")
-    road(scene, rng, cx - 400, cy - 120, cx + 400, cy - 120, width=24, traffic=0.03)  # highway
-    runway = lambda x, y: abs(-(x - cx - 40 * np.cos(ang + 1.57)) * np.sin(ang)  # noqa: E731
-                              + (y - cy - 40 * np.sin(ang + 1.57)) * np.cos(ang)) < 45 or abs(y - cy + 120) < 20
-    parcels(scene, rng, 48.0, {"block": 4, "house": 3, "lawn": 1.5, "parking": 1.5, "forest": 2.5, "field": 1,
-                               "pond": 0.5},
-            skip=runway, road_width=10.0)
+    rx, ry = cx + 90 * np.cos(ang + np.pi / 2), cy + 90 * np.sin(ang + np.pi / 2)
+    sc.paint_rect(scene, rx, ry, 900, 45, ang, "concrete", level=level, blend=20)
+    sc.paint_rect(scene, rx, ry, 900, 1.0, ang, "runway_marking")
+    road(scene, rng, cx - 400, cy - 60, cx + 400, cy - 60, width=24, traffic=0.04)  # highway
+    runway = lambda x, y: abs(-(x - rx) * np.sin(ang) + (y - ry) * np.cos(ang)) < 45 or abs(y - cy + 60) < 20  # noqa: E731
+    parcels(
+        scene,
+        rng,
+        48.0,
+        {"block": 4, "house": 3, "lawn": 1.5, "parking": 1.5, "forest": 2.5, "field": 1, "pond": 0.5},
+        skip=runway,
+        road_width=10.0,
+    )
 
 
 def layout_hkairport(scene: Scene, path: np.ndarray, rng) -> None:
@@ -410,15 +542,29 @@ def layout_hkairport(scene: Scene, path: np.ndarray, rng) -> None:
     road(scene, rng, cx - 400, cy + 44, cx + 400, cy + 44, width=7, traffic=0.03)
     scatter_trees(scene, rng, cx - 400, cy - 34, cx + 400, cy - 24, 0.05)
     airfield = lambda x, y: abs(x - cx) < 130 and abs(y - cy) < 50  # noqa: E731
-    parcels(scene, rng, 30.0, {"pond": 4.0, "forest": 1.5, "field": 0.8, "house": 0.7, "lawn": 0.5},
-            skip=airfield)
+    parcels(
+        scene, rng, 30.0, {"pond": 4.0, "forest": 1.5, "field": 0.8, "house": 0.7, "lawn": 0.5}, skip=airfield
+    )
 
 
 def layout_amtown(scene: Scene, path: np.ndarray, rng) -> None:
     base_terrain(scene, rng, relief=3.0)
-    parcels(scene, rng, 38.0, {"house": 3.0, "lawn": 2.0, "orchard": 0.8, "field": 4.0, "block": 0.5,
-                               "parking": 0.4, "pond": 0.3, "forest": 0.5},
-            road_width=7.0)
+    parcels(
+        scene,
+        rng,
+        38.0,
+        {
+            "house": 3.0,
+            "lawn": 2.0,
+            "orchard": 0.8,
+            "field": 4.0,
+            "block": 0.5,
+            "parking": 0.4,
+            "pond": 0.3,
+            "forest": 0.5,
+        },
+        road_width=7.0,
+    )
     W, H = scene.size
     # a river across the town
     ny, nx = scene.shape
@@ -442,33 +588,121 @@ VLP_DRONE = {"mount_rpy_deg": (0.0, 90.0, 0.0)}  # spin axis along the flight di
 PRESETS: dict[str, Preset] = {
     "holyrood-paradise-sim": Preset(
         "holyrood-paradise-sim",
-        (Part("paradise", "vlp16", "m600", 30.0, 5.0, "survey", _scans(16, 110, 1300), layout_paradise,
-              line_length=140.0, line_spacing=70.0, sensor_overrides=VLP_DRONE,
-              description="football field surrounded by vegetation"),
-         Part("holyrood", "vlp16", "m600", 30.0, 5.0, "survey", _scans(16, 110, 1300), layout_holyrood,
-              line_length=140.0, line_spacing=70.0, heading_deg=90.0, sensor_overrides=VLP_DRONE,
-              description="marine-base parking lot, harbour, rock armour")),
+        (
+            Part(
+                "paradise",
+                "vlp16",
+                "m600",
+                30.0,
+                5.0,
+                "survey",
+                _scans(16, 110, 1300),
+                layout_paradise,
+                line_length=140.0,
+                line_spacing=70.0,
+                sensor_overrides=VLP_DRONE,
+                description="football field surrounded by vegetation",
+            ),
+            Part(
+                "holyrood",
+                "vlp16",
+                "m600",
+                30.0,
+                5.0,
+                "survey",
+                _scans(16, 110, 1300),
+                layout_holyrood,
+                line_length=140.0,
+                line_spacing=70.0,
+                heading_deg=90.0,
+                sensor_overrides=VLP_DRONE,
+                description="marine-base parking lot, harbour, rock armour",
+            ),
+        ),
         LabelRule(max_slope_deg=5.0, max_roughness_m=0.10, window_m=3.0, clearance_m=1.5),
-        "VLP-16 on an M600 hexacopter: Paradise (football field) and Holyrood (marine base)"),
+        "VLP-16 on an M600 hexacopter: Paradise (football field) and Holyrood (marine base)",
+    ),
     "lighthouse-bell412-sim": Preset(
         "lighthouse-bell412-sim",
-        (Part("lighthouse", "vlp16", "m600", 28.0, 5.0, "survey", _scans(16, 90, 900), layout_lighthouse,
-              line_length=120.0, line_spacing=60.0, heading_deg=90.0, sensor_overrides=VLP_DRONE,
-              description="helipad, ocean waves, snowy rocks"),
-         Part("bell412-1", "vlp16", "bell412", 25.0, 10.0, "line", _scans(16, 60, 700), layout_taxiway,
-              sensor_overrides=VLP_DRONE, description="low pass along a flat taxiway"),
-         Part("bell412-6", "vlp16", "bell412", 168.0, 12.0, "loop", _scans(16, 60, 900), layout_airport_town,
-              res=0.5, sensor_overrides={**VLP_DRONE, "max_range_m": 220.0, "range_at_10pct_m": 200.0},
-              description="looping flight at 168 m over buildings, highways and runways")),
+        (
+            Part(
+                "lighthouse",
+                "vlp16",
+                "m600",
+                28.0,
+                5.0,
+                "survey",
+                _scans(16, 90, 900),
+                layout_lighthouse,
+                line_length=120.0,
+                line_spacing=60.0,
+                heading_deg=90.0,
+                sensor_overrides=VLP_DRONE,
+                description="helipad, ocean waves, snowy rocks",
+            ),
+            Part(
+                "bell412-1",
+                "vlp16",
+                "bell412",
+                25.0,
+                10.0,
+                "line",
+                _scans(16, 60, 700),
+                layout_taxiway,
+                sensor_overrides=VLP_DRONE,
+                description="low pass along a flat taxiway",
+            ),
+            Part(
+                "bell412-6",
+                "vlp16",
+                "bell412",
+                168.0,
+                12.0,
+                "loop",
+                _scans(16, 60, 900),
+                layout_airport_town,
+                res=0.5,
+                sensor_overrides={**VLP_DRONE, "max_range_m": 220.0, "range_at_10pct_m": 200.0},
+                description="looping flight at 168 m over buildings, highways and runways",
+            ),
+        ),
         LabelRule(max_slope_deg=6.0, max_roughness_m=0.10, window_m=3.0, clearance_m=1.5),
-        "VLP-16: Lighthouse (M600 at 28 m), Bell412-1 (taxiway at 25 m), Bell412-6 (loop at 168 m)"),
+        "VLP-16: Lighthouse (M600 at 28 m), Bell412-1 (taxiway at 25 m), Bell412-6 (loop at 168 m)",
+    ),
     "hkairport-amtown-sim": Preset(
         "hkairport-amtown-sim",
-        (Part("hkairport", "avia", "m300", 80.0, 6.0, "survey", _scans(16, 60, 1200), layout_hkairport,
-              res=0.5, line_length=200.0, line_spacing=90.0, description="concrete runway at 80 m, 6 m/s"),
-         Part("amtown", "avia", "m300", 100.0, 12.0, "survey", _scans(16, 50, 1200), layout_amtown,
-              res=0.5, line_length=400.0, line_spacing=120.0, heading_deg=90.0,
-              description="rural town at 12 m/s")),
+        (
+            Part(
+                "hkairport",
+                "avia",
+                "m300",
+                80.0,
+                6.0,
+                "survey",
+                _scans(16, 60, 1200),
+                layout_hkairport,
+                res=0.5,
+                line_length=200.0,
+                line_spacing=90.0,
+                description="concrete runway at 80 m, 6 m/s",
+            ),
+            Part(
+                "amtown",
+                "avia",
+                "m300",
+                100.0,
+                12.0,
+                "survey",
+                _scans(16, 50, 1200),
+                layout_amtown,
+                res=0.5,
+                line_length=400.0,
+                line_spacing=120.0,
+                heading_deg=90.0,
+                description="rural town at 12 m/s",
+            ),
+        ),
         LabelRule(max_slope_deg=8.0, max_roughness_m=0.10, window_m=3.0, clearance_m=1.5),
-        "Livox Avia on an M300: HKairport (runway, 80 m, 6 m/s) and AMtown (rural town, 12 m/s)"),
+        "Livox Avia on an M300: HKairport (runway, 80 m, 6 m/s) and AMtown (rural town, 12 m/s)",
+    ),
 }

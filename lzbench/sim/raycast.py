@@ -72,17 +72,23 @@ class Heightfield:
         self.row_offset = (np.cumsum([0] + rows[:-1]) * self.width).astype(np.int64)
         self.bound = np.full(sum(rows) * self.width, np.inf, np.float32)
         for off, bnd, shp in zip(self.row_offset, bounds, shapes):
-            block = self.bound[off:off + shp[0] * self.width].reshape(shp[0], self.width)
+            block = self.bound[off : off + shp[0] * self.width].reshape(shp[0], self.width)
             # round bounds up to float32 so the float32 march stays conservative
             b32 = bnd.reshape(shp).astype(np.float32)
             b32 = np.where(b32 < bnd.reshape(shp), np.nextafter(b32, np.float32(np.inf)), b32)
-            block[:, :shp[1]] = b32
+            block[:, : shp[1]] = b32
         self.cell = np.asarray(sizes, np.float32)
         self.zmax = float(self.bound.max(where=np.isfinite(self.bound), initial=-np.inf))
 
     # ------------------------------------------------------------------------------------------
-    def cast(self, origin: np.ndarray, direction: np.ndarray, t_max: float | np.ndarray,
-             max_iterations: int = 4000, start_level: int = 5) -> Hits:
+    def cast(
+        self,
+        origin: np.ndarray,
+        direction: np.ndarray,
+        t_max: float | np.ndarray,
+        max_iterations: int = 4000,
+        start_level: int = 5,
+    ) -> Hits:
         """First intersection of rays `origin + t * direction` (both (N, 3), scene-local, unit
         directions) with the surface, for 0 <= t <= t_max. Rays leaving the grid miss.
 
@@ -120,7 +126,7 @@ class Heightfield:
         dx, dy, dz = (d64[a][ids].astype(f32) for a in range(3))
         with np.errstate(divide="ignore"):
             # horizontal step per unit cell size, and 1 / descent rate (inf for rays going up)
-            step_h = (self.res / np.maximum(np.maximum(np.abs(d64[0][ids]), np.abs(d64[1][ids])), 1e-12))
+            step_h = self.res / np.maximum(np.maximum(np.abs(d64[0][ids]), np.abs(d64[1][ids])), 1e-12)
             step_h = step_h.astype(f32)
             inv_down = np.where(d64[2][ids] < 0, -1.0 / np.minimum(d64[2][ids], -1e-300), np.inf).astype(f32)
         k = np.full(len(ids), min(self.levels - 1, start_level), np.int32)
@@ -166,8 +172,9 @@ class Heightfield:
             if len(f):
                 g = ids.take(f)
                 tf = t.take(f).astype(np.float64)
-                tau, tau_out = self._cell_root([a.take(g) for a in o64], [a.take(g) for a in d64], tf,
-                                               tmax.take(g) - tf)
+                tau, tau_out = self._cell_root(
+                    [a.take(g) for a in o64], [a.take(g) for a in d64], tf, tmax.take(g) - tf
+                )
                 got = np.isfinite(tau)
                 t_hit[g[got]] = tf[got] + tau[got]
                 done[f[got]] = True
@@ -251,8 +258,9 @@ class Heightfield:
         return c.max(axis=0) - c.min(axis=0)
 
 
-def brute_force_cast(hf: Heightfield, origin: np.ndarray, direction: np.ndarray, t_max: float,
-                     step: float = 0.01) -> np.ndarray:
+def brute_force_cast(
+    hf: Heightfield, origin: np.ndarray, direction: np.ndarray, t_max: float, step: float = 0.01
+) -> np.ndarray:
     """Reference intersection by dense sampling plus bisection (slow; for tests only)."""
     from lzbench.sim.scene import bilinear
 

@@ -45,8 +45,15 @@ class Returns:
     material: np.ndarray  # (M,) uint8
 
 
-def respond(scene: Scene, hf: Heightfield, sensor: SensorBase, origin: np.ndarray, direction: np.ndarray,
-            t_hit: np.ndarray, rng: np.random.Generator) -> Returns:
+def respond(
+    scene: Scene,
+    hf: Heightfield,
+    sensor: SensorBase,
+    origin: np.ndarray,
+    direction: np.ndarray,
+    t_hit: np.ndarray,
+    rng: np.random.Generator,
+) -> Returns:
     """Returns for rays with first-surface distances `t_hit` (inf = nothing within range)."""
     hit = np.flatnonzero(np.isfinite(t_hit))
     o, d, t = origin[hit], direction[hit], t_hit[hit]
@@ -86,8 +93,10 @@ def respond(scene: Scene, hf: Heightfield, sensor: SensorBase, origin: np.ndarra
     v = np.flatnonzero(veg)
     if len(v):
         vi = hit[v]
-        cb = scene.crown_base[np.clip(np.rint(p[v, 1] / scene.res).astype(np.int64), 0, scene.shape[0] - 1),
-                              np.clip(np.rint(p[v, 0] / scene.res).astype(np.int64), 0, scene.shape[1] - 1)]
+        cb = scene.crown_base[
+            np.clip(np.rint(p[v, 1] / scene.res).astype(np.int64), 0, scene.shape[0] - 1),
+            np.clip(np.rint(p[v, 0] / scene.res).astype(np.int64), 0, scene.shape[1] - 1),
+        ]
         down = np.maximum(-d[v, 2], 0.05)
         depth = np.maximum(p[v, 2] - cb, 0.0) / down
         inner = u[v, 2] < 0.5

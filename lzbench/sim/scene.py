@@ -16,7 +16,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import ndimage
 
 from lzbench.sim.materials import mid
 
@@ -32,12 +31,27 @@ class Scene:
     name: str = "scene"
 
     @classmethod
-    def flat(cls, size_x: float, size_y: float, res: float = 0.25, material: str = "grass",
-             z: float = 0.0, origin=(0.0, 0.0, 0.0), name: str = "scene") -> Scene:
+    def flat(
+        cls,
+        size_x: float,
+        size_y: float,
+        res: float = 0.25,
+        material: str = "grass",
+        z: float = 0.0,
+        origin=(0.0, 0.0, 0.0),
+        name: str = "scene",
+    ) -> Scene:
         nx, ny = int(round(size_x / res)) + 1, int(round(size_y / res)) + 1
         h = np.full((ny, nx), z, np.float64)
-        return cls(res=res, height=h, ground=h.copy(), material=np.full((ny, nx), mid(material), np.uint8),
-                   crown_base=np.zeros((ny, nx), np.float32), origin=np.asarray(origin, np.float64), name=name)
+        return cls(
+            res=res,
+            height=h,
+            ground=h.copy(),
+            material=np.full((ny, nx), mid(material), np.uint8),
+            crown_base=np.zeros((ny, nx), np.float32),
+            origin=np.asarray(origin, np.float64),
+            name=name,
+        )
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -81,12 +95,15 @@ def bilinear(grid: np.ndarray, res: float, x: np.ndarray, y: np.ndarray) -> np.n
     j, i = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
     fu, fv = u - j, v - i
     g = grid
-    return ((g[i, j] * (1 - fu) + g[i, j + 1] * fu) * (1 - fv) + (g[i + 1, j] * (1 - fu) + g[i + 1, j + 1] * fu) * fv)
+    return (g[i, j] * (1 - fu) + g[i, j + 1] * fu) * (1 - fv) + (
+        g[i + 1, j] * (1 - fu) + g[i + 1, j + 1] * fu
+    ) * fv
 
 
 # ---- noise -------------------------------------------------------------------------------------
-def smooth_noise(shape: tuple[int, int], res: float, wavelength: float, amplitude: float,
-                 rng: np.random.Generator) -> np.ndarray:
+def smooth_noise(
+    shape: tuple[int, int], res: float, wavelength: float, amplitude: float, rng: np.random.Generator
+) -> np.ndarray:
     """Gaussian-filtered white noise with features about `wavelength` metres, std `amplitude`
     (filtered in the Fourier domain: O(N log N) whatever the wavelength; periodic, which is harmless
     for terrain)."""
@@ -122,8 +139,9 @@ def disk_mask(X, Y, cx, cy, r):
 
 
 # ---- shape operations --------------------------------------------------------------------------
-def paint_rect(scene: Scene, cx, cy, length, width, angle, material: str, level: float | None = None,
-               blend: float = 0.0) -> None:
+def paint_rect(
+    scene: Scene, cx, cy, length, width, angle, material: str, level: float | None = None, blend: float = 0.0
+) -> None:
     """Set the material inside a rectangle; with `level`, also flatten ground and surface to it.
 
     `blend` metres outside the rectangle ease the terrain into the level (an embankment), so a
@@ -142,8 +160,9 @@ def paint_rect(scene: Scene, cx, cy, length, width, angle, material: str, level:
             w = inside.astype(np.float64)
         g = scene.ground[sy, sx]
         scene.ground[sy, sx] = g * (1 - w) + level * w
-        scene.height[sy, sx] = np.where(scene.height[sy, sx] > g + 0.05, scene.height[sy, sx],
-                                         scene.ground[sy, sx])
+        scene.height[sy, sx] = np.where(
+            scene.height[sy, sx] > g + 0.05, scene.height[sy, sx], scene.ground[sy, sx]
+        )
     scene.material[sy, sx][inside] = mid(material)
 
 
@@ -165,8 +184,18 @@ def paint_ring(scene: Scene, cx, cy, r_in, r_out, material: str) -> None:
     scene.material[sy, sx][(rr >= r_in) & (rr <= r_out)] = mid(material)
 
 
-def raise_box(scene: Scene, cx, cy, length, width, angle, top: float, material: str,
-              relative: bool = True, rounded: float = 0.0) -> None:
+def raise_box(
+    scene: Scene,
+    cx,
+    cy,
+    length,
+    width,
+    angle,
+    top: float,
+    material: str,
+    relative: bool = True,
+    rounded: float = 0.0,
+) -> None:
     """A solid box (building, vehicle, container). `top` is above the footprint's lowest ground
     when `relative`, else absolute. `rounded` lowers the top towards the long edges (a car body)."""
     r = 0.5 * np.hypot(length, width) + scene.res
@@ -181,8 +210,18 @@ def raise_box(scene: Scene, cx, cy, length, width, angle, top: float, material: 
     scene.material[sy, sx][inside] = mid(material)
 
 
-def add_building(scene: Scene, cx, cy, length, width, angle, eave: float, roof: str = "flat",
-                 rise: float = 0.0, rng: np.random.Generator | None = None) -> None:
+def add_building(
+    scene: Scene,
+    cx,
+    cy,
+    length,
+    width,
+    angle,
+    eave: float,
+    roof: str = "flat",
+    rise: float = 0.0,
+    rng: np.random.Generator | None = None,
+) -> None:
     """A building on the footprint's lowest ground: a flat roof at `eave`, or a gable roof whose
     ridge runs along `length` and rises `rise` above the eaves. Flat roofs get a low parapet and,
     with `rng`, a rooftop unit or two (as real flat roofs do); their interior stays exactly flat."""
@@ -207,8 +246,17 @@ def add_building(scene: Scene, cx, cy, length, width, angle, eave: float, roof: 
         for _ in range(int(rng.integers(0, 3))):
             ux, uy = rng.uniform(-0.3, 0.3) * length, rng.uniform(-0.3, 0.3) * width
             ca, sa = np.cos(angle), np.sin(angle)
-            raise_box(scene, cx + ux * ca - uy * sa, cy + ux * sa + uy * ca, rng.uniform(2, 4),
-                      rng.uniform(1.5, 3), angle, base + eave + rng.uniform(1.0, 2.0), "roof_flat", relative=False)
+            raise_box(
+                scene,
+                cx + ux * ca - uy * sa,
+                cy + ux * sa + uy * ca,
+                rng.uniform(2, 4),
+                rng.uniform(1.5, 3),
+                angle,
+                base + eave + rng.uniform(1.0, 2.0),
+                "roof_flat",
+                relative=False,
+            )
 
 
 def add_tree(scene: Scene, cx, cy, crown_radius, tree_height, crown_depth, material: str = "tree") -> None:
@@ -253,8 +301,19 @@ def add_fence(scene: Scene, x0, y0, x1, y1, height: float = 1.4, material: str =
     scene.material[i, j] = mid(material)
 
 
-def add_boulders(scene: Scene, mask_fn, x0, y0, x1, y1, count: int, size=(0.8, 2.0), height=(0.5, 1.5),
-                 material: str = "rock", rng: np.random.Generator | None = None) -> None:
+def add_boulders(
+    scene: Scene,
+    mask_fn,
+    x0,
+    y0,
+    x1,
+    y1,
+    count: int,
+    size=(0.8, 2.0),
+    height=(0.5, 1.5),
+    material: str = "rock",
+    rng: np.random.Generator | None = None,
+) -> None:
     """Scatter rounded boulders (rock armour, scree, snowy rocks) inside a box, where `mask_fn(x, y)`
     is true, all in one vectorised pass: each vertex takes the highest boulder cap covering it."""
     assert rng is not None
@@ -275,7 +334,7 @@ def add_boulders(scene: Scene, mask_fn, x0, y0, x1, y1, count: int, size=(0.8, 2
         z = scene.ground[ssy, ssx] + hts[k] * np.sqrt(np.clip(1 - d2, 0, 1))
         z = np.where(d2 < 1, z, -np.inf)
         li, lj = ssy.start - sy.start, ssx.start - sx.start
-        sub = cap[li:li + z.shape[0], lj:lj + z.shape[1]]
+        sub = cap[li : li + z.shape[0], lj : lj + z.shape[1]]
         np.maximum(sub, z, out=sub)
     hit = cap > scene.height[sy, sx]
     scene.height[sy, sx][hit] = cap[hit]

@@ -13,8 +13,9 @@ Livox Avia [facts: same file 2.2]: a three-prism Risley scanner (wedge angles 30
 3.1351 degrees; rotor rates -131.5463, 40.8032, 213.1611 Hz; n = 1.51) with 6 channels whose beams
 enter slightly apart, 6 x 40 kHz = 240,000 pts/s. Each prism has an inclined face whose normal
 turns with the rotor and a flat face normal to the axis; the beam is refracted by the vector form of
-Snell's law at each face in turn (entering by the inclined face, which is what gives the datasheet FOV). The prisms never return to the same relative phase, so
-the rosette fills in over successive frames as the real one does. Sensor frame: x along the
+Snell's law at each face in turn (entering by the inclined face, which is what gives the
+datasheet FOV). The prisms never return to the same relative phase, so the rosette fills in
+over successive frames as the real one does. Sensor frame: x along the
 optical axis, y left, z up; the pattern's 77 degree extent is vertical (FOV 70.4 H x 77.2 V), and
 the few rays the thin-prism model sends past the datasheet's box are dropped.
 
@@ -31,8 +32,12 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 VLP16_ELEVATIONS_DEG = np.array([-15, 1, -13, 3, -11, 5, -9, 7, -7, 9, -5, 11, -3, 13, -1, 15], np.float64)
-VLP16_VERT_OFFSET_M = np.array([11.2, -0.7, 9.7, -2.2, 8.1, -3.7, 6.6, -5.1, 5.1, -6.6, 3.7, -8.1, 2.2,
-                                -9.7, 0.7, -11.2], np.float64) * 1e-3
+VLP16_VERT_OFFSET_M = (
+    np.array(
+        [11.2, -0.7, 9.7, -2.2, 8.1, -3.7, 6.6, -5.1, 5.1, -6.6, 3.7, -8.1, 2.2, -9.7, 0.7, -11.2], np.float64
+    )
+    * 1e-3
+)
 VLP16_FIRING_DT = 2.304e-6
 VLP16_SEQUENCE_DT = 55.296e-6
 # ring (by elevation, 0 = lowest) of each laser id (firing order)
@@ -175,8 +180,10 @@ class LivoxAvia(SensorBase):
         for wedge_deg, rotor_hz in self.prisms:
             a = np.radians(wedge_deg)
             phase = 2 * np.pi * rotor_hz * t_abs
-            inclined = np.stack([np.sin(phase) * np.sin(a), -np.full_like(phase, np.cos(a)),
-                                 np.cos(phase) * np.sin(a)], axis=1)
+            inclined = np.stack(
+                [np.sin(phase) * np.sin(a), -np.full_like(phase, np.cos(a)), np.cos(phase) * np.sin(a)],
+                axis=1,
+            )
             # the beam enters through the inclined face and leaves through the flat one; this order
             # reproduces the datasheet FOV (77.1 x 70.5 deg), the reverse order would exceed 130 deg
             d = _refract(d, inclined, 1.0 / n)
@@ -188,8 +195,10 @@ class LivoxAvia(SensorBase):
     def angles(self, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Horizontal and vertical angles (degrees) of sensor-frame directions, as the FOV counts them."""
         x = direction[:, 0]
-        return (np.degrees(np.arctan2(direction[:, 1], x)),
-                np.degrees(np.arctan2(direction[:, 2], np.hypot(x, direction[:, 1]))))
+        return (
+            np.degrees(np.arctan2(direction[:, 1], x)),
+            np.degrees(np.arctan2(direction[:, 2], np.hypot(x, direction[:, 1]))),
+        )
 
     def in_fov(self, direction: np.ndarray) -> np.ndarray:
         h, v = self.angles(direction)
@@ -204,8 +213,12 @@ class LivoxAvia(SensorBase):
         t = j / self.channel_rate_hz + channel / self.points_per_second
         d = self.directions_at(scan_start + t, channel)
         keep = self.in_fov(d)
-        return Firings(time=t[keep], direction=d[keep], origin=np.zeros((int(keep.sum()), 3)),
-                       channel=channel[keep].astype(np.uint16))
+        return Firings(
+            time=t[keep],
+            direction=d[keep],
+            origin=np.zeros((int(keep.sum()), 3)),
+            channel=channel[keep].astype(np.uint16),
+        )
 
 
 SENSORS = {"vlp16": VLP16, "avia": LivoxAvia}

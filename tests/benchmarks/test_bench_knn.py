@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import pytest
 import torch
-
 from lzbench.methods.convpoint import knn, least_used_sample
 
 torch.set_num_threads(1)
