@@ -7,7 +7,7 @@ OUT     ?= reports/quick
 STAMP   := $(VENV)/.installed
 export LZBENCH_CACHE ?= $(CURDIR)/.cache/lzbench
 
-.PHONY: setup bench test lint smoke benchmarks baseline clean
+.PHONY: setup bench test lint smoke-gate benchmarks baseline clean
 
 setup: $(STAMP)
 
@@ -29,8 +29,16 @@ bench: $(STAMP)
 	$(BIN)/lzbench report $(OUT) --format md,csv,html
 	@echo "report: $(OUT)/report.md  and  $(OUT)/report.html"
 
+# The unit tests, then the smoke benchmark gated against the committed baseline: a change that
+# makes any method less accurate (or less safe) beyond the tolerances fails `make test`.
 test: $(STAMP)
 	$(BIN)/python -m pytest
+	$(MAKE) --no-print-directory smoke-gate
+
+SMOKE_OUT := .cache/smoke-run
+smoke-gate: $(STAMP)
+	$(BIN)/lzbench run --scale smoke --datasets holyrood-paradise-sim --backend torch,onnxruntime --out $(SMOKE_OUT) --force --retrain --no-progress
+	$(BIN)/lzbench compare reports/baselines/smoke.json $(SMOKE_OUT)/results.json
 
 lint: $(STAMP)
 	$(BIN)/ruff check lzbench methods datasets tests
@@ -40,10 +48,10 @@ benchmarks: $(STAMP)
 	$(BIN)/python -m pytest tests/benchmarks --benchmark-enable --benchmark-only \
 	  --benchmark-storage=reports/benchmarks --benchmark-autosave
 
-# Regenerate the committed smoke-scale baseline that CI compares against.
+# Regenerate the committed smoke-scale baseline that CI compares against (then commit it).
 baseline: $(STAMP)
-	$(BIN)/lzbench run --scale smoke --datasets holyrood-paradise-sim --out .cache/baseline-run --force
-	cp .cache/baseline-run/results.json reports/baselines/smoke.json
+	$(BIN)/lzbench run --scale smoke --datasets holyrood-paradise-sim --backend torch,onnxruntime --out $(SMOKE_OUT) --force --retrain --no-progress
+	cp $(SMOKE_OUT)/results.json reports/baselines/smoke.json
 
 clean:
 	rm -rf .cache reports/quick

@@ -46,6 +46,15 @@ class Method(ABC):
         """Every setting that changes the result (JSON-able); part of the checkpoint cache key."""
         return {"method": self.name, "scale": self.scale, "seed": self.seed, **self.options}
 
+    @classmethod
+    def options_for_dataset(cls, card: dict[str, Any]) -> dict[str, Any]:
+        """Options the runner passes when it builds this method for a dataset (from its card).
+
+        Raw-scan methods use it to pick the projection of the dataset's sensor (a Livox Avia
+        rosette needs another spherical image than a VLP-16); most methods need nothing.
+        """
+        return {}
+
     def num_params(self) -> int:
         """Parameters of this instance (which may be at a reduced width)."""
         net = self.network()

@@ -649,12 +649,15 @@ class Benchmark:
         return store.document()
 
     def _run_group(self, mname: str, dname: str, group: list[Cell], store: ResultsStore, bar: Any) -> None:
-        from lzbench.registry import create_dataset, create_method
+        from lzbench.registry import create_dataset, create_method, get_method_class
 
         c = self.config
         dataset = create_dataset(dname, scale=c.scale, seed=c.seed)
         dataset.ensure_ready(progress=c.progress)
-        method = create_method(mname, scale=c.scale, seed=c.seed, device=c.device)
+        card = dataset.card()
+        method_cls = get_method_class(mname)
+        method = create_method(mname, scale=c.scale, seed=c.seed, device=c.device,
+                               **method_cls.options_for_dataset(card))
         kind = method.input
         train = self.source.items(dataset, kind, "train", self.scale, c.seed)
         val = self.source.items(dataset, kind, "val", self.scale, c.seed)
@@ -662,7 +665,6 @@ class Benchmark:
             raise DataError(
                 None, f"dataset {dname} gave {len(train)} train and {len(val)} val clouds for {kind}"
             )
-        card = dataset.card()
         if dataset.kind == "real":  # real data without dataset.json is told apart by its folder
             card = {**card, "root": str(dataset.root)}
         fit = self.fitter.run(

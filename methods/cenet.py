@@ -479,19 +479,31 @@ class CENetSpherical(_CENetMethod):
                                   "range image of raw scans, KNN back-projection")
     DEFAULTS: ClassVar[dict[str, Any]] = {
         "sensor": "vlp16", "H": None, "W": None, "fov_up": None, "fov_down": None, "fov_h": None,
-        "backproject": "knn",
+        "backproject": "knn", "W_div": 1,
     }
+    # CPU presets narrow the image of a 360-degree sensor (W_div); a narrow-FOV sensor such as the
+    # Livox Avia keeps its full (already small) image.
     SCALE_CONFIG: ClassVar[dict[str, dict[str, Any]]] = {
-        "smoke": {"width": 0.125, "W": 256, "epochs": 2, "batch_size": 2, "cycle_epochs": None},
-        "quick": {"width": 0.125, "W": 1024, "epochs": 12, "batch_size": 4, "cycle_epochs": None},
+        "smoke": {"width": 0.125, "W_div": 8, "epochs": 2, "batch_size": 2, "cycle_epochs": None},
+        "quick": {"width": 0.125, "W_div": 2, "epochs": 12, "batch_size": 4, "cycle_epochs": None},
         "paper": {"width": 1.0, "epochs": 100, "batch_size": 6, "cycle_epochs": 50, "workers": 6},
     }
+
+    @classmethod
+    def options_for_dataset(cls, card: dict[str, Any]) -> dict[str, Any]:
+        """The spherical image of the dataset's sensor (VLP-16 rings or the Livox Avia cone)."""
+        from lzbench.pipeline.spherical import SENSOR_FOV
+
+        name = (card.get("sensor") or {}).get("name")
+        return {"sensor": name} if name in SENSOR_FOV else {}
 
     def _projection_kwargs(self) -> dict[str, Any]:
         from lzbench.pipeline.spherical import sensor_settings
 
         s = self.settings
         kw = sensor_settings(s["sensor"])
+        if kw["W"] >= 512:
+            kw["W"] //= int(s["W_div"])
         for k in ("H", "W", "fov_up", "fov_down", "fov_h"):
             if s[k] is not None:
                 kw[k] = s[k]

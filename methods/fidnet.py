@@ -62,10 +62,11 @@ FID_LR_TABLE = (0.0004, 0.0008, 0.0012, 0.0016, 0.002, 0.0016, 0.0012, 0.0008, 0
 
 # Per-scale training settings. `paper`: reference width, 100 epochs (the paper trains every method
 # for the same 100 epochs, Section IV-A), FiD's batch 2. `quick` and `smoke` reduce the width so a
-# run fits 2 CPU cores; the image stays 16 x 2048 (the network's input is fixed).
+# run fits 2 CPU cores (one batch-2 step at width 0.125 costs ~2 CPU-seconds: every layer before
+# layer2 runs at the full 32,768 pixels); the image stays 16 x 2048 (the network's input is fixed).
 SCALE_CONFIG: dict[str, dict[str, Any]] = {
     "smoke": {"width": 0.0625, "epochs": 2, "batch_size": 2, "max_train_scans": 4, "max_val_scans": 2},
-    "quick": {"width": 0.25, "epochs": 12, "batch_size": 4, "max_train_scans": 24, "max_val_scans": 8},
+    "quick": {"width": 0.125, "epochs": 8, "batch_size": 2, "max_train_scans": 12, "max_val_scans": 4},
     "paper": {"width": 1.0, "epochs": 100, "batch_size": 2, "max_train_scans": None, "max_val_scans": None},
 }
 

@@ -30,6 +30,7 @@ Normalisation (`normalise`) follows the code: ``(image - mean) / std``, then mul
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Iterable, Sequence
 
 import numpy as np
@@ -195,13 +196,16 @@ def _metric_axis(values: np.ndarray, centre: float, pixel: float, n_pixels: int)
     return out
 
 
-# Points per block of the chunked passes: a block's temporaries (a few float32 / int64 arrays of this
-# length) stay in L2 cache, so only the input and the per-point outputs travel through memory.
-_BLOCK = 1 << 14
+# Points per block of the blocked passes: a block's temporaries (a few float32 / int64 arrays of this
+# length) stay in L2 cache, so only the input and the per-point outputs travel through memory, and
+# the Python overhead (about 15 numpy calls a block) stays near 1 ms for 2 M points.
+_BLOCK = 1 << 16
 # Points per row of the (R, 3 * _LANES) view of an (N, 3) array that the extrema run on: reductions
 # over axis 0 of rows that long are contiguous SIMD loops, where a strided column costs ~6x as much.
 _LANES = 256
-_LOW32 = np.int64(0xFFFFFFFF)
+_LOW32 = np.uint32(0xFFFFFFFF)
+# The packed keys are written as two 32-bit words (see `_KeyPacker`), which needs little-endian int64.
+_LITTLE_ENDIAN = sys.byteorder == "little"
 
 
 def _extrema(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -223,49 +227,62 @@ def _extrema(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return lo.astype(xyz.dtype), hi.astype(xyz.dtype)
 
 
-def _pack_keys(values: np.ndarray, start: int, largest: bool, signed: bool, out: np.ndarray) -> np.ndarray:
-    """Pack float32 `values` of points start.. into int64 keys ordered like (value, point index).
+class _KeyPacker:
+    """Per-pixel winners of float32 keys by one int64 max (or min) reduction per block of points.
 
-    The float's bits, as int32, order like the float once -0.0 is +0.0 (the caller adds +0.0, which
-    also makes equal floats equal bits) and, where negatives occur (`signed`), the 31 low bits of
-    negative values are flipped. The point index sits in the low 32 bits, reversed for a minimum, so
-    one max/min reduction finds the best value and, among exact ties, the largest index.
-    `values` is overwritten.
+    Each point's key is the int64 whose high 32-bit word holds the float's bits and whose low word
+    holds the point index (reversed, ``2^32 - 1 - i``, for a minimum), so the reduction finds the best
+    value and, among exact ties, the largest index, as the three-pass rule does. The float's bits as
+    int32 order like the float once -0.0 is +0.0 (adding +0.0 does that, and makes equal floats equal
+    bits) and, where negatives occur (`signed`), the 31 low bits of negative values are flipped. NaN
+    keys must not reach the packer: their bits would be ordered, where the three-pass rule leaves
+    their pixel empty. Both words are written in place through int32 / uint32 views.
     """
-    bits = values.view(np.int32)
-    if signed:
-        flip = bits >> 31
-        flip &= 0x7FFFFFFF
-        bits ^= flip
-    np.copyto(out, bits, casting="unsafe")
-    out <<= 32
-    ids = np.arange(start, start + len(values), dtype=np.int64)
-    if largest:
-        out |= ids
-    else:
-        out += _LOW32 - ids
-    return out
 
+    def __init__(self, n_pixels: int, largest: bool, signed: bool, block: int):
+        self.largest, self.signed = largest, signed
+        self.ufunc = np.maximum if largest else np.minimum
+        info = np.iinfo(np.int64)
+        # the sentinels are the keys of NaNs, which never reach the packer
+        self.empty = info.min if largest else info.max
+        self.best = np.full(n_pixels + 1, self.empty, np.int64)
+        self.keys = np.empty(block, np.int64)
+        words = self.keys.view(np.uint32).reshape(-1, 2)
+        self.low, self.high = words[:, 0], words[:, 1].view(np.float32)
+        ids = np.arange(block, dtype=np.uint32)
+        self.ids = ids if largest else np.subtract(_LOW32, ids, out=ids)
 
-def _reduce_keys(best: np.ndarray, slot: np.ndarray, keys: np.ndarray, largest: bool) -> None:
-    (np.maximum if largest else np.minimum).at(best, slot, keys)
+    def add(self, slot: np.ndarray, values: np.ndarray, start: int, canonical: bool = False) -> None:
+        """Reduce the points start .. start + len(slot) with these float32 key values (any layout)."""
+        self.pack(values, start, canonical)
+        self.reduce(slot)
 
+    def pack(self, values: np.ndarray, start: int, canonical: bool = False) -> None:
+        """Write the keys of points start .. start + len(values); `canonical`: no -0.0 among them."""
+        k = len(values)
+        high = self.high[:k]
+        if not canonical:
+            np.add(values, np.float32(0), out=high)  # -0.0 becomes +0.0
+        elif values.ctypes.data != high.ctypes.data:  # not already written in place by the caller
+            np.copyto(high, values)
+        if self.signed:
+            bits = high.view(np.int32)
+            flip = bits >> 31
+            flip &= 0x7FFFFFFF
+            bits ^= flip
+        (np.add if self.largest else np.subtract)(self.ids[:k], np.uint32(start), out=self.low[:k])
+        self._k = k
 
-def _new_best(n_pixels: int, largest: bool) -> np.ndarray:
-    # The sentinels are the keys of NaNs, which never reach the packed path (callers check for NaN).
-    info = np.iinfo(np.int64)
-    return np.full(n_pixels + 1, info.min if largest else info.max, np.int64)
+    def reduce(self, slot: np.ndarray) -> None:
+        """Fold the keys written by the last `pack` into the per-pixel best."""
+        self.ufunc.at(self.best, slot, self.keys[:self._k])
 
-
-def _unpack_winners(best: np.ndarray, largest: bool) -> np.ndarray:
-    """(n_pixels,) int64 winner per pixel from packed keys, -1 where no key arrived (slot n dropped)."""
-    best = best[:-1]
-    empty = best == _new_best(0, largest)[0]
-    idx = best & _LOW32
-    if not largest:
-        np.subtract(_LOW32, idx, out=idx)
-    idx[empty] = -1
-    return idx
+    def winners(self) -> np.ndarray:
+        """(n_pixels,) int64 winning point per pixel, -1 where none (the outside slot dropped)."""
+        best = self.best[:-1]
+        idx = (best & 0xFFFFFFFF) if self.largest else (0xFFFFFFFF - (best & 0xFFFFFFFF))
+        idx[best == self.empty] = -1
+        return idx
 
 
 def _pixel_winners_exact(slot: np.ndarray, key: np.ndarray, n_pixels: int, largest: bool) -> np.ndarray:
@@ -285,22 +302,18 @@ def pixel_winners(slot: np.ndarray, key: np.ndarray, n_pixels: int, largest: boo
 
     `slot` is each point's flat pixel in [0, n_pixels]; slot n_pixels collects points outside the
     image and is dropped. Ties go to the larger point index; pixels nobody hit hold -1. Float32 keys
-    without NaN take one packed (key, index) int64 reduction per cache-sized block; other keys take
-    `_pixel_winners_exact`, which gives the same result.
+    without NaN take one packed (key, index) reduction per cache-sized block (`_KeyPacker`); other
+    keys take `_pixel_winners_exact`, which gives the same result.
     """
     key = np.asarray(key)
     n = len(key)
-    if key.dtype != np.float32 or n >= 1 << 32 or (n and np.isnan(key.min())):
+    if (key.dtype != np.float32 or not n or n >= 1 << 32 or not _LITTLE_ENDIAN
+            or np.isnan(lo := key.min())):
         return _pixel_winners_exact(slot, key, n_pixels, largest)
-    signed = bool(n) and key.min() < 0
-    best = _new_best(n_pixels, largest)
-    vals = np.empty(min(n, _BLOCK), np.float32)
-    packed = np.empty(len(vals), np.int64)
+    packer = _KeyPacker(n_pixels, largest, signed=bool(lo < 0), block=min(n, _BLOCK))
     for s in range(0, n, _BLOCK):
-        e = min(s + _BLOCK, n)
-        v = np.add(key[s:e], np.float32(0), out=vals[:e - s])  # -0.0 becomes +0.0 (see _pack_keys)
-        _reduce_keys(best, slot[s:e], _pack_keys(v, s, largest, signed, packed[:e - s]), largest)
-    return _unpack_winners(best, largest)
+        packer.add(slot[s:s + _BLOCK], key[s:s + _BLOCK], s)
+    return packer.winners()
 
 
 def _minmax_slots(xyz: np.ndarray, lo: np.ndarray, hi: np.ndarray, h: int, w: int, winner: str
@@ -309,56 +322,53 @@ def _minmax_slots(xyz: np.ndarray, lo: np.ndarray, hi: np.ndarray, h: int, w: in
 
     Per block of points: each axis is ``((v - min) / (max - min)) * (n - 1)`` in float32 (the
     reference's operations in its order, so pixel borders agree bit for bit) truncated toward zero;
-    ``slot = py * W + px``; and the winner's packed key (see `_pack_keys`) reduced into the pixel
-    table. A constant axis (one point, or all equal) maps to the middle pixel. Returns (slot, idx).
+    ``slot = py * W + px``; and the winner's key reduced into the pixel table (`_KeyPacker`). A
+    constant axis (one point, or all equal) maps to the middle pixel. `lo`, `hi` are the per-column
+    extrema and hold no NaN. Returns (slot, winners).
     """
     n = len(xyz)
-    one = np.float32(1)
-    # per axis: subtract, divide, multiply; a constant axis becomes 0 * 0 + the middle pixel
+    # per axis: subtract, divide, multiply (then truncate); a constant axis is 0 plus the middle pixel
     ops = []
     for axis, size in ((0, w), (1, h)):
         extent = hi[axis] - lo[axis]
         if extent > 0:
-            ops.append((lo[axis], extent, np.float32(size - 1), np.float32(0)))
+            ops.append((lo[axis], extent, np.float32(size - 1), None))
         else:
-            ops.append((lo[axis], one, np.float32(0), np.float32((size - 1) // 2)))
-    # slot arithmetic in float32 is exact while H * W < 2^24; beyond that in float64
-    fdt = np.float32 if h * w < 1 << 24 else np.float64
-    largest = winner == "highest"
-    signed = winner != "nearest" and lo[2] < 0
-    slot = np.empty(n, np.int64)
-    best = _new_best(h * w, largest)
+            ops.append((lo[axis], np.float32(1), np.float32(0), np.float32((size - 1) // 2)))
+    # the slot sum is exact in float32 while H * W <= 2^24; beyond that it is done in float64
+    wide = h * w > 1 << 24
     m = min(n, _BLOCK)
-    tx, ty, kv, tmp = (np.empty(m, np.float32) for _ in range(4))
-    sx, sy = np.empty(m, fdt), np.empty(m, fdt)
-    packed = np.empty(m, np.int64)
+    tx, ty = np.empty(m, np.float32), np.empty(m, np.float32)
+    squares = np.empty(3 * m if winner == "nearest" else 0, np.float32)
+    sx, sy = (np.empty(m, np.float64) for _ in range(2)) if wide else (tx, ty)
+    packer = _KeyPacker(h * w, largest=winner == "highest", signed=winner != "nearest" and lo[2] < 0,
+                        block=m)
+    slot = np.empty(n, np.int64)
     for s in range(0, n, _BLOCK):
-        e = min(s + _BLOCK, n)
-        k = e - s
-        blk = xyz[s:e]
-        for col, t, f, (lo_a, ext, scale, mid) in ((blk[:, 0], tx, sx, ops[0]), (blk[:, 1], ty, sy, ops[1])):
-            t = np.subtract(col, lo_a, out=t[:k])
+        blk = xyz[s:s + _BLOCK]
+        k = len(blk)
+        for col, t, (lo_a, ext, scale, mid) in ((blk[:, 0], tx[:k], ops[0]), (blk[:, 1], ty[:k], ops[1])):
+            np.subtract(col, lo_a, out=t)
             t /= ext
             t *= scale
             np.trunc(t, out=t)  # the reference's int cast truncates toward zero
-            if mid:
+            if mid is not None:
                 t += mid
-            np.copyto(f[:k], t)
         fx, fy = sx[:k], sy[:k]
+        if wide:
+            np.copyto(fx, tx[:k])
+            np.copyto(fy, ty[:k])
         fy *= w
         fy += fx
-        np.copyto(slot[s:e], fy, casting="unsafe")
-        v = kv[:k]
-        if winner == "nearest":  # squared range, summed as `squared_range` does
-            np.multiply(blk[:, 0], blk[:, 0], out=v)
-            t = np.multiply(blk[:, 1], blk[:, 1], out=tmp[:k])
-            v += t
-            np.multiply(blk[:, 2], blk[:, 2], out=t)
-            v += t
+        np.copyto(slot[s:s + k], fy, casting="unsafe")
+        if winner == "nearest":  # squared range, summed as `squared_range` does: (x^2 + y^2) + z^2
+            sq = np.square(blk.reshape(-1), out=squares[:3 * k]).reshape(k, 3)  # one contiguous pass
+            v = np.add(sq[:, 0], sq[:, 1], out=packer.high[:k])
+            v += sq[:, 2]
+            packer.add(slot[s:s + k], v, s, canonical=True)
         else:
-            np.add(blk[:, 2], np.float32(0), out=v)  # -0.0 becomes +0.0 (see _pack_keys)
-        _reduce_keys(best, slot[s:e], _pack_keys(v, s, largest, signed, packed[:k]), largest)
-    return slot, _unpack_winners(best, largest)
+            packer.add(slot[s:s + k], blk[:, 2], s)
+    return slot, packer.winners()
 
 
 def _metric_pixels(x: np.ndarray, y: np.ndarray, h: int, w: int, pixel_m: float | None,
@@ -449,13 +459,13 @@ def project_ortho(xyz: np.ndarray, intensity: np.ndarray | None, size: int | Seq
     image = np.full((len(channels), h, w), -1.0, np.float32)
     won = idx[mask]
     if len(won):
-        pts = xyz[won]
+        pts = xyz.take(won, axis=0)  # take: 2-D fancy indexing is ~9x slower for rows
         values = {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2]}
         if "range" in channels:
             values["range"] = point_range(pts)
         if "intensity" in channels:
             values["intensity"] = (np.zeros(len(won), np.float32) if intensity is None
-                                   else np.asarray(intensity)[won])
+                                   else np.asarray(intensity).take(won))
         for c, name in enumerate(channels):
             image[c][mask] = values[name]
     return OrthoProjection(image=image, mask=mask, idx=idx, px=px, py=py, channels=channels, xyz=xyz,

@@ -133,55 +133,104 @@ def _check(pred_image: np.ndarray, proj) -> np.ndarray:
     return pred
 
 
+def _knn_votes(d: np.ndarray, knn: int, cutoff: np.float32) -> np.ndarray:
+    """(M, S) bool: the entries of each row that vote: among its `knn` smallest, those within `cutoff`.
+
+    Where several entries tie at the k-th value, which of them are among the nearest is what
+    `np.argpartition` picks (as the previous implementation did), so results stay the same; such rows
+    are rare and alone take the argpartition. `d` must be NaN-free (the caller maps NaN to +inf: both
+    lie beyond any cutoff, so they never vote either way).
+    """
+    if knn >= d.shape[1]:
+        return d <= cutoff
+    # numpy's vectorised sort of short rows beats np.partition here; only the k-th value is needed
+    srt = np.sort(d, axis=1)
+    kth = srt[:, knn - 1:knn]
+    votes = d <= np.minimum(kth, cutoff)
+    # A row whose (k+1)-th value equals its k-th has more than knn entries <= kth: a tie at kth.
+    # Ties beyond the cutoff never vote, so only ties within it need the exact selection.
+    over = np.flatnonzero((srt[:, knn] == srt[:, knn - 1]) & (srt[:, knn - 1] <= cutoff))
+    if len(over):
+        dv = d[over]
+        picked = np.zeros(dv.shape, bool)
+        np.put_along_axis(picked, np.argpartition(dv, knn - 1, axis=1)[:, :knn], True, axis=1)
+        votes[over] = picked & (dv <= cutoff)
+    return votes
+
+
 def knn_backproject(pred_image: np.ndarray, proj, knn: int = 7, search: int = 7, sigma: float = 1.0,
                     cutoff: float = 2.0, fallback: str = "non-lz", nclasses: int = 3,
-                    chunk: int = 1 << 17) -> np.ndarray:
+                    chunk: int = 1 << 14) -> np.ndarray:
     """(N,) uint8 labels by RangeNet++ KNN voting in each point's search x search window.
 
     For point i in pixel (py, px): neighbour ranges from the zero-padded range image, empty pixels
     (range < 0) at +inf, the centre replaced by the point's own range; distance
     ``|r_n - r_i| * (1 - G)`` with G the normalised Gaussian; the `knn` smallest vote with the
-    predicted classes in the same window; votes beyond `cutoff` are dropped, and class 0 cannot win
-    (ties go to the lower class id, as argmax does). See the module docstring for `fallback`.
+    predicted classes in the same window (exact ties at the k-th distance resolved as np.argpartition
+    does); votes beyond `cutoff` are dropped, and class 0 cannot win (ties go to the lower
+    class id, as argmax does). See the module docstring for `fallback`.
+
+    Vectorised over blocks of `chunk` points (the result does not depend on it): the windows are
+    strided views of the padded images, the k nearest are found with one `np.partition` on the
+    distances (values only, no index sort), and votes are counted per class with boolean sums.
     """
     if fallback not in FALLBACKS:
         raise ValueError(f"fallback must be one of {tuple(FALLBACKS)}, got {fallback!r}")
     if search % 2 == 0 or knn < 1 or knn > search * search:
         raise ValueError(f"need an odd search window and 1 <= knn <= search^2, got {knn}, {search}")
     pred = _check(pred_image, proj)
-    h, w = pred.shape
     pad = search // 2
-    ranges = np.pad(np.asarray(proj.range_image, np.float32), pad).reshape(-1)  # zero padding, as unfold
-    ranges = np.where(ranges < 0, np.float32(np.inf), ranges)
-    classes = np.pad(pred.astype(np.int64), pad).reshape(-1)
-    wp = w + 2 * pad
-    offsets = _window_offsets(search, wp)
-    centre = (search * search) // 2
+    ranges = np.pad(np.asarray(proj.range_image, np.float32), pad)  # zero padding, as unfold
+    ranges[ranges < 0] = np.inf
+    ranges[np.isnan(ranges)] = np.inf  # NaN and inf are both beyond the cutoff (see _knn_votes)
+    # Classes that can win (1 .. nclasses - 1) keep their id; every other vote counts for nobody, so
+    # it becomes 0, the class that never wins. A small dtype makes the window gathers cheap.
+    # Votes are counted with one row sum: class c is stored as 64^(c - 1), and a row holds at most
+    # search^2 <= 63 votes per class, so each class's count is one 6-bit digit of the sum. Windows
+    # too large or classes too many for int64 digits count class by class instead.
+    pred_int = pred.astype(np.int64)
+    s2 = search * search
+    digits = s2 < 64 and nclasses - 1 <= 10
+    votable = (pred_int > 0) & (pred_int < nclasses)
+    if digits:
+        weight = np.int32 if nclasses - 1 <= 5 else np.int64
+        classes = np.where(votable, np.left_shift(1, 6 * np.clip(pred_int - 1, 0, 9)), 0).astype(weight)
+    else:
+        classes = np.where(votable, pred_int, 0)
+    classes = np.pad(classes, pad)
+    win_r = np.lib.stride_tricks.sliding_window_view(ranges, (search, search))
+    win_c = np.lib.stride_tricks.sliding_window_view(classes, (search, search))
+    centre = s2 // 2
     inv_gauss = (1.0 - gaussian_window(search, sigma)).reshape(-1)
+    cutoff32 = np.float32(cutoff)
     point_range = np.asarray(proj.range, np.float32)
     px, py = np.asarray(proj.px), np.asarray(proj.py)
     n = len(px)
     out = np.empty(n, np.uint8)
     fallback_label = FALLBACKS[fallback]
+    chunk = max(int(chunk), 1)
     for start in range(0, n, chunk):
         sl = slice(start, min(start + chunk, n))
         inside = px[sl] >= 0  # points outside a metric orthographic image get no vote at all
-        base = (np.where(inside, py[sl], 0).astype(np.int64) + pad) * wp + (np.where(inside, px[sl], 0) + pad)
-        window = base[:, None] + offsets[None, :]
-        d = ranges[window]
-        d[:, centre] = point_range[sl]
-        d = np.abs(d - point_range[sl, None]) * inv_gauss
-        if knn < d.shape[1]:
-            nearest = np.argpartition(d, knn - 1, axis=1)[:, :knn]
-        else:
-            nearest = np.broadcast_to(np.arange(d.shape[1]), d.shape)
-        votes = np.take_along_axis(classes[window], nearest, axis=1)
-        valid = (np.take_along_axis(d, nearest, axis=1) <= cutoff) & (votes > 0) & (votes < nclasses)
-        m = len(base)
-        slots = (np.arange(m)[:, None] * nclasses + votes)[valid]
-        counts = np.bincount(slots, minlength=m * nclasses).reshape(m, nclasses)
-        label = counts[:, 1:].argmax(axis=1) + 1
-        label[counts[:, 1:].max(axis=1) == 0] = fallback_label
+        rows, cols = np.where(inside, py[sl], 0), np.where(inside, px[sl], 0)
+        r_i = point_range[sl]
+        r_i = np.where(np.isnan(r_i), np.float32(np.inf), r_i)[:, None]
+        d = win_r[rows, cols].reshape(-1, s2)  # (M, S) copy of each point's window
+        d[:, centre] = r_i[:, 0]
+        d -= r_i
+        np.abs(d, out=d)
+        d *= inv_gauss
+        d[np.isnan(d)] = np.inf  # inf - inf: a point at infinity next to empty pixels
+        votes = win_c[rows, cols].reshape(-1, s2)
+        votes *= _knn_votes(d, knn, cutoff32)  # a vote that does not count becomes class 0
+        total = votes.sum(axis=1) if digits else None
+        best = np.zeros(len(d), np.int64)
+        label = np.full(len(d), fallback_label, np.uint8)
+        for c in range(1, nclasses):
+            count = (total >> (6 * (c - 1))) & 63 if digits else np.count_nonzero(votes == c, axis=1)
+            better = count > best  # strictly more: ties stay with the lower class, as argmax does
+            label[better] = c
+            best[better] = count[better]
         label[~inside] = UNLABELED
         out[sl] = label
     return out
