@@ -1,16 +1,20 @@
-"""Vectorised ray casting against a bilinear heightfield, with a max-pyramid for empty-space skipping.
+"""Vectorised ray casting against a bilinear heightfield, with multi-radius bounds for empty-space skipping.
 
 The surface between four vertices is the bilinear patch through them. Along a ray the patch height
 is a quadratic in the ray parameter, so the hit inside one cell is the smallest root of a quadratic:
-exact, with no step-size error. To avoid testing every cell a ray crosses, a pyramid of conservative
-bounds skips empty space: at level k (cells 2^k times the vertex spacing) each cell stores the
-highest surface within it *and its eight neighbours*, so a ray that is above that bound may advance
-by one level-k cell horizontally (Chebyshev distance) or down to the bound, whichever comes first,
-without touching anything. Rays climb a level after a free horizontal step and descend when the
-bound is reached (the maximum-mipmap traversal of Tevs et al. 2008, here for many rays at once).
+exact, with no step-size error. To avoid testing every cell a ray crosses, conservative bounds skip
+empty space: for every cell and every radius r_k (1, 3, 9, 27, 81 cells) a table holds the highest
+surface within r_k cells of that cell (Chebyshev distance: the (2 r_k + 1)^2 window centred on it).
+A ray above that bound may advance r_k cells horizontally, or down to the bound, whichever comes
+first, without touching anything. Each iteration reads the cell's bounds for all radii and takes the
+longest of the safe steps: a nadir ray drops onto the ground in one step, an oblique one crosses open
+space in a few. This is the maximum-mipmap idea (Tevs et al. 2008) with centred windows and the
+level chosen anew at every step; climbing and descending one level per iteration, as the classic
+traversal does, cost more than half of the iterations (7.7 against 3.3 steps per ray on the
+paradise scene).
 
-All rays of a batch advance together; finished rays are dropped from the working arrays each
-iteration. Large batches (1e5 rays and more) amortise numpy's per-call overhead.
+All rays of a batch advance together; finished rays are dropped from the working arrays once a fifth
+of them are. Large batches (1e5 rays and more) amortise numpy's per-call overhead.
 """
 
 from __future__ import annotations
@@ -34,10 +38,18 @@ class Hits:
         return np.isfinite(self.t)
 
 
-class Heightfield:
-    """A vertex grid `height` (ny, nx) with spacing `res`, x along columns and y along rows."""
+# rows of the packed float32 march state (one array, so dropping finished rays is one gather)
+_T, _TMAX, _OX, _OY, _OZ, _DX, _DY, _DZ, _SH, _INV = range(10)
 
-    def __init__(self, height: np.ndarray, res: float, top_cell_m: float = 64.0):
+
+class Heightfield:
+    """A vertex grid `height` (ny, nx) with spacing `res`, x along columns and y along rows.
+
+    `radii`: the skip radii in cells (ascending, the first 1). Each costs one gather per ray and
+    step and 4 bytes per cell; a ratio of 3 between radii walked about as fast as ratios 2 and 4
+    (measured on the paradise and hkairport scenes), with fewer levels than 2."""
+
+    def __init__(self, height: np.ndarray, res: float, radii: tuple[int, ...] = (1, 3, 9, 27, 81)):
         self.h = np.ascontiguousarray(height, dtype=np.float64)
         self.res = float(res)
         ny, nx = self.h.shape
@@ -48,37 +60,23 @@ class Heightfield:
         self.size_x, self.size_y = (nx - 1) * self.res, (ny - 1) * self.res
         self.zmax, self.zmin = float(self.h.max()), float(self.h.min())
         h = self.h
+        # the highest point of a bilinear patch is its highest corner
         cellmax = np.maximum(np.maximum(h[:-1, :-1], h[:-1, 1:]), np.maximum(h[1:, :-1], h[1:, 1:]))
-        bounds, sizes, shapes = [], [], []
-        level = cellmax
-        cell = self.res
-        while True:
-            bounds.append(ndimage.maximum_filter(level, size=3, mode="nearest").ravel())
-            sizes.append(cell)
-            shapes.append(level.shape)
-            if cell * 2 > top_cell_m or min(level.shape) <= 2:
-                break
-            py, px = (-level.shape[0]) % 2, (-level.shape[1]) % 2
-            if py or px:
-                level = np.pad(level, ((0, py), (0, px)), constant_values=-np.inf)
-            level = level.reshape(level.shape[0] // 2, 2, level.shape[1] // 2, 2).max(axis=(1, 3))
-            cell *= 2
-        self.levels = len(bounds)
-        # All levels share the row width of level 0, so a level-k cell index is the level-0 index
-        # shifted right by k: one gather per step, no per-level widths.
-        self.ncx0, self.ncy0 = shapes[0][1], shapes[0][0]
-        self.width = self.ncx0
-        rows = [s[0] for s in shapes]
-        self.row_offset = (np.cumsum([0] + rows[:-1]) * self.width).astype(np.int64)
-        self.bound = np.full(sum(rows) * self.width, np.inf, np.float32)
-        for off, bnd, shp in zip(self.row_offset, bounds, shapes):
-            block = self.bound[off : off + shp[0] * self.width].reshape(shp[0], self.width)
-            # round bounds up to float32 so the float32 march stays conservative
-            b32 = bnd.reshape(shp).astype(np.float32)
-            b32 = np.where(b32 < bnd.reshape(shp), np.nextafter(b32, np.float32(np.inf)), b32)
-            block[:, : shp[1]] = b32
-        self.cell = np.asarray(sizes, np.float32)
-        self.zmax = float(self.bound.max(where=np.isfinite(self.bound), initial=-np.inf))
+        self.ncx, self.ncy = nx - 1, ny - 1
+        self.radii = np.asarray(radii, np.float32)
+        if self.radii[0] != 1 or np.any(np.diff(self.radii) <= 0):
+            raise ValueError("radii must ascend from 1")
+        self.levels = len(self.radii)
+        # (L, cells) float32, in cell units as the march measures heights. scipy's maximum filter is
+        # separable and O(1) per cell whatever the window; 'nearest' at the edges gives the max over
+        # the window clipped to the grid (rays leave the grid there anyway).
+        table = np.empty((self.ncy, self.ncx, self.levels), np.float32)
+        for k in range(self.levels):
+            b = ndimage.maximum_filter(cellmax, size=2 * int(self.radii[k]) + 1, mode="nearest") / self.res
+            b32 = b.astype(np.float32)
+            # round up to float32 so the float32 march stays conservative
+            table[:, :, k] = np.where(b32 < b, np.nextafter(b32, np.float32(np.inf)), b32)
+        self.bounds = np.ascontiguousarray(table.reshape(-1, self.levels).T)
 
     # ------------------------------------------------------------------------------------------
     def cast(
@@ -87,151 +85,177 @@ class Heightfield:
         direction: np.ndarray,
         t_max: float | np.ndarray,
         max_iterations: int = 4000,
-        start_level: int = 5,
     ) -> Hits:
         """First intersection of rays `origin + t * direction` (both (N, 3), scene-local, unit
         directions) with the surface, for 0 <= t <= t_max. Rays leaving the grid miss.
 
-        The empty-space walk runs in float32 (half the memory traffic); the exact cell test runs
-        in float64 from the original rays, so hits are exact to float64 rounding."""
+        The empty-space walk runs in float32 and in cell units (x, y, z and t divided by `res`); the
+        exact cell test runs in float64 from the original rays, so hits are exact to float64 rounding."""
         o = np.asarray(origin, np.float64)
         d = np.asarray(direction, np.float64)
         n = len(o)
         t_hit = np.full(n, np.inf)
-        tmax = np.array(np.broadcast_to(np.asarray(t_max, np.float64), (n,)))
+        tmax_all = np.broadcast_to(np.asarray(t_max, np.float64), (n,))
+        # Rays above the highest surface that do not descend never hit (half of a spinning VLP-16's);
+        # drop them before anything else. The rest go to contiguous (3, M) coordinate rows, since
+        # numpy is slow on the strided columns of an (N, 3) array.
+        ids = np.flatnonzero((d[:, 2] < 0) | (o[:, 2] <= self.zmax))
+        oc = np.ascontiguousarray(o[ids].T)
+        dc = np.ascontiguousarray(d[ids].T)
+        tmax = tmax_all[ids]
         with np.errstate(divide="ignore", invalid="ignore"):
             # clip each ray to the grid's box [0, size_x] x [0, size_y] x [-inf, zmax]
-            t0 = np.zeros(n)
+            t0 = np.zeros(len(ids))
             for axis, hi in ((0, self.size_x), (1, self.size_y)):
-                inv = 1.0 / d[:, axis]
-                ta, tb = (0.0 - o[:, axis]) * inv, (hi - o[:, axis]) * inv
+                inv = 1.0 / dc[axis]
+                ta, tb = (0.0 - oc[axis]) * inv, (hi - oc[axis]) * inv
                 lo_t, hi_t = np.minimum(ta, tb), np.maximum(ta, tb)
-                flat = d[:, axis] == 0
-                inside = (o[:, axis] >= 0) & (o[:, axis] <= hi)
+                flat = dc[axis] == 0
+                inside = (oc[axis] >= 0) & (oc[axis] <= hi)
                 lo_t = np.where(flat, np.where(inside, -np.inf, np.inf), lo_t)
                 hi_t = np.where(flat, np.where(inside, np.inf, -np.inf), hi_t)
-                t0 = np.maximum(t0, lo_t)
-                tmax = np.minimum(tmax, hi_t)
-            above = o[:, 2] > self.zmax
-            t_top = np.where(d[:, 2] < 0, (o[:, 2] - self.zmax) / -d[:, 2], np.inf)
+                np.maximum(t0, lo_t, out=t0)
+                np.minimum(tmax, hi_t, out=tmax)
+            above = oc[2] > self.zmax
+            t_top = (oc[2] - self.zmax) / -dc[2]  # descending wherever `above` (see the cull)
             t0 = np.where(above, np.maximum(t0, t_top), t0)
-        ids = np.flatnonzero(t0 <= tmax)
-        f32 = np.float32
-        # float64 copies per axis, contiguous, for the exact cell test of the rays that need it
-        o64 = [np.ascontiguousarray(o[:, a]) for a in range(3)]
-        d64 = [np.ascontiguousarray(d[:, a]) for a in range(3)]
-        t = t0[ids].astype(f32)
-        tmax32 = tmax[ids].astype(f32)
-        ox, oy, oz = (o64[a][ids].astype(f32) for a in range(3))
-        dx, dy, dz = (d64[a][ids].astype(f32) for a in range(3))
+        keep = np.flatnonzero(t0 <= tmax)
+        ids, t0, tmax = ids[keep], t0[keep], tmax[keep]
+        oc, dc = oc.take(keep, axis=1), dc.take(keep, axis=1)  # take keeps C order (a[:, idx] may not)
+        inv_res = 1.0 / self.res
+        # float64 rays for the exact cell test, in cell units: (u0, v0, z0, du, dv, dz, 1/|du|, 1/|dv|)
         with np.errstate(divide="ignore"):
-            # horizontal step per unit cell size, and 1 / descent rate (inf for rays going up)
-            step_h = self.res / np.maximum(np.maximum(np.abs(d64[0][ids]), np.abs(d64[1][ids])), 1e-12)
-            step_h = step_h.astype(f32)
-            inv_down = np.where(d64[2][ids] < 0, -1.0 / np.minimum(d64[2][ids], -1e-300), np.inf).astype(f32)
-        k = np.full(len(ids), min(self.levels - 1, start_level), np.int32)
-        top = self.levels - 1
-        inv_res = f32(1.0 / self.res)
-        ncx0, ncy0, width = f32(self.ncx0 - 1), f32(self.ncy0 - 1), self.width
-        bound, row_offset = self.bound, self.row_offset.astype(np.int32)
-        tol = f32(1e-4)  # well above float32 rounding of z (1.5e-5 m at 200 m)
+            ray64 = np.ascontiguousarray(
+                np.concatenate(
+                    [oc[:2] * inv_res, oc[2:], dc[:2] * inv_res, dc[2:], self.res / np.abs(dc[:2])]
+                )
+            )  # C order: take(axis=1) on an F-ordered array is 100x slower
+        dxy = np.maximum(np.abs(dc[0]), np.abs(dc[1]))
+        with np.errstate(divide="ignore"):
+            # t per cell of horizontal (Chebyshev) travel, shortened a little so float32 rounding of
+            # the position cannot carry a ray past the window its bound covers
+            sh = np.where(dxy > 0, (1.0 - 1e-5) / dxy, 1e30)
+            # 1 / descent rate; 1e30 for level or rising rays keeps (clearance * inv) free of inf * 0
+            inv_down = np.where(dc[2] < 0, 1.0 / -dc[2], 1e30)
+        state = np.stack([t0 * inv_res, tmax * inv_res, *(oc * inv_res), *dc, sh, inv_down]).astype(
+            np.float32
+        )
+        rows = np.arange(len(ids))  # each working ray's column in ray64
+        L = self.levels
+        radius = self.radii
+        bounds = self.bounds
+        width = self.ncx
+        cx_hi, cy_hi = self.ncx - 1, self.ncy - 1
+        # clearance margin in cells: well above float32 rounding of z (1.5e-5 m at 200 m). Rays step
+        # down to `tol` above a bound and take the exact test within 2 tol of the nearest one, so a
+        # ray never creeps towards a bound in ever smaller steps.
+        tol = np.float32(1e-4 * inv_res)
+        f32 = np.float32
         it = 0
         ray_steps = 0
-        # Finished rays are frozen (alive False) and dropped from the arrays only once a fifth of
-        # them are: compacting ~14 arrays on every iteration costs more than carrying a few.
-        alive = np.ones(len(ids), bool)
-        n_alive = len(ids)
+        alive = np.ones(len(rows), bool)
+        n_alive = len(rows)
         while n_alive and it < max_iterations:
             it += 1
-            ray_steps += len(ids)
-            ix = np.minimum((ox + t * dx) * inv_res, ncx0).astype(np.int32)
-            iy = np.minimum((oy + t * dy) * inv_res, ncy0).astype(np.int32)
-            np.maximum(ix, 0, out=ix)
-            np.maximum(iy, 0, out=iy)
-            idx = (iy >> k).astype(np.int64)
-            idx *= width
-            idx += row_offset[k]
-            idx += ix >> k
-            c = oz + t * dz
-            c -= bound.take(idx)
-            clear = c > tol  # a ray that just stepped down onto a bound must not creep towards it
-            clear &= alive
-            dt_h = np.ldexp(step_h, k)
-            with np.errstate(invalid="ignore"):
-                dt_v = c * inv_down
-            horiz = dt_h <= dt_v
-            t += np.where(clear, np.minimum(dt_h, dt_v), f32(0))
-            fine = ~clear
-            fine &= k == 0
+            m = len(rows)
+            ray_steps += m
+            t = state[_T]
+            ix = (state[_OX] + t * state[_DX]).astype(np.int32)
+            iy = (state[_OY] + t * state[_DY]).astype(np.int32)
+            np.clip(ix, 0, cx_hi, out=ix)
+            np.clip(iy, 0, cy_hi, out=iy)
+            iy *= width
+            iy += ix
+            z = state[_OZ] + t * state[_DZ]
+            z -= tol
+            c = np.empty((L, m), np.float32)
+            for k in range(L):  # the cell's bound for every radius (L gathers)
+                bounds[k].take(iy, out=c[k])
+            np.subtract(z, c, out=c)  # clearance above each bound, less tol
+            fine = c[0] <= tol  # within 2 tol of the surface's local maximum: exact test in this cell
             fine &= alive
-            k += np.where(clear & horiz, np.int32(1), np.int32(-1))
-            np.clip(k, 0, top, out=k)
-            done = t > tmax32
-            done &= alive
+            c *= state[_INV]  # t to descend to tol above each bound ...
+            np.minimum(c, radius[:, None] * state[_SH], out=c)  # ... or to leave its window
+            best = c.max(axis=0)  # the longest safe step
             f = np.flatnonzero(fine)
+            tf = t.take(f).astype(np.float64) * self.res
+            t += best  # fine rays' t is replaced below, by the hit or by the cell's exit
             if len(f):
-                g = ids.take(f)
-                tf = t.take(f).astype(np.float64)
-                tau, tau_out = self._cell_root(
-                    [a.take(g) for a in o64], [a.take(g) for a in d64], tf, tmax.take(g) - tf
-                )
+                g = rows.take(f)
+                tau, tau_out = self._cell_root(ray64.take(g, axis=1), tf, tmax.take(g) - tf)
                 got = np.isfinite(tau)
-                t_hit[g[got]] = tf[got] + tau[got]
-                done[f[got]] = True
-                miss = f[~got]
+                t_hit[ids[g[got]]] = tf[got] + tau[got]
+                miss = ~got
                 # step just past the cell's exit (relative nudge: float32 t must actually move)
-                t[miss] = ((tf[~got] + tau_out[~got]) * (1 + 1e-6) + 1e-5).astype(f32)
+                t[f[miss]] = (((tf[miss] + tau_out[miss]) * (1 + 1e-6) + 1e-5) * inv_res).astype(f32)
+            done = t > state[_TMAX]
+            done &= alive
+            if len(f):
+                done[f[got]] = True
             n_done = int(np.count_nonzero(done))
             if n_done:
                 alive &= ~done
                 n_alive -= n_done
-                if n_alive < 0.8 * len(ids):
+                # compacting costs a gather of the whole state: only once a fifth of the rays are done
+                if n_alive < 0.8 * m:
                     keep = np.flatnonzero(alive)
-                    ids, t, k, tmax32 = ids.take(keep), t.take(keep), k.take(keep), tmax32.take(keep)
-                    ox, oy, oz = ox.take(keep), oy.take(keep), oz.take(keep)
-                    dx, dy, dz = dx.take(keep), dy.take(keep), dz.take(keep)
-                    step_h, inv_down = step_h.take(keep), inv_down.take(keep)
-                    alive = np.ones(len(ids), bool)
+                    rows, state = rows.take(keep), state.take(keep, axis=1)
+                    alive = np.ones(len(rows), bool)
         return Hits(t=t_hit, iterations=it, ray_steps=ray_steps)
 
-    def _cell_root(self, o, d, t, t_left):
-        """o, d: lists of the three float64 coordinate arrays.
+    def _cell_root(self, od: np.ndarray, t: np.ndarray, t_left: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """od: (8, M) float64 rays in cell units (see `cast`); t, t_left: (M,) float64 metres.
 
-        Smallest tau in [0, tau_out] where the ray at o + t d meets the bilinear patch of the
-        cell it is in, else inf; and tau_out, where the ray leaves that cell (float64)."""
-        inv_res, nx = 1.0 / self.res, self.nx
-        px, py, pz = o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]
-        dx, dy, dz = d
-        u, v = px * inv_res, py * inv_res
+        Smallest tau (metres) in [0, tau_out] where the ray at o + t d meets the bilinear patch of
+        the cell it is in, else inf; and tau_out, where the ray leaves that cell."""
+        nx = self.nx
+        a, b, dz = od[3], od[4], od[5]  # cells (or metres, for z) per metre along the ray
+        u = od[0] + t * a
+        v = od[1] + t * b
         j = np.clip(u.astype(np.int64), 0, self.nx - 2)
         i = np.clip(v.astype(np.int64), 0, self.ny - 2)
         fu, fv = u - j, v - i
-        base = i * nx + j
+        base = i * nx
+        base += j
         hf = self.hflat
-        h00, h10, h01, h11 = hf[base], hf[base + 1], hf[base + nx], hf[base + nx + 1]
-        a, b = dx * inv_res, dy * inv_res
+        h00, h10 = hf.take(base), hf.take(base + 1)
+        base += nx
+        h01, h11 = hf.take(base), hf.take(base + 1)
         e, g = h10 - h00, h01 - h00
-        q = h00 - h10 - h01 + h11
-        C = pz - (h00 + e * fu + g * fv + q * fu * fv)
-        B = dz - (e * a + g * b + q * (fu * b + fv * a))
-        A = -q * a * b
-        with np.errstate(divide="ignore", invalid="ignore"):
-            tu = np.where(a > 0, (1 - fu) / a, np.where(a < 0, -fu / a, np.inf))
-            tv = np.where(b > 0, (1 - fv) / b, np.where(b < 0, -fv / b, np.inf))
-            tau_out = np.minimum(np.minimum(tu, tv), t_left)
-            tau_out = np.maximum(tau_out, 0.0)
+        q = h11 - h10 - g
+        # height above the patch along the ray: A tau^2 + B tau + C, with the patch's slopes
+        # su = e + q fv along u and sv = g + q fu along v at the ray's position
+        su = q * fv
+        su += e
+        sv = q * fu
+        sv += g
+        C = od[2] + t * dz
+        C -= h00 + fu * su + g * fv
+        B = dz - (su * a + sv * b)
+        A = q * a
+        A *= -b
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            # cell exit: (1 - fu) / a going +u, fu / |a| going -u; 0 / 0 (a = 0 on an edge) is nan,
+            # which fmin ignores
+            tu = np.where(a > 0, 1 - fu, fu) * od[6]
+            tv = np.where(b > 0, 1 - fv, fv) * od[7]
+            tau_out = np.fmin(np.fmin(tu, tv), t_left)
+            np.maximum(tau_out, 0.0, out=tau_out)
             disc = B * B - 4 * A * C
-            sq = np.sqrt(np.maximum(disc, 0.0))
-            qq = -0.5 * (B + np.copysign(sq, B))
+            # stable roots: qq / A and C / qq. C / qq is also the linear root -C / B when A = 0 (and
+            # negative when B > 0), and qq / A is then +-inf or nan, so no special case is needed
+            qq = np.sqrt(np.maximum(disc, 0.0))
+            np.copysign(qq, B, out=qq)
+            qq += B
+            qq *= -0.5
             r1 = qq / A
             r2 = C / qq
-            lin = np.where(B < 0, -C / B, np.inf)
-            quad = np.abs(A) > 1e-12
-            r1 = np.where(quad & (disc >= 0) & (r1 >= 0), r1, np.inf)
-            r2 = np.where(quad & (disc >= 0) & (r2 >= 0), r2, np.inf)
-            root = np.where(quad, np.minimum(r1, r2), np.where(lin >= 0, lin, np.inf))
-        root = np.where(C <= 0, 0.0, root)  # already at or below the surface: hit here
-        root = np.where(root <= tau_out, root, np.inf)
+            r1[~(r1 >= 0)] = np.inf  # negative or nan: no crossing ahead
+            r2[~(r2 >= 0)] = np.inf
+            root = np.minimum(r1, r2)
+        root[disc < 0] = np.inf
+        root[C <= 0] = 0.0  # already at or below the surface: hit here
+        root[root > tau_out] = np.inf
         return root, tau_out
 
     # ------------------------------------------------------------------------------------------

@@ -1,10 +1,13 @@
 """Ray caster throughput: one VLP-16 batch (8 revolutions) over a procedural paradise-sim scene.
 
 Run with `make benchmarks` (pytest-benchmark); by default benchmarks are disabled and this runs
-once as a smoke check. `extra_info` records rays and returns per second of the mean round.
+once as a smoke check. `extra_info` records rays and returns per second of the mean round (wall
+clock) and returns per second of process CPU time (best of three).
 """
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 import pytest
@@ -39,6 +42,17 @@ def test_bench_raycast_vlp16(benchmark, vlp16_batch):
     stats = getattr(benchmark, "stats", None)
     if stats is not None and getattr(stats, "stats", None) is not None:
         mean = stats.stats.mean
+        # wall clock on a shared machine counts other jobs' time too; the process CPU time of the
+        # best of three extra casts is the per-core figure the goal (1 M returns/s) refers to
+        cpu = []
+        for _ in range(3):
+            t0 = time.process_time()
+            world.hf.cast(o, d, max_range)
+            cpu.append(time.process_time() - t0)
         benchmark.extra_info.update(
-            rays=len(o), returns=n_hits, rays_per_s=len(o) / mean, returns_per_s=n_hits / mean
+            rays=len(o),
+            returns=n_hits,
+            rays_per_s=len(o) / mean,
+            returns_per_s=n_hits / mean,
+            returns_per_cpu_s=n_hits / min(cpu),
         )
