@@ -150,3 +150,52 @@ def test_export_is_checked_and_failures_leave_no_file(net_and_frames, tmp_path):
     with pytest.raises(Exception, match="ONNX export failed"):
         export_onnx(Unexportable(), frames[0], bad)
     assert not bad.exists() and not list(tmp_path.glob(".bad.onnx*"))
+
+
+def test_batchnorm_folding_is_exact_in_fp32(net_and_frames):
+    import copy
+
+    from lzbench.backends.torch_backend import fold_batchnorm
+    from lzbench.nn.blocks import BasicBlock, BasicConv2d
+
+    net, frames, ref = net_and_frames
+    folded = copy.deepcopy(net)
+    assert fold_batchnorm(folded) == ["stem.0+1", "down.0+1"]  # Sequential pairs
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+    with torch.inference_mode():
+        for f, r in zip(frames, ref):
+            np.testing.assert_allclose(folded(torch.from_numpy(f[0])).numpy(), r, rtol=1e-5, atol=1e-5)
+    # attribute pairs (conv/bn, convN/bnN) of lzbench's blocks, with a projected identity
+    torch.manual_seed(1)
+    blocks = torch.nn.Sequential(BasicConv2d(5, 8), BasicBlock(8, 16, stride=2)).eval()
+    with torch.no_grad():
+        for m in blocks.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.uniform_(-0.5, 0.5)
+                m.running_var.uniform_(0.5, 2.0)
+                m.weight.uniform_(0.5, 1.5)
+                m.bias.uniform_(-0.2, 0.2)
+    x = torch.from_numpy(frames[0][0])
+    with torch.inference_mode():
+        want = blocks(x)
+        names = fold_batchnorm(blocks)
+        got = blocks(x)
+    assert sorted(names) == ["0.conv+bn", "1.conv1+bn1", "1.conv2+bn2", "1.downsample.0+1"]
+    np.testing.assert_allclose(got.numpy(), want.numpy(), rtol=1e-5, atol=1e-5)
+
+
+def test_cpu_bf16_folds_casts_and_freezes(net_and_frames):
+    net, frames, ref = net_and_frames
+    b = create_backend("cpu-bf16", threads=1)
+    b.load(net, frames[0])
+    d = b.describe()
+    assert d["batchnorm_folded"] == 2 and d["fold_rel_error_fp32"] < 1e-5
+    assert "TorchScript" in d["mode"] and "bf16 weights" in d["mode"]
+    auto = create_backend("cpu-bf16", threads=1, mode="autocast")
+    auto.load(net, frames[0])
+    scale = max(np.abs(r).max() for r in ref)
+    for f, r in zip(frames, ref):  # both bf16 paths stay within bf16 rounding of fp32
+        np.testing.assert_allclose(b.predict(f), r, atol=0.05 * scale)
+        np.testing.assert_allclose(auto.predict(f), r, atol=0.05 * scale)
+    with pytest.raises(ValueError, match="unknown cpu-bf16 mode"):
+        create_backend("cpu-bf16", mode="fp8")

@@ -11,7 +11,10 @@ fp32 module the runner hands to the next backend stays untouched) it
    convolution + bias + activation; a network TorchScript cannot trace runs eagerly instead,
 4. feeds channels-last bf16 input under `inference_mode` and returns fp32 logits.
 
-`mode="autocast"` keeps the older bf16 autocast path (fp32 weights, per-op casts) for comparison.
+`mode="autocast"` keeps the older bf16 autocast path (fp32 weights, per-op casts) for comparison;
+`mode="compile"` uses torch.compile (Inductor with freezing: oneDNN convolutions with fused
+activation / add post-ops, C++ elementwise kernels) instead of TorchScript; it needs a C++
+compiler and takes minutes to compile, so it is opt-in, and falls back to the frozen path on failure.
 """
 
 from __future__ import annotations
@@ -139,15 +142,17 @@ class TorchBf16Backend(TorchBackend):
     precision = "bf16"
     # relative max-abs tolerance of the fp32 fold check (rounding only; a wrong fold is O(1))
     FOLD_RTOL = 1e-3
+    FOLD_CHECK_PX = 96  # edge of the corner of the example frame the fold is checked on
 
     def __init__(self, threads: int | None = None, device: str = "cpu", mode: str = "frozen"):
         super().__init__(threads, device)
-        if mode not in ("frozen", "eager", "autocast"):
-            raise ValueError(f"unknown cpu-bf16 mode {mode!r}; known: frozen, eager, autocast")
+        if mode not in ("frozen", "eager", "autocast", "compile"):
+            raise ValueError(f"unknown cpu-bf16 mode {mode!r}; known: frozen, eager, autocast, compile")
         self.mode = mode
         self.folded: list[str] = []
         self.fold_error: float | None = None
         self.scripted = False
+        self.compiled = False
 
     def load(self, network: Any, example_inputs: tuple[np.ndarray, ...]) -> None:
         import torch
@@ -165,20 +170,45 @@ class TorchBf16Backend(TorchBackend):
         for p in net.parameters():
             p.requires_grad_(False)
         self.network = net
-        if self.mode == "frozen":
+        if self.mode == "compile":
+            self.network = self._compile(net, example_inputs)
+        if self.mode == "frozen" or (self.mode == "compile" and not self.compiled):
             self.network = self._freeze(net, example_inputs)
+
+    def _compile(self, net: Any, example_inputs: tuple[np.ndarray, ...]) -> Any:
+        torch = self._torch
+        args = tuple(self._tensors(example_inputs))
+        try:
+            import torch._inductor.config as inductor_config
+
+            inductor_config.freezing = True
+            if self.threads:
+                inductor_config.cpp.threads = int(self.threads)
+            compiled = torch.compile(net, dynamic=False)
+            with torch.no_grad():
+                compiled(*args)
+        except Exception as exc:  # noqa: BLE001 - no compiler, unsupported op: the frozen path still works
+            warnings.warn(f"cpu-bf16: torch.compile failed ({type(exc).__name__}); using TorchScript",
+                          RuntimeWarning, stacklevel=3)
+            return net
+        self.compiled = True
+        return compiled
 
     def _fold_checked(self, net: Any, example_inputs: tuple[np.ndarray, ...]) -> Any:
         """`net` with BatchNorm folded if that keeps its fp32 output on the example, else `net`."""
         torch = self._torch
-        args = [torch.from_numpy(np.ascontiguousarray(a)).to(self.device) for a in example_inputs]
         candidate = copy.deepcopy(net)
         folded = fold_batchnorm(candidate)
         if not folded:
             return net
+        full = [torch.from_numpy(np.ascontiguousarray(a)).to(self.device) for a in example_inputs]
+        # a fully convolutional net checks as well on a corner of the frame, at a fraction of the cost
+        corner = [t[..., : self.FOLD_CHECK_PX, : self.FOLD_CHECK_PX] if t.dim() == 4 else t for t in full]
         with torch.inference_mode():
-            ref = _first(net(*args)).float()
-            out = _first(candidate(*args)).float()
+            try:
+                ref, out = _first(net(*corner)).float(), _first(candidate(*corner)).float()
+            except Exception:  # noqa: BLE001 - a network tied to its input shape: check the full frame
+                ref, out = _first(net(*full)).float(), _first(candidate(*full)).float()
         err = float((out - ref).abs().max() / ref.abs().max().clamp_min(1e-12))
         if err <= self.FOLD_RTOL:
             self.folded, self.fold_error = folded, err
@@ -220,7 +250,8 @@ class TorchBf16Backend(TorchBackend):
             with torch.inference_mode(), torch.autocast(self._device_type, dtype=torch.bfloat16):
                 out = _first(self.network(*self._tensors(inputs)))
         else:
-            with torch.inference_mode():
+            # no_grad, not inference_mode: Inductor's frozen graphs refuse inference tensors
+            with torch.inference_mode(not self.compiled), torch.no_grad():
                 out = _first(self.network(*self._tensors(inputs)))
         return out.float().contiguous().cpu().numpy()
 
@@ -229,7 +260,8 @@ class TorchBf16Backend(TorchBackend):
         if self.mode == "autocast":
             d["mode"] = "autocast bf16, channels_last, inference_mode"
         else:
-            how = "TorchScript trace + freeze" if self.scripted else "eager"
+            how = ("torch.compile (Inductor, freezing)" if self.compiled
+                   else "TorchScript trace + freeze" if self.scripted else "eager")
             d["mode"] = f"BatchNorm folded, bf16 weights, channels_last, {how}, inference_mode"
             d["batchnorm_folded"] = len(self.folded)
             d["fold_rel_error_fp32"] = self.fold_error
