@@ -492,10 +492,9 @@ class CENetSpherical(_CENetMethod):
     @classmethod
     def options_for_dataset(cls, card: dict[str, Any]) -> dict[str, Any]:
         """The spherical image of the dataset's sensor (VLP-16 rings or the Livox Avia cone)."""
-        from lzbench.pipeline.spherical import SENSOR_FOV
+        from lzbench.pipeline.spherical import sensor_option
 
-        name = (card.get("sensor") or {}).get("name")
-        return {"sensor": name} if name in SENSOR_FOV else {}
+        return sensor_option(card)
 
     def _projection_kwargs(self) -> dict[str, Any]:
         from lzbench.pipeline.spherical import sensor_settings

@@ -85,8 +85,9 @@ SCALE_CONFIG: dict[str, dict[str, Any]] = {
     "smoke": {"width": 0.25, "npoints": 512, "batch_size": 4, "epochs": 2, "iters_per_epoch": 4,
               "schedule": (256, 128, 64, 32, 16, 8), "sampler": "random", "val_every": 1,
               "max_val_crops": 2, "val_step": 16.0, "test_step": 16.0, "grid": "centred"},
-    "quick": {"width": 0.25, "npoints": 3000, "batch_size": 8, "epochs": 6, "iters_per_epoch": 10,
-              "schedule": REFERENCE_SCHEDULE, "sampler": "least-used", "val_every": 3, "max_val_crops": 3,
+    # sized so that `make bench` (all methods x three presets) stays within 30 minutes on 2 cores
+    "quick": {"width": 0.25, "npoints": 3000, "batch_size": 8, "epochs": 4, "iters_per_epoch": 8,
+              "schedule": REFERENCE_SCHEDULE, "sampler": "least-used", "val_every": 3, "max_val_crops": 2,
               "val_step": 16.0, "test_step": 16.0, "grid": "centred"},
     "paper": {"width": 1.0, "npoints": 3000, "batch_size": 24, "epochs": 100, "iters_per_epoch": 100,
               "schedule": REFERENCE_SCHEDULE, "sampler": "least-used", "val_every": 1,

@@ -181,6 +181,13 @@ class FiDNet(Method):
     description: ClassVar[str] = ("FiDNet: ResNet-34 point encoder + fully-interpolation decoding on the "
                                   "16 x 2048 spherical image, nearest label assignment back to points")
 
+    @classmethod
+    def options_for_dataset(cls, card: dict[str, Any]) -> dict[str, Any]:
+        """The spherical image of the dataset's sensor (VLP-16 rings or the Livox Avia cone)."""
+        from lzbench.pipeline.spherical import sensor_option
+
+        return sensor_option(card)
+
     def __init__(self, scale: str = "quick", seed: int = 0, device: str = "cpu", **config: Any):
         if scale not in SCALE_CONFIG:
             raise ValueError(f"unknown scale {scale!r} for fidnet; known: {', '.join(SCALE_CONFIG)}")

@@ -53,6 +53,16 @@ def sensor_settings(sensor: str) -> dict:
     return {"H": h, "W": w, "fov_up": up, "fov_down": down, "fov_h": SENSOR_FOV_H[sensor]}
 
 
+def sensor_option(card: dict) -> dict:
+    """`{"sensor": name}` for a dataset card whose sensor has spherical settings, else `{}`.
+
+    Raw-scan methods return this from `Method.options_for_dataset`, so a Livox Avia dataset gets
+    the Avia's image rather than the VLP-16 default.
+    """
+    name = (card.get("sensor") or {}).get("name")
+    return {"sensor": name} if name in SENSOR_FOV else {}
+
+
 @dataclass
 class SphericalProjection:
     """image: (5, H, W) float32 [range, x, y, z, intensity], -1 where empty.  mask: (H, W) bool.
