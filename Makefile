@@ -4,6 +4,7 @@ VENV    ?= .venv
 BIN     := $(VENV)/bin
 SCALE   ?= quick
 OUT     ?= reports/quick
+BACKENDS ?= torch,onnxruntime
 STAMP   := $(VENV)/.installed
 export LZBENCH_CACHE ?= $(CURDIR)/.cache/lzbench
 
@@ -25,7 +26,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 bench: $(STAMP)
-	$(BIN)/lzbench run --scale $(SCALE) --out $(OUT) --resume
+	$(BIN)/lzbench run --scale $(SCALE) --backend $(BACKENDS) --out $(OUT) --resume
 	$(BIN)/lzbench report $(OUT) --format md,csv,html
 	@echo "report: $(OUT)/report.md  and  $(OUT)/report.html"
 

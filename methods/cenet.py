@@ -441,10 +441,12 @@ class CENetOrtho(_CENetMethod):
     }
     SCALE_CONFIG: ClassVar[dict[str, dict[str, Any]]] = {
         # seconds: a few steps of a narrow net on small images (tests, CI)
-        "smoke": {"width": 0.125, "size": 64, "epochs": 2, "batch_size": 2, "cycle_epochs": None},
-        # minutes on 2 CPU cores; a smaller image keeps each step affordable
+        "smoke": {"width": 0.125, "size": 64, "epochs": 16, "batch_size": 2, "cycle_epochs": None},
+        # minutes on 2 CPU cores; a smaller image keeps each step affordable. AdamW (lr 3e-3) instead
+        # of the paper's SGD: on quick holyrood it reached val mIoU 0.795 vs 0.751 for SGD at the same
+        # cost (docs/perf/cenet-quick.md); the 0.85 target is not reached yet at this budget.
         "quick": {"width": 0.125, "size": 128, "epochs": 12, "batch_size": 4, "cycle_epochs": None,
-                  "warmup_epochs": 1.0},
+                  "warmup_epochs": 1.0, "optimizer": "adamw", "lr": 0.003},
         # the paper (methods.md §1.6): full width, 300 x 300, 100 epochs, batch 6, two cosine cycles
         "paper": {"width": 1.0, "size": 300, "epochs": 100, "batch_size": 6, "cycle_epochs": 50,
                   "workers": 6},
