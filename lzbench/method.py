@@ -23,7 +23,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from lzbench.errors import DataError
-from lzbench.types import PointCloud
+from lzbench.types import NON_LZ, PointCloud
 
 INPUT_KINDS = ("map-crop", "raw-scan")
 
@@ -102,3 +102,30 @@ def check_cloud(cloud: PointCloud, source: str | None = None) -> None:
     if len(cloud) == 0:
         raise DataError(source, "empty point cloud: nothing to label")
     cloud.validate(source)
+
+
+def check_training_clouds(clouds: Sequence[PointCloud], what: str) -> list[PointCloud]:
+    """The clouds as a list, after checking each is non-empty, finite and labelled 0/1/2.
+
+    `what` names them in errors ("training crop", "val scan").
+    """
+    clouds = list(clouds)
+    if not clouds:
+        raise DataError(None, f"no {what}s")
+    for i, c in enumerate(clouds):
+        if c.labels is None:
+            raise DataError(None, f"{what} {i} has no labels")
+        if len(c) == 0:
+            raise DataError(None, f"{what} {i} is empty")
+        c.validate(f"{what} {i}")
+        if c.labels.max(initial=0) > NON_LZ:
+            raise DataError(None, f"{what} {i} has labels outside 0/1/2")
+    return clouds
+
+
+def evenly_spaced(items: list, n: int | None) -> list:
+    """At most `n` items, evenly spaced over the list (n None: all)."""
+    if n is None or len(items) <= n:
+        return items
+    pick = np.linspace(0, len(items) - 1, int(n)).round().astype(int)
+    return [items[i] for i in pick]

@@ -62,9 +62,8 @@ import torch.nn.functional as F
 from scipy.spatial import cKDTree
 from torch import nn
 
-from lzbench.errors import DataError
 from lzbench.fsutil import atomic_path
-from lzbench.method import Method
+from lzbench.method import Method, check_training_clouds, evenly_spaced
 from lzbench.metrics import ConfusionMatrix
 from lzbench.registry import register_method
 from lzbench.types import LZ, NON_LZ, UNLABELED, PointCloud
@@ -611,22 +610,7 @@ def _progress(total: int, enabled: bool):
 
 
 def _labelled(clouds: Sequence[PointCloud], what: str) -> list[PointCloud]:
-    clouds = list(clouds)
-    if not clouds:
-        raise DataError(None, f"no {what} crops")
-    for i, c in enumerate(clouds):
-        if c.labels is None:
-            raise DataError(None, f"{what} crop {i} has no labels")
-        if len(c) == 0:
-            raise DataError(None, f"{what} crop {i} is empty")
-        c.validate(f"{what} crop {i}")
-        if c.labels.max(initial=0) > NON_LZ:
-            raise DataError(None, f"{what} crop {i} has labels outside 0/1/2")
-    return clouds
+    return check_training_clouds(clouds, f"{what} crop")
 
 
-def _limit(clouds: list[PointCloud], n: int | None) -> list[PointCloud]:
-    if n is None or len(clouds) <= n:
-        return clouds
-    pick = np.linspace(0, len(clouds) - 1, int(n)).round().astype(int)
-    return [clouds[i] for i in pick]
+_limit = evenly_spaced

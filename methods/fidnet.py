@@ -45,8 +45,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from lzbench.errors import DataError
-from lzbench.method import Method
+from lzbench.method import Method, check_training_clouds, evenly_spaced
 from lzbench.metrics import ConfusionMatrix
 from lzbench.nn.blocks import BasicConv2d, count_params, make_res_layer, scale_channels, upsample_to
 from lzbench.pipeline.ortho import KITTI_MEAN, KITTI_STD, channel_stats, normalise
@@ -396,26 +395,10 @@ class FiDNet(Method):
 
 
 def _labelled(clouds: Sequence[PointCloud], what: str) -> list[PointCloud]:
-    clouds = list(clouds)
-    if not clouds:
-        raise DataError(None, f"no {what} scans")
-    for i, c in enumerate(clouds):
-        if c.labels is None:
-            raise DataError(None, f"{what} scan {i} has no labels")
-        if len(c) == 0:
-            raise DataError(None, f"{what} scan {i} is empty")
-        c.validate(f"{what} scan {i}")
-        if c.labels.max(initial=0) > NON_LZ:
-            raise DataError(None, f"{what} scan {i} has labels outside 0/1/2")
-    return clouds
+    return check_training_clouds(clouds, f"{what} scan")
 
 
-def _limit(clouds: list[PointCloud], n: int | None) -> list[PointCloud]:
-    """At most `n` clouds, evenly spaced (n None: all)."""
-    if n is None or len(clouds) <= n:
-        return clouds
-    pick = np.linspace(0, len(clouds) - 1, int(n)).round().astype(int)
-    return [clouds[i] for i in pick]
+_limit = evenly_spaced
 
 
 __all__ = ["FID_LR_TABLE", "FiDLoss", "FiDNet", "FiDNetwork", "SCALE_CONFIG", "argmax_lz", "pixel_labels"]
