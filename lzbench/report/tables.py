@@ -322,41 +322,28 @@ def table_paper_vs_lzbench(rs: ResultSet) -> Table:
 # ---- Tables IV and V -------------------------------------------------------------------------
 
 
-def table_iv(rs: ResultSet) -> Table:
-    paper = paper_numbers()["table_iv"]
+def _proposed_rows(rs: ResultSet, paper: dict[str, dict], metrics: dict[str, str]) -> tuple[list[dict], list[str]]:
+    """One row per dataset of the proposed method: our `metrics` (column -> metrics key), then the
+    paper's value of the same key for the dataset ours stands for."""
+    ours = list(metrics)
+    cols = ["Dataset", "Data", "Scale", "Backend", *ours, "Paper dataset", *(f"{c} (paper)" for c in ours)]
     rows = []
     for r in primary_records(rs):
         if r.method != PROPOSED:
             continue
-        p = paper.get(paper_dataset(r.dataset) or "", {})
-        rows.append(
-            {
-                "Dataset": r.dataset,
-                "Data": r.data,
-                "Scale": r.scale,
-                "Backend": r.backend,
-                "mIoU": r.number("metrics", "miou"),
-                "LZ IoU": r.number("metrics", "iou_lz"),
-                "non-LZ IoU": r.number("metrics", "iou_non_lz"),
-                "Paper dataset": paper_dataset(r.dataset) or "—",
-                "mIoU (paper)": _num(p.get("miou")),
-                "LZ IoU (paper)": _num(p.get("iou_lz")),
-                "non-LZ IoU (paper)": _num(p.get("iou_non_lz")),
-            }
-        )
-    cols = [
-        "Dataset",
-        "Data",
-        "Scale",
-        "Backend",
-        "mIoU",
-        "LZ IoU",
-        "non-LZ IoU",
-        "Paper dataset",
-        "mIoU (paper)",
-        "LZ IoU (paper)",
-        "non-LZ IoU (paper)",
-    ]
+        name = paper_dataset(r.dataset)
+        p = paper.get(name or "", {})
+        row = {"Dataset": r.dataset, "Data": r.data, "Scale": r.scale, "Backend": r.backend}
+        row.update({c: r.number("metrics", key) for c, key in metrics.items()})
+        row["Paper dataset"] = name or "—"
+        row.update({f"{c} (paper)": _num(p.get(key)) for c, key in metrics.items()})
+        rows.append(row)
+    return rows, cols
+
+
+def table_iv(rs: ResultSet) -> Table:
+    rows, cols = _proposed_rows(rs, paper_numbers()["table_iv"],
+                                {"mIoU": "miou", "LZ IoU": "iou_lz", "non-LZ IoU": "iou_non_lz"})
     return Table(
         "table4_iou",
         "Table IV: mIoU and class-wise IoU of the proposed method",
@@ -368,24 +355,7 @@ def table_iv(rs: ResultSet) -> Table:
 
 
 def table_v(rs: ResultSet) -> Table:
-    paper = paper_numbers()["table_v"]
-    rows = []
-    for r in primary_records(rs):
-        if r.method != PROPOSED:
-            continue
-        p = paper.get(paper_dataset(r.dataset) or "", {})
-        rows.append(
-            {
-                "Dataset": r.dataset,
-                "Data": r.data,
-                "Scale": r.scale,
-                "Backend": r.backend,
-                "Accuracy": r.number("metrics", "accuracy"),
-                "Paper dataset": paper_dataset(r.dataset) or "—",
-                "Accuracy (paper)": _num(p.get("accuracy")),
-            }
-        )
-    cols = ["Dataset", "Data", "Scale", "Backend", "Accuracy", "Paper dataset", "Accuracy (paper)"]
+    rows, cols = _proposed_rows(rs, paper_numbers()["table_v"], {"Accuracy": "accuracy"})
     return Table(
         "table5_accuracy",
         "Table V: accuracy of the proposed method",
