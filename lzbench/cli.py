@@ -16,6 +16,7 @@ COMMANDS = {
     "methods": "lzbench.commands.listing",
     "datasets": "lzbench.commands.listing",
     "generate": "lzbench.commands.generate",
+    "train": "lzbench.commands.train",
     "run": "lzbench.commands.run",
     "report": "lzbench.commands.report",
     "compare": "lzbench.commands.compare",

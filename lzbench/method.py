@@ -33,6 +33,8 @@ class Method(ABC):
     input: ClassVar[str] = "map-crop"
     reference_params: ClassVar[int] = 0  # parameter count at the paper's configuration
     learned: ClassVar[bool] = False
+    # fit() trains through lzbench.nn.Trainer, so it runs data-parallel under torchrun (`lzbench train`)
+    distributed: ClassVar[bool] = False
     description: ClassVar[str] = ""
 
     def __init__(self, scale: str = "quick", seed: int = 0, device: str = "cpu", **config: Any):

@@ -231,11 +231,13 @@ def checkpoint_key(method: Method, card: dict[str, Any], seed: int, scale: Scale
 class FitRunner:
     """Fit on the train split, or load the checkpoint an identical fit left in the cache."""
 
-    def __init__(self, checkpoint_dir: Path, retrain: bool = False, progress: bool = True, log=print):
+    def __init__(self, checkpoint_dir: Path, retrain: bool = False, progress: bool = True, log=print,
+                 save: bool = True):
         self.checkpoint_dir = Path(checkpoint_dir)
         self.retrain = retrain
         self.progress = progress
         self.log = log
+        self.save = save  # False on the other ranks of a torchrun training: rank 0 writes the file
         self.fits = 0  # how many times a method was really trained (tests count on it)
 
     def path_for(self, method: Method, key: str) -> Path:
@@ -280,8 +282,9 @@ class FitRunner:
             "fit": fit,
             "state": method.state_dict(),
         }
-        with atomic_path(path) as tmp:
-            torch.save(blob, tmp)
+        if self.save:
+            with atomic_path(path) as tmp:
+                torch.save(blob, tmp)
         return {**fit, "cached": False, "checkpoint": str(path)}
 
 

@@ -123,6 +123,7 @@ class _CENetMethod(Method):
     """Everything both registrations share; subclasses define the projection and back-projection."""
 
     learned: ClassVar[bool] = True
+    distributed: ClassVar[bool] = True  # trains with lzbench.nn.Trainer
     reference_params: ClassVar[int] = 6_773_196
     DEFAULTS: ClassVar[dict[str, Any]] = {}
     SCALE_CONFIG: ClassVar[dict[str, dict[str, Any]]] = {}
@@ -335,7 +336,7 @@ class _CENetMethod(Method):
             "first_loss": result["history"][0]["loss"] if result["history"] else None,
             "train_samples": len(train), "val_samples": len(val), "width": float(s["width"]),
             "params": self.num_params(), "steps": result["steps"], "device": result["device"],
-            "amp": result["amp"], "resumed_from": result["resumed_from"],
+            "amp": result["amp"], "resumed_from": result["resumed_from"], "world_size": result["world_size"],
             "class_weights": [round(float(w), 4) for w in weights],
             "normalisation": s["normalisation"],
         }
@@ -394,9 +395,16 @@ class _EpochBatches:
                 torch.from_numpy(np.stack([s[1] for s in samples])))
 
     def __iter__(self) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+        return self._batches(range(self.n_batches))
+
+    def shard(self, rank: int, world_size: int) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+        """Only the batches of one DDP rank (positions rank, rank + world, ...), built alone."""
+        return self._batches(range(rank, self.n_batches, world_size))
+
+    def _batches(self, which: range) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
         order = np.random.default_rng([self.method.seed, self.epoch]).permutation(len(self.clouds))
         if not self.workers or self.fixed is not None:
-            for b in range(self.n_batches):
+            for b in which:
                 yield self._stack([self._sample(order, p) for p in self._positions(b)])
             return
         from concurrent.futures import ThreadPoolExecutor
@@ -405,11 +413,12 @@ class _EpochBatches:
             def submit(b: int) -> list:
                 return [pool.submit(self._sample, order, p) for p in self._positions(b)]
 
-            pending = submit(0)
-            for b in range(self.n_batches):
+            todo = list(which)
+            pending = submit(todo[0]) if todo else []
+            for i, _ in enumerate(todo):
                 samples = [f.result() for f in pending]
-                if b + 1 < self.n_batches:
-                    pending = submit(b + 1)  # built while the network trains on this batch
+                if i + 1 < len(todo):
+                    pending = submit(todo[i + 1])  # built while the network trains on this batch
                 yield self._stack(samples)
 
 

@@ -177,6 +177,7 @@ class FiDNet(Method):
     input: ClassVar[str] = "raw-scan"
     reference_params: ClassVar[int] = 6_050_627
     learned: ClassVar[bool] = True
+    distributed: ClassVar[bool] = True  # trains with lzbench.nn.Trainer
     description: ClassVar[str] = ("FiDNet: ResNet-34 point encoder + fully-interpolation decoding on the "
                                   "16 x 2048 spherical image, nearest label assignment back to points")
 

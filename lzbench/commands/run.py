@@ -77,10 +77,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from lzbench.envinfo import usable_cores
+    from lzbench.errors import LzbenchError
+    from lzbench.nn.distributed import DistContext
     from lzbench.registry import list_datasets, list_methods
     from lzbench.runner import DEFAULT_DATASETS, Benchmark, RunConfig, resolve_names
     from lzbench.scales import get_scale
 
+    if DistContext.from_env().distributed:  # every rank would run (and write) the whole matrix
+        raise LzbenchError("`lzbench run` runs in one process; under torchrun use `lzbench train` to train, "
+                           "then `lzbench run` alone to evaluate (docs/running.md)")
     get_scale(args.scale)
     methods = resolve_names(
         "method", [args.methods] if args.methods else None, list_methods(), list_methods()

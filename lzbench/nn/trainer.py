@@ -15,7 +15,9 @@ What it does, after CENet's `modules/trainer.py` (methods.md §1.5-1.6), written
   after every epoch; `fit` with the same checkpoint path resumes after the last finished epoch;
 - determinism: torch's RNG is seeded with seed + epoch at the start of every epoch and
   `make_batches(epoch)` must derive its own randomness from the epoch number, so a resumed run
-  reproduces an uninterrupted one.
+  reproduces an uninterrupted one;
+- several processes under `torchrun` (DistributedDataParallel, `lzbench.nn.distributed`): each rank
+  trains on its share of every epoch's batches, rank 0 validates and writes the checkpoint.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from torch import Tensor, nn
 
 from lzbench.errors import DataError
 from lzbench.fsutil import atomic_path
+from lzbench.nn.distributed import DistContext, shard_batches, steps_per_rank
 from lzbench.nn.losses import SegmentationLoss
 from lzbench.nn.schedulers import ConstantSchedule, FidnetManualSchedule, WarmupCosineRestarts, set_lr
 
@@ -100,10 +103,13 @@ LossFn = Callable[..., Tensor | tuple[Tensor, dict[str, float]]]
 
 class Trainer:
     def __init__(self, model: nn.Module, config: TrainConfig, class_weights: Tensor, ignore_index: int = 0,
-                 *, loss_fn: LossFn | None = None):
+                 *, loss_fn: LossFn | None = None, dist: DistContext | None = None):
         self.config = config
-        self.device = resolve_device(config.device)
+        self.dist = dist if dist is not None else DistContext.from_env()
+        self.device = self.dist.device_for(resolve_device(config.device))
+        self.dist.setup(self.device)
         self.model = model.to(self.device)
+        self.train_model = self.dist.wrap(self.model, self.device)  # DDP under torchrun, else the model
         self.ignore_index = ignore_index
         self.class_weights = torch.as_tensor(class_weights, dtype=torch.float32)
         self.loss_fn: LossFn = loss_fn or SegmentationLoss(
@@ -154,7 +160,7 @@ class Trainer:
         """One optimiser step on one batch (the learning rate is set by the caller)."""
         self.optimizer.zero_grad(set_to_none=True)
         with torch.autocast(self.device.type, dtype=torch.float16, enabled=self.use_amp):
-            outputs = self.model(inputs)
+            outputs = self.train_model(inputs)
         loss, parts = self._loss(outputs, labels, extras)
         if not torch.isfinite(loss):
             raise FloatingPointError(f"training loss is {float(loss)}")
@@ -190,6 +196,9 @@ class Trainer:
             diff = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
             raise DataError(path, f"checkpoint was written with other training settings ({', '.join(diff)});"
                                   " delete it to start afresh")
+        if int(state.get("world_size", 1)) != self.dist.world_size:
+            raise DataError(path, f"checkpoint was written by {state.get('world_size', 1)} processes, this run "
+                                  f"has {self.dist.world_size}: resume with the same number")
         return state
 
     # ---- the loop -------------------------------------------------------------------------------
@@ -207,7 +216,10 @@ class Trainer:
         key = SELECT_ON[cfg.select_on]
         start_epoch, step, seconds = 0, 0, 0.0
         best_score, best_epoch, best_state = -math.inf, -1, None
+        world, rank = self.dist.world_size, self.dist.rank
         steps_per_epoch = cfg.steps_per_epoch
+        if steps_per_epoch is not None and world > 1:
+            steps_per_epoch = steps_per_rank(steps_per_epoch, world)
         resumed_from = None
         state = self.load_checkpoint(checkpoint) if checkpoint is not None else None
         if state is not None:
@@ -223,7 +235,8 @@ class Trainer:
 
         schedule = None if steps_per_epoch is None else self.make_schedule(steps_per_epoch)
         total = None if steps_per_epoch is None else cfg.epochs * steps_per_epoch
-        bar = tqdm(total=total, initial=step, disable=not progress, desc="train", unit="it", leave=False)
+        bar = tqdm(total=total, initial=step, disable=not (progress and self.dist.is_main), desc="train",
+                   unit="it", leave=False)
         last_loss = math.nan
         try:
             for epoch in range(start_epoch, cfg.epochs):
@@ -234,9 +247,12 @@ class Trainer:
                     if not hasattr(batches, "__len__"):
                         batches = list(batches)
                     steps_per_epoch = max(1, len(batches))  # type: ignore[arg-type]
+                    if world > 1:
+                        steps_per_epoch = steps_per_rank(steps_per_epoch, world)
                     schedule = self.make_schedule(steps_per_epoch)
                     bar.total = cfg.epochs * steps_per_epoch
                     bar.refresh()
+                batches = shard_batches(batches, rank, world, steps_per_epoch)
                 self.model.train()
                 losses: list[float] = []
                 parts_sum: dict[str, float] = {}
@@ -254,14 +270,17 @@ class Trainer:
                                     val_miou=f"{best_score:.3f}" if best_epoch >= 0 else "-")
                 if not losses:
                     raise DataError(None, f"epoch {epoch} had no training batches")
-                last_loss = sum(losses) / len(losses)
+                last_loss = self.dist.mean(sum(losses) / len(losses))
                 record: dict[str, Any] = {"epoch": epoch, "loss": last_loss, "lr": lr,
                                           **{k: v / len(losses) for k, v in parts_sum.items()}}
                 if validate is not None:
-                    self.model.eval()
-                    with torch.no_grad():
-                        metrics = validate(self.model)
-                    self.model.train()
+                    metrics = None
+                    if self.dist.is_main:  # one rank validates; all select the same best epoch
+                        self.model.eval()
+                        with torch.no_grad():
+                            metrics = validate(self.model)
+                        self.model.train()
+                    metrics = self.dist.broadcast(metrics)
                     record.update({f"val_{k}": float(v) for k, v in metrics.items()
                                    if isinstance(v, int | float)})
                     score = float(metrics[key])
@@ -275,15 +294,17 @@ class Trainer:
                 record["seconds"] = seconds
                 self.history.append(record)
                 bar.set_postfix(epoch=epoch, loss=f"{last_loss:.3f}", val_miou=f"{best_score:.3f}")
-                if checkpoint is not None:
+                if checkpoint is not None and self.dist.is_main:
                     self.save_checkpoint(Path(checkpoint), {
                         "format": CHECKPOINT_FORMAT, "config": _jsonable(cfg.as_dict()), "seed": cfg.seed,
+                        "world_size": world,
                         "epoch": epoch, "step": step, "seconds": seconds, "steps_per_epoch": steps_per_epoch,
                         "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
                         "scaler": self.scaler.state_dict() if self.use_amp else None,
                         "best_score": best_score, "best_epoch": best_epoch, "best_state": best_state,
                         "history": self.history,
                     })
+                self.dist.barrier()  # no rank runs ahead of the checkpoint it may have to resume from
         finally:
             bar.close()
 
@@ -305,6 +326,7 @@ class Trainer:
             "resumed_from": resumed_from,
             "device": str(self.device),
             "amp": self.use_amp,
+            "world_size": world,
             "history": copy.deepcopy(self.history),
         }
 
