@@ -199,3 +199,20 @@ def test_cpu_bf16_folds_casts_and_freezes(net_and_frames):
         np.testing.assert_allclose(auto.predict(f), r, atol=0.05 * scale)
     with pytest.raises(ValueError, match="unknown cpu-bf16 mode"):
         create_backend("cpu-bf16", mode="fp8")
+
+
+def test_cpu_bf16_onednn_graph_fuses_and_restores_the_global_switch(net_and_frames):
+    net, frames, ref = net_and_frames
+    assert not torch.jit.onednn_fusion_enabled()
+    fused = create_backend("cpu-bf16", threads=1)
+    fused.load(net, frames[0])
+    assert not torch.jit.onednn_fusion_enabled()  # switched on only while tracing and warming up
+    plain = create_backend("cpu-bf16", threads=1, onednn_graph=False)
+    plain.load(net, frames[0])
+    assert fused.describe()["onednn_fusion_groups"] > 0 and plain.describe()["onednn_fusion_groups"] == 0
+    assert "oneDNN Graph" in fused.describe()["mode"] and "oneDNN Graph" not in plain.describe()["mode"]
+    scale = max(np.abs(r).max() for r in ref)
+    for f, r in zip(frames, ref):  # the fused plan computes the same bf16 network
+        a, b = fused.predict(f), plain.predict(f)
+        np.testing.assert_allclose(a, r, atol=0.05 * scale)
+        np.testing.assert_allclose(a, b, atol=0.02 * scale)

@@ -86,7 +86,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--frames", type=int, default=3, help="validation crops timed and compared")
     ap.add_argument("--calib", type=int, default=3, help="training crops for BN / int8 calibration")
-    ap.add_argument("--checkpoint", default=None, help="a cenet-ortho state_dict at width 1.0")
+    ap.add_argument("--checkpoint", default=None, help="a cenet-ortho state_dict at width 1.0, or the "
+                    "checkpoint `lzbench train cenet-ortho --set width=1.0 --set size=300` cached")
     ap.add_argument("--backends", default="torch,onnxruntime,cpu-bf16,ort-int8")
     args = ap.parse_args()
 
@@ -106,7 +107,9 @@ def main() -> None:
     train = [c.cloud for c in map_crops(dataset, "train", scale)][: args.calib]
     val = [c.cloud for c in map_crops(dataset, "val", scale)][: args.frames]
     if args.checkpoint:
-        method.load_state_dict(torch.load(args.checkpoint, weights_only=False))
+        saved = torch.load(args.checkpoint, weights_only=False)
+        # a cached checkpoint of `lzbench train` / `lzbench run` holds the method's state under "state"
+        method.load_state_dict(saved["state"] if "state" in saved else saved)
         weights = f"checkpoint {args.checkpoint}"
     else:
         method.mean, method.std = channel_stats([method.project(c) for c in train])

@@ -7,8 +7,13 @@ fp32 module the runner hands to the next backend stays untouched) it
 1. folds every BatchNorm2d into the convolution that feeds it (`fold_batchnorm`, exact in fp32 up to
    rounding, checked numerically on the example frame; a fold that would change the output is undone),
 2. casts the weights to bf16 once (no per-call autocast casts) and stores them channels-last,
-3. traces and freezes the network with TorchScript (`torch.jit.freeze`), which lets oneDNN fuse
-   convolution + bias + activation; a network TorchScript cannot trace runs eagerly instead,
+3. traces and freezes the network with TorchScript (`torch.jit.freeze`) and, with `onednn_graph`
+   (default), lets the oneDNN Graph fuser (`torch.jit.enable_onednn_fusion`) compile the frozen
+   graph into fused partitions (convolution + bias + Hardswish + residual add): on this AMX CPU a
+   300 x 300 reference-width frame took 1.09 s instead of 1.19 s without it (2 threads, best of 8,
+   docs/perf/cenet-backends.md). The fuser is switched on only while the graph is traced and warmed
+   up, and restored afterwards: the fused plan stays with the frozen module. A network TorchScript
+   cannot trace runs eagerly instead,
 4. feeds channels-last bf16 input under `inference_mode` and returns fp32 logits.
 
 `mode="autocast"` keeps the older bf16 autocast path (fp32 weights, per-op casts) for comparison;
@@ -144,11 +149,14 @@ class TorchBf16Backend(TorchBackend):
     FOLD_RTOL = 1e-3
     FOLD_CHECK_PX = 96  # edge of the corner of the example frame the fold is checked on
 
-    def __init__(self, threads: int | None = None, device: str = "cpu", mode: str = "frozen"):
+    def __init__(self, threads: int | None = None, device: str = "cpu", mode: str = "frozen",
+                 onednn_graph: bool = True):
         super().__init__(threads, device)
         if mode not in ("frozen", "eager", "autocast", "compile"):
             raise ValueError(f"unknown cpu-bf16 mode {mode!r}; known: frozen, eager, autocast, compile")
         self.mode = mode
+        self.onednn_graph = bool(onednn_graph) and not device.startswith("cuda")
+        self.fusion_groups = 0
         self.folded: list[str] = []
         self.fold_error: float | None = None
         self.scripted = False
@@ -220,17 +228,24 @@ class TorchBf16Backend(TorchBackend):
     def _freeze(self, net: Any, example_inputs: tuple[np.ndarray, ...]) -> Any:
         torch = self._torch
         args = tuple(self._tensors(example_inputs))
+        fuser_was = torch.jit.onednn_fusion_enabled()
         try:
+            torch.jit.enable_onednn_fusion(self.onednn_graph)
             with torch.inference_mode(False), torch.no_grad(), warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 frozen = torch.jit.freeze(torch.jit.trace(net, args, check_trace=False))
             with torch.inference_mode():
-                frozen(*args)  # the first calls run the fusion passes
+                frozen(*args)  # the first calls profile the graph and run the fusion passes
                 frozen(*args)
+                frozen(*args)
+            graph = torch.jit.last_executed_optimized_graph()
+            self.fusion_groups = str(graph).count("prim::oneDNNFusionGroup") if graph is not None else 0
         except Exception as exc:  # noqa: BLE001 - TorchScript cannot trace everything; eager still works
             warnings.warn(f"cpu-bf16: TorchScript freeze failed ({type(exc).__name__}); running eagerly",
                           RuntimeWarning, stacklevel=3)
             return net
+        finally:
+            torch.jit.enable_onednn_fusion(fuser_was)  # global switch: leave it as we found it
         self.scripted = True
         return frozen
 
@@ -261,8 +276,11 @@ class TorchBf16Backend(TorchBackend):
             d["mode"] = "autocast bf16, channels_last, inference_mode"
         else:
             how = ("torch.compile (Inductor, freezing)" if self.compiled
+                   else f"TorchScript trace + freeze, oneDNN Graph fusion ({self.fusion_groups} groups)"
+                   if self.scripted and self.fusion_groups
                    else "TorchScript trace + freeze" if self.scripted else "eager")
             d["mode"] = f"BatchNorm folded, bf16 weights, channels_last, {how}, inference_mode"
             d["batchnorm_folded"] = len(self.folded)
             d["fold_rel_error_fp32"] = self.fold_error
+            d["onednn_fusion_groups"] = self.fusion_groups
         return d

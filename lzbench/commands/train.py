@@ -13,6 +13,7 @@ examples:
   torchrun --standalone --nproc_per_node=4 -m lzbench train cenet-ortho \\
       --dataset holyrood-paradise-sim --scale paper --device cuda
   lzbench run --methods cenet-ortho --datasets holyrood-paradise-sim --scale paper --out runs/paper
+  lzbench train cenet-ortho --dataset holyrood-paradise-sim --set width=1.0 --set size=300
 """
 
 from __future__ import annotations
@@ -28,9 +29,31 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="auto", help="cpu, cuda or auto (default); under torchrun each "
                    "process takes the GPU of its LOCAL_RANK")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="options",
+                   help="a method option over the scale's settings, e.g. --set width=1.0 --set epochs=2 "
+                   "(repeatable; values are Python literals). The options are part of the checkpoint key, "
+                   "so `lzbench run` does not pick such a checkpoint up; `lzbench export` takes it")
     p.add_argument("--retrain", action="store_true", help="train even if a cached checkpoint exists")
     p.add_argument("--threads", type=int, default=None, help="intra-op threads per process")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def parse_options(items: list[str]) -> dict:
+    """KEY=VALUE pairs; values as Python literals (1.0, True, 'nearest'), else as plain strings."""
+    import ast
+
+    from lzbench.errors import LzbenchError
+
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise LzbenchError(f"--set wants KEY=VALUE, got {item!r}")
+        try:
+            out[key.strip()] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            out[key.strip()] = value
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -58,8 +81,11 @@ def run(args: argparse.Namespace) -> int:
     ctx.barrier()
     dataset.ensure_ready(progress=False)
     card = dataset.card()
-    method = create_method(args.method, scale=args.scale, seed=args.seed, device=str(device),
-                           **method_cls.options_for_dataset(card))
+    options = {**method_cls.options_for_dataset(card), **parse_options(args.options)}
+    try:
+        method = create_method(args.method, scale=args.scale, seed=args.seed, device=str(device), **options)
+    except ValueError as exc:  # an unknown option or a bad value: one line, exit 2
+        raise LzbenchError(f"{args.method}: {exc}") from None
     source = PipelineSource()
     train = [i.cloud for i in source.items(dataset, method.input, "train", scale, args.seed)]
     val = [i.cloud for i in source.items(dataset, method.input, "val", scale, args.seed)]
