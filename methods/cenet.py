@@ -17,8 +17,11 @@ the trained LZ model. With 3 outputs (unlabeled, LZ, non-LZ) and the auxiliary h
 Where the paper and the code differ, both are options (defaults follow the paper's stated intent):
 - `winner`: "highest" (paper: the point closest to the airborne sensor, i.e. the highest) or
   "nearest" (code: smallest range from the origin) or "lowest"; `ortho_scale` (the projection's
-  `scale`, renamed because `scale` names the benchmark scale) "minmax" (paper and code) or "metric"
-  with `pixel_m`; `size` the image edge (300); see `lzbench.pipeline.ortho`.
+  `scale`, renamed because `scale` names the benchmark scale) "minmax" (paper eqs. 2-3 and code:
+  x and y scaled independently to the crop) or "metric" with `pixel_m` (one pixel size on both
+  axes: the paper's "each pixel captures 0.11 m^2" holds for every crop, partial in-flight crops
+  included); `size` the image edge (300); see `lzbench.pipeline.ortho`. The paper scale uses
+  minmax; the CPU quick preset uses metric 0.78 m pixels (SCALE_CONFIG, docs/perf/cenet-quick.md).
 - `backproject` (ortho): "pixel" (paper: each point takes its pixel's label) or "knn" (the code
   runs its KNN post-processing on the orthographic range image too).
 - `normalisation`: "train" (statistics of the training split's images; our default, since the code's
@@ -453,9 +456,13 @@ class CENetOrtho(_CENetMethod):
         "smoke": {"width": 0.125, "size": 64, "epochs": 16, "batch_size": 2, "cycle_epochs": None},
         # minutes on 2 CPU cores; a smaller image keeps each step affordable. AdamW (lr 3e-3) instead
         # of the paper's SGD: on quick holyrood it reached val mIoU 0.795 vs 0.751 for SGD at the same
-        # cost (docs/perf/cenet-quick.md); the 0.85 target is not reached yet at this budget.
+        # cost. A fixed metric pixel (100 m / 128 px) instead of the paper's per-axis min-max: the
+        # in-flight validation crops are partial (36-100 m of the 100 m box), which min-max stretches
+        # up to 2.8x along one axis; metric pixels gave 0.862 / 0.831 / 0.911 against 0.778 / 0.833 /
+        # 0.907 (docs/perf/cenet-quick.md). Paper scale keeps min-max, as the paper and its code.
         "quick": {"width": 0.125, "size": 128, "epochs": 12, "batch_size": 4, "cycle_epochs": None,
-                  "warmup_epochs": 1.0, "optimizer": "adamw", "lr": 0.003},
+                  "warmup_epochs": 1.0, "optimizer": "adamw", "lr": 0.003,
+                  "ortho_scale": "metric", "pixel_m": 100.0 / 128},
         # the paper (methods.md §1.6): full width, 300 x 300, 100 epochs, batch 6, two cosine cycles
         "paper": {"width": 1.0, "size": 300, "epochs": 100, "batch_size": 6, "cycle_epochs": 50,
                   "workers": 6},

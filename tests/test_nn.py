@@ -221,6 +221,30 @@ def test_augment_cloud_keeps_fields_aligned_and_is_seeded():
     np.testing.assert_array_equal(a.labels, cloud.labels[original])
 
 
+def test_partial_map_crop_keeps_one_side_of_one_axis():
+    cloud = _cloud(4000)
+    only = AugmentConfig(p_partial=1.0, partial_keep=(0.4, 0.4), p_augment=0.0)
+    sides = set()
+    for seed in range(12):
+        out = augment_cloud(cloud, np.random.default_rng(seed), only)
+        original = np.rint(out.intensity * len(cloud)).astype(int)
+        np.testing.assert_array_equal(out.xyz, cloud.xyz[original])  # points kept, not moved
+        np.testing.assert_array_equal(out.labels, cloud.labels[original])
+        ext = np.ptp(out.xyz[:, :2], axis=0) / np.ptp(cloud.xyz[:, :2], axis=0)
+        axis = int(np.argmin(ext))
+        assert ext[axis] == pytest.approx(0.4, abs=0.02) and ext[1 - axis] > 0.98
+        low = out.xyz[:, axis].min() == cloud.xyz[:, axis].min()
+        sides.add((axis, bool(low)))
+    assert len(sides) == 4  # both axes, both sides
+    # off (the reference's default): the random stream and the result are exactly the reference's
+    ref = AugmentConfig(p_augment=1.0)
+    a = augment_cloud(cloud, np.random.default_rng(3), ref)
+    b = augment_cloud(cloud, np.random.default_rng(3), AugmentConfig(p_augment=1.0, p_partial=0.0))
+    np.testing.assert_array_equal(a.xyz, b.xyz)
+    both = augment_cloud(cloud, np.random.default_rng(3), AugmentConfig(p_augment=1.0, p_partial=1.0))
+    assert len(both) < 0.8 * len(cloud)  # cut, then points dropped as usual
+
+
 # ---- trainer -------------------------------------------------------------------------------------------
 class _PixelNet(nn.Module):
     """A 1x1-conv network: enough to learn a per-pixel rule."""

@@ -10,6 +10,13 @@ Quirks kept as options:
   [0, N-1), so fewer distinct points go than the fraction says and the last point is never dropped.
   False drops exactly round(fraction * N) distinct points.
 - The rotation angle is N(0, 90 deg), not uniform.
+
+One addition of lzbench, off by default (`p_partial=0`, the reference): a **partial-map crop**. An
+in-flight Algorithm-1 crop holds only what is mapped so far, so near the aircraft's track it is cut
+off along one side (on the synthetic presets' validation crops the mapped part spans 36-100 m of
+the 100 m box), while random training crops of the finished map are always full. With probability
+`p_partial` a training sample keeps only the points within a fraction ~ U(partial_keep) of its
+extent along a random axis, from a random side, before the other steps.
 """
 
 from __future__ import annotations
@@ -33,6 +40,8 @@ class AugmentConfig:
     rotate_std_deg: float = 90.0  # angle about z ~ N(0, std)
     drop_max: float = 0.5  # fraction dropped ~ U(0, drop_max), whenever a sample is augmented
     drop_with_replacement: bool = True
+    p_partial: float = 0.0  # lzbench: cut to a partial-map crop (module docstring); 0 = the reference
+    partial_keep: tuple[float, float] = (0.35, 1.0)  # kept fraction of the extent, uniform
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -60,17 +69,33 @@ def rotation_z(angle_deg: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def partial_crop_index(xyz: np.ndarray, rng: np.random.Generator, keep_range: tuple[float, float]
+                       ) -> np.ndarray:
+    """Indices of the points within a kept fraction of the extent along x or y, from one side."""
+    axis, from_low = int(rng.integers(0, 2)), bool(rng.integers(0, 2))
+    v = xyz[:, axis]
+    lo, hi = float(v.min()), float(v.max())
+    cut = rng.uniform(*keep_range) * (hi - lo)
+    keep = v <= lo + cut if from_low else v >= hi - cut
+    return np.flatnonzero(keep)
+
+
 def augment_xyz(xyz: np.ndarray, rng: np.random.Generator, config: AugmentConfig = AugmentConfig()
                 ) -> tuple[np.ndarray, np.ndarray]:
     """(augmented xyz, index of the kept input points). xyz keeps its dtype."""
     n = len(xyz)
+    base = np.arange(n)
+    if config.p_partial > 0 and n and rng.random() < config.p_partial:
+        base = partial_crop_index(xyz, rng, config.partial_keep)
+        xyz, n = xyz[base], len(base)
     if rng.random() >= config.p_augment:
-        return xyz, np.arange(n)
+        return xyz, base
     do_translate = rng.random() < config.p_translate
     do_flip = rng.random() < config.p_flip
     do_rotate = rng.random() < config.p_rotate
     keep = drop_points_index(n, rng.uniform(0.0, config.drop_max), rng, config.drop_with_replacement)
     out = xyz[keep].astype(np.float64)
+    keep = base[keep]
     if do_flip:
         out[:, 1] = -out[:, 1]
     if do_translate:
