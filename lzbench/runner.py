@@ -636,6 +636,9 @@ class Benchmark:
         store = ResultsStore(c.out, c.scale, c.seed, env, c.resume, c.force, self.log)
         self.store = store
         todo = [cell for cell in cells if c.force or not store.finished(cell)]
+        if not c.force:
+            todo += self._stale_cells([cell for cell in cells if cell not in todo], store)
+            todo.sort(key=lambda cell: cells.index(cell))
         if len(todo) < len(cells):
             self.log(f"resume: {len(cells) - len(todo)} of {len(cells)} cells already finished in {c.out}")
         groups: dict[tuple[str, str], list[Cell]] = {}
@@ -650,6 +653,36 @@ class Benchmark:
         if not store.path.exists():
             store.save()  # an empty share still leaves a valid results.json for `lzbench merge`
         return store.document()
+
+    def _stale_cells(self, done: Sequence[Cell], store: ResultsStore) -> list[Cell]:
+        """Finished cells whose stored method settings differ from what this run would use.
+
+        A resumed run must not keep a result computed with other settings (a method whose preset
+        changed since): those cells are recomputed, and the log says which settings differ.
+        """
+        from lzbench.registry import create_dataset, create_method, get_method_class
+
+        c = self.config
+        stale: list[Cell] = []
+        current: dict[tuple[str, str], dict[str, Any]] = {}
+        for cell in done:
+            rec = store.get(cell)
+            if rec is None or "config" not in rec:
+                continue  # a skipped cell: nothing stored to compare
+            key = (cell.method, cell.dataset)
+            if key not in current:
+                card = create_dataset(cell.dataset, scale=c.scale, seed=c.seed).card()
+                cls = get_method_class(cell.method)
+                method = create_method(cell.method, scale=c.scale, seed=c.seed, device=c.device,
+                                       **cls.options_for_dataset(card))
+                current[key] = json.loads(json.dumps(method.config(), default=str))
+            ours, theirs = current[key], rec["config"]
+            if ours != theirs:
+                diff = sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k))
+                self.log(f"resume: {cell} was computed with other {cell.method} settings "
+                         f"({', '.join(diff)}); recomputing it")
+                stale.append(cell)
+        return stale
 
     def _run_group(self, mname: str, dname: str, group: list[Cell], store: ResultsStore, bar: Any) -> None:
         from lzbench.registry import create_dataset, create_method, get_method_class

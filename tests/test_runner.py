@@ -377,6 +377,26 @@ def test_interrupted_run_resumes_without_recomputing(toys):
     assert [r["method"] for r in doc["runs"]] == ["toy-conv", "toy-conv", "toy-heuristic"]
 
 
+def test_resume_recomputes_cells_whose_method_settings_changed(toys, monkeypatch):
+    out = toys / "run"
+    bench(config(out, backends=["torch"])).run()
+    before = {r["method"]: r for r in json.loads((out / "results.json").read_text())["runs"]}
+    original = ToyHeuristic.config
+    monkeypatch.setattr(ToyHeuristic, "config", lambda self: {**original(self), "z_margin": 0.5})
+    logs: list[str] = []
+    b = bench(config(out, backends=["torch"], resume=True))
+    b.log = logs.append
+    doc = b.run()
+    # the heuristic's stored result came from other settings: recomputed and said so; the net is kept
+    assert b.evaluations == 1 and any("toy-heuristic" in m and "z_margin" in m for m in logs)
+    after = {r["method"]: r for r in doc["runs"]}
+    assert after["toy-heuristic"]["config"]["z_margin"] == 0.5
+    assert after["toy-conv"] == before["toy-conv"]
+    b = bench(config(out, backends=["torch"], resume=True))
+    b.run()
+    assert b.evaluations == 0  # now up to date
+
+
 def test_refuses_to_overwrite_and_force_recomputes(toys):
     out = toys / "run"
     bench(config(out)).run()

@@ -105,7 +105,8 @@ def main() -> None:
     dataset = create_dataset(args.dataset)
     scale = get_scale(args.scale)
     train = [c.cloud for c in map_crops(dataset, "train", scale)][: args.calib]
-    val = [c.cloud for c in map_crops(dataset, "val", scale)][: args.frames]
+    val_crops = map_crops(dataset, "val", scale)[: args.frames]
+    val = [c.cloud for c in val_crops]
     if args.checkpoint:
         saved = torch.load(args.checkpoint, weights_only=False)
         # a cached checkpoint of `lzbench train` / `lzbench run` holds the method's state under "state"
@@ -157,6 +158,17 @@ def main() -> None:
 
     ref_name = next(iter(backends))
     ref_labels = [method.finish(o, inp, cl) for o, inp, cl in zip(outs[ref_name], val_inputs, val)]
+    # the pipeline around the network (issue 6: under 10 % of runtime): crop, projection, back-projection
+    prep_ms, fin_ms = [], []
+    for cl, o in zip(val, outs[ref_name]):
+        w = time.perf_counter()
+        inp = method.prepare(cl)
+        prep_ms.append(1e3 * (time.perf_counter() - w))
+        w = time.perf_counter()
+        method.finish(o, inp, cl)
+        fin_ms.append(1e3 * (time.perf_counter() - w))
+    crop_ms = [c.crop_ms for c in val_crops]
+    pipeline_ms = statistics.median(crop_ms) + statistics.median(prep_ms) + statistics.median(fin_ms)
 
     def miou(labels: list[np.ndarray]) -> float:
         cm = ConfusionMatrix("strict")
@@ -179,6 +191,10 @@ def main() -> None:
               f"| {min(cpu[name]):.2f} / {statistics.median(cpu[name]):.2f} "
               f"| {min(wall[ref_name]) / min(wall[name]):.2f}x, {min(cpu[ref_name]) / min(cpu[name]):.2f}x "
               f"| {rate:.0f} | {frac} | {same:.4%} | {miou(labels) - ref_miou:+.4f} |")
+    print(f"\n# pipeline per frame (median, wall): crop {statistics.median(crop_ms):.1f} ms, projection + "
+          f"normalisation {statistics.median(prep_ms):.1f} ms, back-projection {statistics.median(fin_ms):.1f} ms;"
+          " share of the runtime (pipeline / (pipeline + network min wall)): "
+          + ", ".join(f"{n} {pipeline_ms / (pipeline_ms + 1e3 * min(wall[n])):.1%}" for n in backends))
     print(f"\n# reference ({ref_name}) mIoU {ref_miou:.4f} on {sum(len(c) for c in val):,} points; "
           f"load average now {os.getloadavg()}")
 
