@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import dataclasses
 import json
 import resource
 import time
@@ -37,6 +38,7 @@ def main() -> None:
     ap.add_argument("--method", default="cenet-ortho")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--train-crops", type=int, default=None, help="training crops (default: the quick scale's)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     overrides = {}
@@ -47,6 +49,8 @@ def main() -> None:
         except (ValueError, SyntaxError):
             overrides[k] = v
     scale = get_scale("quick")
+    if args.train_crops:
+        scale = dataclasses.replace(scale, train_crops=args.train_crops)
     source = PipelineSource()
     for name in args.presets.split(","):
         ds = create_dataset(name, scale="quick", seed=args.seed)
