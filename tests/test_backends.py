@@ -117,8 +117,18 @@ def test_ort_int8_static_calibration(net_and_frames):
     assert b.describe()["quantisation"].startswith("static QDQ") and b.describe()["precision"] == "int8"
     import onnx
 
-    ops = {n.op_type for n in onnx.load(str(b.model_file)).graph.node}
-    assert {"QuantizeLinear", "DequantizeLinear"} <= ops
+    graph = onnx.load(str(b.model_file)).graph
+    assert {"QuantizeLinear", "DequantizeLinear"} <= {n.op_type for n in graph.node}
+    # the first and last convolutions stay fp32: their weights are plain initialisers, not dequantised
+    kept = b.describe()["kept_fp32"]
+    assert len(kept) == 2 and "first and last convolution in fp32" in b.describe()["quantisation"]
+    dequantised = {o for n in graph.node if n.op_type == "DequantizeLinear" for o in n.output}
+    initialisers = {t.name for t in graph.initializer}
+    convs = {n.name: n for n in graph.node if n.op_type == "Conv"}
+    for name in kept:
+        assert convs[name].input[1] in initialisers and convs[name].input[1] not in dequantised
+    quantised = [n for n in convs.values() if n.name not in kept]
+    assert quantised and all(n.input[1] in dequantised for n in quantised)
 
 
 def test_tensorrt_is_unavailable_here_with_a_clear_error(net_and_frames):

@@ -183,17 +183,25 @@ class _FrameReader:
 
 class OrtInt8Backend(OrtBackend):
     """int8 through onnxruntime's quantiser: static QDQ (per-channel weights, calibrated on the
-    frames in `calibration`, the training split's) when it has frames, dynamic otherwise."""
+    frames in `calibration`, the training split's) when it has frames, dynamic otherwise.
+
+    `fp32_ends` (default) keeps the first and the last convolution in fp32: the first sees the raw
+    five channels, whose ranges differ by orders of magnitude, and the last writes the logits whose
+    small LZ / non-LZ margins decide the label. Both are a tiny share of the FLOPs.
+    """
 
     name = "ort-int8"
     precision = "int8"
     wants_calibration = True
 
-    def __init__(self, threads: int | None = None, device: str = "cpu", mode: str = "auto", **kw: Any):
+    def __init__(self, threads: int | None = None, device: str = "cpu", mode: str = "auto",
+                 fp32_ends: bool = True, **kw: Any):
         super().__init__(threads, device, **kw)
         if mode not in ("auto", "static", "dynamic"):
             raise ValueError(f"unknown int8 mode {mode!r}")
         self.mode = mode
+        self.fp32_ends = bool(fp32_ends)
+        self.kept_fp32: list[str] = []
         self.quant_mode = ""
 
     def load(self, network: Any, example_inputs: tuple[np.ndarray, ...]) -> None:
@@ -209,6 +217,7 @@ class OrtInt8Backend(OrtBackend):
             prep = fp32
         frames = list(self.calibration) or []
         static = self.mode == "static" or (self.mode == "auto" and frames)
+        self.kept_fp32 = _end_convolutions(prep) if self.fp32_ends else []
         if static:
             names = input_names(len(example_inputs))
             q.quantize_static(
@@ -220,14 +229,27 @@ class OrtInt8Backend(OrtBackend):
                 activation_type=q.QuantType.QUInt8,
                 weight_type=q.QuantType.QInt8,
                 calibrate_method=q.CalibrationMethod.MinMax,
+                nodes_to_exclude=self.kept_fp32,
             )
             self.quant_mode = f"static QDQ, per-channel, MinMax over {len(frames) or 1} frames"
+            if self.kept_fp32:
+                self.quant_mode += f", first and last convolution in fp32 ({len(self.kept_fp32)} nodes)"
         else:
-            q.quantize_dynamic(str(prep), str(out), per_channel=True, weight_type=q.QuantType.QInt8)
+            q.quantize_dynamic(str(prep), str(out), per_channel=True, weight_type=q.QuantType.QInt8,
+                               nodes_to_exclude=self.kept_fp32)
             self.quant_mode = "dynamic"
         self.open(out)
 
     def describe(self) -> dict[str, Any]:
         d = super().describe()
         d["quantisation"] = self.quant_mode
+        d["kept_fp32"] = list(self.kept_fp32)
         return d
+
+
+def _end_convolutions(path: Path) -> list[str]:
+    """Names of the first and the last Conv node (ONNX graphs are stored in topological order)."""
+    import onnx
+
+    convs = [n.name for n in onnx.load(str(path)).graph.node if n.op_type == "Conv" and n.name]
+    return list(dict.fromkeys(convs[:1] + convs[-1:]))

@@ -10,8 +10,8 @@ fp32 module the runner hands to the next backend stays untouched) it
 3. traces and freezes the network with TorchScript (`torch.jit.freeze`) and, with `onednn_graph`
    (default), lets the oneDNN Graph fuser (`torch.jit.enable_onednn_fusion`) compile the frozen
    graph into fused partitions (convolution + bias + Hardswish + residual add): on this AMX CPU a
-   300 x 300 reference-width frame took 1.09 s instead of 1.19 s without it (2 threads, best of 8,
-   docs/perf/cenet-backends.md). The fuser is switched on only while the graph is traced and warmed
+   300 x 300 reference-width frame took 1.08-1.09 s instead of 1.19-1.25 s without it (2 threads,
+   best of 3-8 frames, docs/perf/cenet-backends.md). The fuser is switched on only while the graph is traced and warmed
    up, and restored afterwards: the fused plan stays with the frozen module. A network TorchScript
    cannot trace runs eagerly instead,
 4. feeds channels-last bf16 input under `inference_mode` and returns fp32 logits.
