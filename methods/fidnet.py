@@ -65,7 +65,11 @@ FID_LR_TABLE = (0.0004, 0.0008, 0.0012, 0.0016, 0.002, 0.0016, 0.0012, 0.0008, 0
 # layer2 runs at the full 32,768 pixels); the image stays 16 x 2048 (the network's input is fixed).
 SCALE_CONFIG: dict[str, dict[str, Any]] = {
     "smoke": {"width": 0.0625, "epochs": 2, "batch_size": 2, "max_train_scans": 4, "max_val_scans": 2},
-    "quick": {"width": 0.125, "epochs": 8, "batch_size": 2, "max_train_scans": 12, "max_val_scans": 4},
+    # CPU preset: every quick raw scan of the split (24), 12 epochs, statistics of the training images
+    # (the code's KITTI values scale aerial ranges and heights badly): on quick holyrood the selection
+    # mIoU went from 0.556 (KITTI statistics) to 0.582 at this cost (docs/perf/cenet-quick.md)
+    "quick": {"width": 0.125, "epochs": 12, "batch_size": 2, "max_train_scans": 24, "max_val_scans": 4,
+              "norm": "train"},
     "paper": {"width": 1.0, "epochs": 100, "batch_size": 2, "max_train_scans": None, "max_val_scans": None},
 }
 
