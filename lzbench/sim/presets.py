@@ -380,6 +380,9 @@ def layout_holyrood(scene: Scene, path: np.ndarray, rng) -> None:
     )
 
 
+SNOW_SHARE = 0.2  # of the lighthouse part's grass that lies under packed snow
+
+
 def layout_lighthouse(scene: Scene, path: np.ndarray, rng) -> None:
     base_terrain(scene, rng, relief=2.0, micro=0.03)
     cx, cy = path[:, 0].mean(), path[:, 1].mean()
@@ -432,9 +435,14 @@ def layout_lighthouse(scene: Scene, path: np.ndarray, rng) -> None:
         use = rng.choice(["rough", "rocks", "field", "lawn", "forest"], p=[0.3, 0.15, 0.25, 0.2, 0.1])
         if land[int(ry / scene.res) % ny, int(rx / scene.res) % nx] and abs(rx - hx) > 30:
             fill_parcel(scene, rng, str(use), rx - 12, ry - 12, rx + 12, ry + 12)
-    # snow patches on flat ground (landable packed snow)
-    snow = sc.smooth_noise(scene.shape, scene.res, 30.0, 1.0, rng) > 0.8
-    scene.material[snow & (scene.material == mid("grass"))] = mid("packed_snow")
+    # snow patches on flat ground (landable packed snow): the top SNOW_SHARE of the noise over the
+    # grass, so every terrain draw (the training and the validation sequence) has the same share;
+    # a fixed noise threshold gave 7.7 % of the training points and 19.1 % of the validation points
+    grass = scene.material == mid("grass")
+    noise = sc.smooth_noise(scene.shape, scene.res, 30.0, 1.0, rng)
+    if grass.any():
+        snow = grass & (noise > np.quantile(noise[grass], 1.0 - SNOW_SHARE))
+        scene.material[snow] = mid("packed_snow")
 
 
 def layout_taxiway(scene: Scene, path: np.ndarray, rng) -> None:
