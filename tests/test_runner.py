@@ -397,6 +397,20 @@ def test_resume_recomputes_cells_whose_method_settings_changed(toys, monkeypatch
     assert b.evaluations == 0  # now up to date
 
 
+def test_resume_recomputes_cells_whose_data_changed(toys, monkeypatch):
+    from lzbench.dataset import Dataset
+
+    out = toys / "run"
+    bench(config(out, backends=["torch"])).run()
+    original = Dataset.card
+    monkeypatch.setattr(Dataset, "card", lambda self: {**original(self), "generator_version": "next"})
+    logs: list[str] = []
+    b = bench(config(out, backends=["torch"], resume=True))
+    b.log = logs.append
+    b.run()
+    assert b.evaluations == 2 and sum("on other data" in m for m in logs) == 2
+
+
 def test_refuses_to_overwrite_and_force_recomputes(toys):
     out = toys / "run"
     bench(config(out)).run()

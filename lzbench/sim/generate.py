@@ -45,7 +45,7 @@ from lzbench.sim.scene import Scene
 from lzbench.sim.sensors import SensorBase, make_sensor
 from lzbench.types import LZ, PointCloud
 
-GENERATOR_VERSION = "1.0"
+GENERATOR_VERSION = "1.1"  # 1.1: lighthouse snow drawn by share (presets.SNOW_SHARE)
 SEQUENCE_SPACING_M = 5000.0
 RAYS_PER_BATCH = 240_000
 
