@@ -11,7 +11,6 @@ The crops are built through the benchmark's own pipeline (lzbench.runner.Pipelin
 from __future__ import annotations
 
 import argparse
-import ast
 import dataclasses
 import json
 import resource
@@ -19,6 +18,7 @@ import time
 
 import torch
 
+from lzbench.commands.train import parse_options
 from lzbench.registry import create_dataset, create_method
 from lzbench.runner import PipelineSource
 from lzbench.scales import get_scale
@@ -41,13 +41,7 @@ def main() -> None:
     ap.add_argument("--train-crops", type=int, default=None, help="training crops (default: the quick scale's)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    overrides = {}
-    for kv in args.set:
-        k, v = kv.split("=", 1)
-        try:
-            overrides[k] = ast.literal_eval(v)
-        except (ValueError, SyntaxError):
-            overrides[k] = v
+    overrides = parse_options(args.set)  # the same KEY=VALUE rules as `lzbench train --set`
     scale = get_scale("quick")
     if args.train_crops:
         scale = dataclasses.replace(scale, train_crops=args.train_crops)
