@@ -216,6 +216,11 @@ def aggregate_sites(per_frame: Sequence[dict[str, dict[str, Any]]]) -> dict[str,
 
 
 # ---- fitting --------------------------------------------------------------------------------------
+def keyed_card(dataset: Dataset, card: dict[str, Any]) -> dict[str, Any]:
+    """The card a checkpoint is keyed by: real data without dataset.json is told apart by its folder."""
+    return {**card, "root": str(dataset.root)} if dataset.kind == "real" else card
+
+
 def checkpoint_key(method: Method, card: dict[str, Any], seed: int, scale: Scale) -> str:
     material = {
         "method": method.config(),
@@ -677,10 +682,8 @@ class Benchmark:
                 cls = get_method_class(cell.method)
                 method = create_method(cell.method, scale=c.scale, seed=c.seed, device=c.device,
                                        **cls.options_for_dataset(card))
-                if dataset.kind == "real":  # keyed as _run_group keys it
-                    card = {**card, "root": str(dataset.root)}
                 current[key] = (json.loads(json.dumps(method.config(), default=str)),
-                                checkpoint_key(method, card, c.seed, self.scale))
+                                checkpoint_key(method, keyed_card(dataset, card), c.seed, self.scale))
             (ours, fit_key), theirs = current[key], rec["config"]
             if ours != theirs:
                 diff = sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k))
@@ -710,8 +713,7 @@ class Benchmark:
             raise DataError(
                 None, f"dataset {dname} gave {len(train)} train and {len(val)} val clouds for {kind}"
             )
-        if dataset.kind == "real":  # real data without dataset.json is told apart by its folder
-            card = {**card, "root": str(dataset.root)}
+        card = keyed_card(dataset, card)
         fit = self.fitter.run(
             method, card, self.scale, c.seed, [i.cloud for i in train], [i.cloud for i in val]
         )

@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     from lzbench.nn.distributed import DistContext
     from lzbench.nn.trainer import resolve_device
     from lzbench.registry import create_dataset, create_method, get_method_class
-    from lzbench.runner import FitRunner, PipelineSource
+    from lzbench.runner import FitRunner, PipelineSource, keyed_card
     from lzbench.scales import get_scale
     from lzbench.timing import fix_threads
 
@@ -89,8 +89,7 @@ def run(args: argparse.Namespace) -> int:
     source = PipelineSource()
     train = [i.cloud for i in source.items(dataset, method.input, "train", scale, args.seed)]
     val = [i.cloud for i in source.items(dataset, method.input, "val", scale, args.seed)]
-    if dataset.kind == "real":  # as `lzbench run` keys real data: by its folder
-        card = {**card, "root": str(dataset.root)}
+    card = keyed_card(dataset, card)  # the key `lzbench run` computes
     fitter = FitRunner(cache_dir() / "checkpoints", args.retrain, not args.no_progress and ctx.is_main,
                        save=ctx.is_main)
     fit = fitter.run(method, card, scale, args.seed, train, val)
