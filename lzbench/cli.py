@@ -38,12 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, module_name in COMMANDS.items():
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name != module_name:
-                raise
-            continue  # a command whose module is not there yet
+        module = importlib.import_module(module_name)
         doc = (module.__doc__ or "").strip()
         summary = getattr(module, "SUMMARY", {}).get(name) or doc.splitlines()[0] if doc else name
         p = sub.add_parser(name, help=summary, description=doc,

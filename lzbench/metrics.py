@@ -5,7 +5,7 @@ conf[gt, pred] over internal classes {0 unlabeled, 1 LZ, 2 non-LZ}. Points with 
 Modes:
   strict     (default) a point predicted 0 (unlabeled) whose gt is LZ or non-LZ is an error: it
              counts as a false negative of its gt class.
-  reference  reproduces the paper code's `ioueval` (methods.md §1.8): such points are dropped from
+  reference  reproduces the paper code's `ioueval` (docs/reference.md §1.8): such points are dropped from
              every count, which flatters a network that predicts "unlabeled".
 """
 

@@ -6,7 +6,7 @@ image of a map crop (Algorithm 2, `lzbench.pipeline.ortho`), pixel labels brough
 16 x 2048 spherical range image of a raw scan (`lzbench.pipeline.spherical`), RangeNet++ KNN
 back-projection.
 
-The network is CENet's "ResNet_34" (methods.md §1.4, our own code): a 3-conv stem (5 -> 64 -> 128 ->
+The network is CENet's "ResNet_34" (docs/reference.md §1.4, our own code): a 3-conv stem (5 -> 64 -> 128 ->
 128), four ResNet-34 stages of 128 channels ([3, 4, 6, 3] BasicBlocks, strides 1, 2, 2, 2), the three
 deeper stages bilinearly upsampled (align_corners=True) to full size and concatenated with the stem
 and stage 1 (640 channels), two 3x3 BasicConv2d (640 -> 256 -> 128) and a 1x1 classifier; three
@@ -32,7 +32,7 @@ Where the paper and the code differ, both are options (defaults follow the paper
 - `fallback` (KNN): "non-lz" (safe default) or "lz" (the code's accidental fallback).
 - `select_on`: "point" (validation mIoU on points) or "pixel" (the reference's 2-D mIoU).
 - `lovasz_weight` 1.5 and `boundary_weight` 1.0, `aux_weights` (1, 1, 1): the reference's loss.
-Training follows methods.md §1.3-1.6 (augmentation, SGD + warm-up + cosine restarts per iteration,
+Training follows docs/reference.md §1.3-1.6 (augmentation, SGD + warm-up + cosine restarts per iteration,
 class weights 1 / (frequency + 0.001) from the training split's point labels); see `lzbench.nn`.
 """
 
@@ -463,7 +463,7 @@ class CENetOrtho(_CENetMethod):
         "quick": {"width": 0.125, "size": 128, "epochs": 12, "batch_size": 4, "cycle_epochs": None,
                   "warmup_epochs": 1.0, "optimizer": "adamw", "lr": 0.003,
                   "ortho_scale": "metric", "pixel_m": 100.0 / 128},
-        # the paper (methods.md §1.6): full width, 300 x 300, 100 epochs, batch 6, two cosine cycles
+        # the paper (docs/reference.md §1.6): full width, 300 x 300, 100 epochs, batch 6, two cosine cycles
         "paper": {"width": 1.0, "size": 300, "epochs": 100, "batch_size": 6, "cycle_epochs": 50,
                   "workers": 6},
     }

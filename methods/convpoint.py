@@ -1,4 +1,4 @@
-"""ConvPoint (Boulch 2020) as Balasooriya et al. used it for landing zones (methods.md §4), our own code.
+"""ConvPoint (Boulch 2020) as Balasooriya et al. used it for landing zones (docs/reference.md §4), our own code.
 
 The continuous point convolution `PtConv`: for each output point q and its K input neighbours p_k,
 the relative positions (p_k - q) are normalised by the neighbourhood's largest distance (so a
@@ -8,7 +8,7 @@ learned kernel centres c_j (initialised uniformly inside the unit ball), and the
 w_kj per neighbour and centre. The output is ``sum_k sum_j sum_c f_kc w_kj W_cjo / K`` with the
 learned weight W (Cin, 16, Cout), initialised U(+-sqrt(3) sqrt(2 / (Cin + Cout))).
 
-`SegBig` is the reference's segmentation network (methods.md §4.2): 7 encoder convs with fixed
+`SegBig` is the reference's segmentation network (docs/reference.md §4.2): 7 encoder convs with fixed
 output point counts 2048/1024/256/64/16/8 and 6 decoder convs back to the input points, each conv
 followed by BatchNorm and ReLU, skip concatenations, dropout 0.5 and a per-point linear layer. With
 one constant input feature and 2 outputs it has exactly 2,328,754 parameters (``width=1``).
@@ -21,7 +21,7 @@ is that greedy procedure, batched over the clouds of a batch, with fixed random 
 breaks (the reference draws a fresh random choice each pick, time-seeded); ``"fps"`` (farthest
 point sampling) and ``"random"`` are faster approximations.
 
-Training (methods.md §4.3): a random cloud, a random point, the points within a 16 m x 16 m box
+Training (docs/reference.md §4.3): a random cloud, a random point, the points within a 16 m x 16 m box
 around it (z unbounded), ``npoints`` of them drawn with replacement, a random rotation about z,
 one constant feature (geometry only, ``--nocolor``), plain unweighted cross-entropy, Adam. The
 paper (Section IV-A) states sampling size 3,000 and batch 24: those are the defaults; the LZ code
@@ -264,7 +264,7 @@ class PtConv(nn.Module):
 
 
 class SegBig(nn.Module):
-    """ConvPoint's SegBig encoder-decoder (methods.md §4.2); forward returns logits (B, N, nc).
+    """ConvPoint's SegBig encoder-decoder (docs/reference.md §4.2); forward returns logits (B, N, nc).
 
     ``schedule`` holds the output point counts of cv1..cv6 (the reference's fixed 2048 ... 8); the
     input must have at least schedule[0] points. ``width`` scales the 64/128 channel counts.

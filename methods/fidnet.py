@@ -1,6 +1,6 @@
-"""FiDNet on the 16 x 2048 spherical image of raw scans (methods.md §3), our own code.
+"""FiDNet on the 16 x 2048 spherical image of raw scans (docs/reference.md §3), our own code.
 
-Which FiDNet. Two exist (methods.md §3): the original IROS'21 repository (8 input channels with
+Which FiDNet. Two exist (docs/reference.md §3): the original IROS'21 repository (8 input channels with
 surface normals, 1x1 stem/head convs with bias, logits) and CENet's ``pipeline: "fid"`` port
 (5 channels range, x, y, z, intensity, normalised as CENet's; 1x1 ``BasicConv2d`` stem and head
 without bias; optional auxiliary heads). We build **CENet's 5-channel "fid" variant** with nc = 3
@@ -135,7 +135,7 @@ class FiDNetwork(nn.Module):
 
 
 class FiDLoss(nn.Module):
-    """FiDNet's training loss (methods.md §3a): the top 15 % of the per-pixel weighted CE, each
+    """FiDNet's training loss (docs/reference.md §3a): the top 15 % of the per-pixel weighted CE, each
     pixel weighted by mask * range / 100, plus 3 x Lovasz-softmax (class 0 ignored); auxiliary
     heads, when present, get the same loss with weight 1."""
 

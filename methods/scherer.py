@@ -1,6 +1,6 @@
 """`scherer`: the coarse landing-zone evaluation of Scherer, Chamberlain & Singh (RAS 2012).
 
-The LZDM paper's heuristic baseline (its Table II / III; reference methods.md §5). The cloud is
+The LZDM paper's heuristic baseline (its Table II / III; docs/reference.md §5). The cloud is
 gridded in x-y into 3 m x 3 m cells (cell index floor((x - x_min) / 3)); a cell is LZ iff all five
 rules pass, and every point takes its cell's label:
 
@@ -10,8 +10,8 @@ rules pass, and every point takes its cell's label:
   4. residual                 rho < rho_max, see `residual`
   5. slope                    atan(sqrt(a^2 + b^2)) < theta_max_deg
 
-Cells failing rule 1 are non-LZ (methods.md: GUESS). No public code exists, so two definitions
-are options (methods.md §5 GUESSes and §7 item 10):
+Cells failing rule 1 are non-LZ (docs/reference.md §5: a guess). No public code exists, so two definitions
+are options (docs/reference.md §5 GUESSes and §7 item 10):
 
   residual="ssr"  (default) the sum of squared residuals in m^2, what numpy's lstsq returns; an
                   RMS could never exceed std(z), which would make rule 4 redundant beside rule 2.

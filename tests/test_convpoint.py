@@ -42,7 +42,7 @@ def rough_and_flat_crop(seed: int, size: float = 32.0, density: float = 2.0) -> 
 
 
 def test_reference_parameter_count():
-    # one constant input feature, 2 outputs: the LZ setting (methods.md §4.2)
+    # one constant input feature, 2 outputs: the LZ setting (docs/reference.md §4.2)
     assert sum(p.numel() for p in SegBig(1, 2).parameters()) == 2_328_754
     assert sum(p.numel() for p in SegBig(1, 8).parameters()) == 2_329_528  # Semantic3D nocolor
     assert ConvPoint.reference_params == 2_328_754

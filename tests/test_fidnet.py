@@ -34,7 +34,7 @@ def ring_scan(seed: int, azimuths: int = 1024, height: float = 5.0, wall: float 
 
 
 def test_reference_parameter_counts():
-    # CENet's 5-channel "fid" net, nc = 3, no aux heads: the count the benchmark fixes (methods.md §3b)
+    # CENet's 5-channel "fid" net, nc = 3, no aux heads: the count the benchmark fixes (docs/reference.md §3b)
     assert sum(p.numel() for p in FiDNetwork().parameters()) == 6_050_627
     assert sum(p.numel() for p in FiDNetwork(n_classes=20).parameters()) == 6_052_820
     assert FiDNet.reference_params == 6_050_627

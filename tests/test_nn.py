@@ -44,7 +44,7 @@ def test_block_parameter_counts():
 
 # ---- class weights and cross-entropy ----------------------------------------------------------------
 def test_class_weights_reproduce_reference_values():
-    # Holyrood-Paradise content 0.0003 / 0.4489 / 0.5508 -> 0 / 2.223 / 1.812 (methods.md §1.5)
+    # Holyrood-Paradise content 0.0003 / 0.4489 / 0.5508 -> 0 / 2.223 / 1.812 (docs/reference.md §1.5)
     w = class_weights([0.0003, 0.4489, 0.5508])
     assert w[0] == 0.0
     assert w[1].item() == pytest.approx(1 / 0.4499, rel=1e-6)

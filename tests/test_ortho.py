@@ -20,7 +20,7 @@ from lzbench.types import LZ, NON_LZ
 
 
 def reference_rule(points: np.ndarray, remission: np.ndarray, img_size: int = 300):
-    """The released code's projection written from methods.md §1.2 (laserscan.py L230-284)."""
+    """The released code's projection written from docs/reference.md §1.2 (laserscan.py L230-284)."""
     x, y = points[:, 0], points[:, 1]
     depth = np.linalg.norm(points, 2, axis=1)
     x_normalized = (x - np.min(x)) / (np.max(x) - np.min(x))

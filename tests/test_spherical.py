@@ -38,7 +38,7 @@ def test_vlp16_pixels_of_known_directions():
 
 
 def test_azimuth_convention_matches_the_code_formula():
-    """u = 0.5 (yaw / pi + 1) W with yaw = -atan2(y, x), floored (methods.md §2)."""
+    """u = 0.5 (yaw / pi + 1) W with yaw = -atan2(y, x), floored (docs/reference.md §2)."""
     rng = np.random.default_rng(0)
     xyz = rng.normal(size=(5000, 3)).astype(np.float32) * [20, 20, 2]
     proj = project_spherical(xyz, None, H=16, W=2048)
@@ -80,7 +80,7 @@ def test_zero_range_point_and_bad_input():
 # ---- KNN ----------------------------------------------------------------------------------------
 
 def knn_reference(pred, range_image, px, py, point_range, knn=7, search=7, sigma=1.0, cutoff=2.0, nclasses=3):
-    """RangeNet++ KNN as methods.md §1.7 describes it, one point at a time (the code's fallback: LZ)."""
+    """RangeNet++ KNN as docs/reference.md §1.7 describes it, one point at a time (the code's fallback: LZ)."""
     h, w = pred.shape
     pad = search // 2
     rimg = np.pad(range_image, pad)  # zero padding, as torch unfold

@@ -1,4 +1,4 @@
-"""CENet's training augmentation on point clouds (methods.md §1.3), vectorised numpy.
+"""CENet's training augmentation on point clouds (docs/reference.md §1.3), vectorised numpy.
 
 The reference (parser L166-174, laserscan L94-133) switches augmentation on for half the samples;
 inside that branch translation, the y-flip and the z-rotation each happen with probability 0.5 and

@@ -1,9 +1,9 @@
 """Building blocks shared by the projection networks (CENet, FiDNet).
 
-Layer definitions follow CENet's `modules/network/ResNet.py` as described in methods.md §1.4:
+Layer definitions follow CENet's `modules/network/ResNet.py` as described in docs/reference.md §1.4:
 `BasicConv2d` = Conv2d (no bias) -> BatchNorm -> activation; `BasicBlock` = the ResNet-34 residual
 block with the activation after the add. The activation is chosen by name; CENet's trained model
-replaces every LeakyReLU by Hardswish (methods.md §1.4), so "hardswish" is what CENet uses.
+replaces every LeakyReLU by Hardswish (docs/reference.md §1.4), so "hardswish" is what CENet uses.
 
 `scale_channels` implements the `width` option of the CPU presets: every channel count is scaled by
 the same factor, so the topology (and so the ONNX graph) stays the one of the reference.

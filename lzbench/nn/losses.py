@@ -1,4 +1,4 @@
-"""Losses of the projection networks (methods.md §1.5, §3a), device-agnostic, our own code.
+"""Losses of the projection networks (docs/reference.md §1.5, §3a), device-agnostic, our own code.
 
 CENet's training loss per head o (main and the three auxiliary heads) is
 
@@ -37,7 +37,7 @@ def class_frequencies(labels: Iterable[np.ndarray], num_classes: int = 3) -> np.
 
 
 def class_weights(frequencies, eps: float = 0.001, ignore: Sequence[int] = (0,)) -> Tensor:
-    """The reference's weights 1 / (frequency + eps); ignored classes get weight 0 (methods.md §1.5)."""
+    """The reference's weights 1 / (frequency + eps); ignored classes get weight 0 (docs/reference.md §1.5)."""
     freq = torch.as_tensor(np.asarray(frequencies, dtype=np.float64))
     if freq.ndim != 1 or (freq < 0).any():
         raise ValueError(f"frequencies must be a 1-D array of non-negative values, got {frequencies!r}")
@@ -69,7 +69,7 @@ def weighted_nll(log_probs: Tensor, labels: Tensor, weights: Tensor) -> Tensor:
 
 def topk_weighted_cross_entropy(logits: Tensor, labels: Tensor, weights: Tensor,
                                 pixel_weights: Tensor | None = None, top_fraction: float = 0.15) -> Tensor:
-    """FiDNet's loss term (methods.md §3a): per-pixel weighted CE times `pixel_weights`
+    """FiDNet's loss term (docs/reference.md §3a): per-pixel weighted CE times `pixel_weights`
     (FiD: proj_mask * range / 100), then the mean of the largest `top_fraction` of all pixel losses
     (zeros included, as in the reference)."""
     labels = labels.long()
@@ -131,7 +131,7 @@ def lovasz_softmax(probs: Tensor, labels: Tensor, ignore: int | None = 0, classe
 
 # ---- boundary loss ----------------------------------------------------------------------------------
 class BoundaryLoss(nn.Module):
-    """CENet's boundary loss (methods.md §1.5) on probabilities (B, C, H, W) and labels (B, H, W).
+    """CENet's boundary loss (docs/reference.md §1.5) on probabilities (B, C, H, W) and labels (B, H, W).
 
     Boundaries of the one-hot labels and of the probabilities: b(m) = maxpool_theta0(1 - m) - (1 - m)
     (stride 1, same padding). Per image and class, precision P = sum(b_pred b_gt) / sum(b_pred),
@@ -165,7 +165,7 @@ class BoundaryLoss(nn.Module):
 
 # ---- the full training loss -------------------------------------------------------------------------
 class SegmentationLoss(nn.Module):
-    """Weighted NLL + Lovasz on every head, plus the boundary loss (CENet's recipe, methods.md §1.5).
+    """Weighted NLL + Lovasz on every head, plus the boundary loss (CENet's recipe, docs/reference.md §1.5).
 
     forward(outputs, labels) takes logits (B, C, H, W) or a tuple (main, aux1, aux2, aux3) of logits
     at full resolution and returns (total loss, {"nll", "lovasz", "boundary"} as floats).

@@ -1,12 +1,12 @@
 """Learning-rate schedules as pure functions of the global iteration (so resuming is exact).
 
-`WarmupCosineRestarts` is CENet's `CosineAnnealingWarmUpRestarts` (methods.md §1.6), stepped every
+`WarmupCosineRestarts` is CENet's `CosineAnnealingWarmUpRestarts` (docs/reference.md §1.6), stepped every
 iteration: within each cycle of `cycle_steps` iterations the rate rises linearly from `base_lr` to
 `max_lr` over `warmup_steps`, then follows a half cosine back to `base_lr`; the next cycle is
 `t_mult` times as long and its peak is `gamma` times lower. The LZ configuration is base 1e-4,
 peak 1e-2, warm-up 1 epoch, cycle 50 epochs, t_mult 1, gamma 1 (two identical cycles in 100 epochs).
 
-`FidnetManualSchedule` is FiDNet's `get_lr_manually_1(epoch // 2)` (methods.md §3a), used with AdamW:
+`FidnetManualSchedule` is FiDNet's `get_lr_manually_1(epoch // 2)` (docs/reference.md §3a), used with AdamW:
 a fixed table of rates, each held for two epochs; `stretch_to_epochs` maps the 26-epoch table onto
 a shorter or longer run (our option; the reference has none).
 """

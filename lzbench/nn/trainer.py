@@ -1,6 +1,6 @@
 """One trainer for the projection networks (CENet, FiDNet) and any model that maps a batch to logits.
 
-What it does, after CENet's `modules/trainer.py` (methods.md §1.5-1.6), written anew:
+What it does, after CENet's `modules/trainer.py` (docs/reference.md §1.5-1.6), written anew:
 - loss: `SegmentationLoss` (weighted NLL + Lovasz + boundary loss, on the main and auxiliary heads),
   or any `loss_fn(outputs, labels, *extras)` handed in;
 - optimiser SGD (momentum, weight decay on all parameters) or AdamW; the learning rate is set every

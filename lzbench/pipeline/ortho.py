@@ -2,7 +2,7 @@
 
 Every input point gets a pixel (`px` column from x, `py` row from y, as in the released code);
 one point per pixel wins and fills the five channels. Where the paper and its released code
-(CENet-LZ `common/laserscan.py`, see shared/reference/methods.md §1.2) differ, both are options:
+(CENet-LZ `common/laserscan.py`, see docs/reference.md §1.2) differ, both are options:
 
 * ``winner`` (which point fills a pixel when several fall in it):
   ``"highest"`` (default): the highest z. This is the paper's stated intent (Section III-E: "the
@@ -41,7 +41,7 @@ CHANNEL_NAMES = ("range", "x", "y", "z", "intensity")
 WINNERS = ("highest", "nearest", "lowest")
 SCALES = ("minmax", "metric")
 
-# CENet's SemanticKITTI statistics, used unchanged by the released CENet-LZ model (methods.md §1.1),
+# CENet's SemanticKITTI statistics, used unchanged by the released CENet-LZ model (docs/reference.md §1.1),
 # in the order range, x, y, z, intensity.
 KITTI_MEAN = np.array([11.71279, -0.1023471, 0.4952, -1.0545, 0.2877], dtype=np.float32)
 KITTI_STD = np.array([10.24, 12.295865, 9.4287, 0.8643, 0.1450], dtype=np.float32)

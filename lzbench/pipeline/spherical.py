@@ -1,6 +1,6 @@
 """Spherical (range-image) projection of raw scans and the baselines' two back-projections.
 
-Projection (RangeNet/CENet, methods.md §2): ``yaw = -atan2(y, x)``, ``pitch = asin(z / r)``,
+Projection (RangeNet/CENet, docs/reference.md §2): ``yaw = -atan2(y, x)``, ``pitch = asin(z / r)``,
 ``u = (yaw + fov_h/2) / fov_h * W`` (for fov_h = 360 deg this is the code's ``0.5 (yaw/pi + 1) W``),
 ``v = (1 - (pitch + |fov_down|) / fov) H``, floored and clamped to the image; the nearest point wins a
 pixel (the code sorts by descending range and the last write wins; exact ties go to the larger index
@@ -14,11 +14,11 @@ divisible by 8 for CENet's encoder.
 Back-projections:
 
 * `knn_backproject`: RangeNet++'s KNN post-processing with CENet's settings knn 7, search 7,
-  sigma 1.0, cutoff 2.0 (methods.md §1.7), vectorised over points in chunks. Votes farther than the
+  sigma 1.0, cutoff 2.0 (docs/reference.md §1.7), vectorised over points in chunks. Votes farther than the
   cutoff and votes for class 0 never win. When no vote is left the released code's argmax over an
   all-zero vector yields class 1 = LZ, an unsafe default; here the default fallback is non-LZ
   (``fallback="non-lz"``), ``fallback="lz"`` reproduces the code and ``"unlabeled"`` gives 0.
-* `nla_backproject`: FiDNet's nearest label assignment (methods.md §3a): a point whose range equals its
+* `nla_backproject`: FiDNet's nearest label assignment (docs/reference.md §3a): a point whose range equals its
   pixel's range takes that pixel's label; any other takes the label of the pixel in the 5 x 5
   neighbourhood (zero padded) whose range is closest to its own (first in row-major order on ties).
 
