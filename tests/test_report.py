@@ -289,12 +289,14 @@ def test_merging_results_files(tmp_path):
     assert set(df["Dataset"]) == {"holyrood-paradise-sim", "lighthouse-bell412-sim"}
     # eval/predictions paths resolve against each record's own run folder
     assert all(r.path("eval").is_dir() for r in rs.benchmark)
-    # a record measured twice: the later file wins, and the merge says so
+    # a measurement in two files: an error naming both, never one copy picked silently
     again = write_example_run(tmp_path / "c", datasets=("holyrood-paradise-sim",), crops=1, points=1500)
-    rs2 = load_results([a, again])
-    assert len(rs2.records) == len(raw_runs(a))
-    assert rs2.warnings and all(r.source == again.resolve() for r in rs2.records)
-    assert len(all_tables(rs2)) == 11
+    with pytest.raises(DataError, match="is in both") as err:
+        load_results([a, again])
+    assert str(a.resolve()) in err.value.problem and err.value.path == str(again.resolve())
+    with pytest.raises(DataError, match="given twice"):
+        load_results([a, a])
+    assert len(all_tables(rs)) == 11
 
 
 def test_report_refuses_to_overwrite_another_runs_report(tmp_path):

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from lzbench import registry
+from lzbench import backends, registry
 from lzbench.dataset import Dataset
 from lzbench.errors import OutputExistsError, UnknownNameError
 from lzbench.io.semantickitti import read_label, write_frame, write_poses
@@ -226,8 +226,8 @@ def toys(tmp_path, monkeypatch):
     ToyHeuristic.interrupt = False
     yield tmp_path
     for name in added:
-        registry._METHODS.pop(name, None)
-    registry._DATASETS.pop("toy-kitti", None)
+        registry.unregister_method(name)
+    registry.unregister_dataset("toy-kitti")
     ToyHeuristic.interrupt = False
 
 
@@ -492,7 +492,7 @@ def test_unknown_names_list_the_known_ones(toys, capsys):
     with pytest.raises(UnknownNameError, match="known methods: .*toy-conv"):
         resolve_names("method", ["toy-*,nope"], registry.list_methods(), [])
     assert resolve_names("method", ["toy-*"], registry.list_methods(), []) == ["toy-conv", "toy-heuristic"]
-    with pytest.raises(UnknownNameError, match="known backends: cpu-bf16, onnxruntime"):
+    with pytest.raises(UnknownNameError, match="known backends: torch, cpu-bf16, onnxruntime"):
         bench(config(toys / "x", backends=["torch", "tpu"]))
     with pytest.raises(UnknownNameError, match="unknown metric mode"):
         bench(config(toys / "x", metric_mode="loose"))
@@ -512,7 +512,7 @@ def test_failing_parity_is_marked_loudly(toys):
         def predict(self, inputs):
             return super().predict(inputs)[:, ::-1].copy()
 
-    registry.register_backend("toy-flipped", lambda: FlippedBackend)
+    backends.register_backend("toy-flipped", lambda: FlippedBackend)
     logged = []
     try:
         doc = Benchmark(
@@ -522,7 +522,7 @@ def test_failing_parity_is_marked_loudly(toys):
             log=logged.append,
         ).run()
     finally:
-        registry._BACKENDS.pop("toy-flipped")
+        backends.unregister_backend("toy-flipped")
     rec = doc["runs"][0]
     assert rec["status"] == "parity-failed" and not rec["parity"]["passed"]
     assert rec["parity"]["label_agreement"] < 0.5 and rec["sites"] == {}
@@ -548,10 +548,12 @@ def test_reference_metric_mode_and_summary_formulas(toys):
 
 def test_cli_run_export_and_time(toys, monkeypatch, capsys):
     import lzbench.runner as runner_mod
+    import lzbench.runner.benchmark as benchmark_mod
     from lzbench.cli import main
 
-    monkeypatch.setattr(runner_mod, "PipelineSource", FakeSource)
-    monkeypatch.setattr(runner_mod, "default_site_fn", lambda: fake_sites)
+    monkeypatch.setattr(runner_mod, "PipelineSource", FakeSource)  # `lzbench export --frames-from`
+    monkeypatch.setattr(benchmark_mod, "PipelineSource", FakeSource)
+    monkeypatch.setattr(benchmark_mod, "default_site_fn", lambda: fake_sites)
     out = toys / "cli"
     rc = main(
         [

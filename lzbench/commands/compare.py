@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     from lzbench.errors import DataError
     from lzbench.fsutil import write_text
     from lzbench.report.compare import Tolerances, compare_results, format_comparison
-    from lzbench.report.results import resolve_results_path
+    from lzbench.results import resolve_results_path
 
     for name in ("tol_miou", "tol_accuracy", "tol_unsafe", "tol_unsafe_site"):
         if getattr(args, name) < 0:

@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
         f"{len(rs.benchmark)} benchmark record(s), {len(rs.timing_only)} timing-only, from "
         f"{len(rs.sources)} file(s); data {data or '—'}; scale {scales or '—'}"
     )
-    for note in out.notes + rs.warnings:
+    for note in out.notes:
         print(f"note: {note}")
     print(f"wrote {len(out.written)} file(s) under {out.out_dir}")
     for name in ("report.md", "report.html"):

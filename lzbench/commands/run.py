@@ -28,6 +28,9 @@ def _shard(text: str) -> tuple[int, int]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from lzbench.backends import backends_help
+    from lzbench.results import NO_NETWORK
+
     p.add_argument(
         "--methods",
         default=None,
@@ -44,8 +47,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--backends",
         dest="backends",
         default="torch",
-        help="comma list of torch, cpu-bf16, onnxruntime, ort-int8, tensorrt (default: torch); "
-        "methods without a network run once under 'numpy'",
+        help=f"comma list of {backends_help()} (default: torch); methods without a network run once, "
+        f"as their own code, recorded under backend {NO_NETWORK!r}",
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, required=True, help="run folder")

@@ -14,6 +14,17 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
+
+# Short names for the onnxruntime execution providers `--provider` accepts; anything else is passed through.
+PROVIDERS = {
+    "cpu": "CPUExecutionProvider",
+    "cuda": "CUDAExecutionProvider",
+    "tensorrt": "TensorrtExecutionProvider",
+    "openvino": "OpenVINOExecutionProvider",
+    "coreml": "CoreMLExecutionProvider",
+    "dml": "DmlExecutionProvider",
+}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -36,12 +47,97 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="overwrite an existing --out")
 
 
-def run(args: argparse.Namespace) -> int:
-    from datetime import UTC, datetime
+def provider_name(name: str) -> str:
+    return PROVIDERS.get(name.lower(), name)
 
+
+def time_onnx_model(
+    model: str | Path,
+    provider: str = "cpu",
+    frames: int = 50,
+    warmup: int = 10,
+    threads: int | None = None,
+    inputs: str | Path | None = None,
+    hardware: str | None = None,
+) -> dict[str, Any]:
+    """Time an exported network with onnxruntime alone; returns a timing-only run record.
+
+    Only the network step is measured here, so only network figures are written: nothing about
+    projection, re-projection or cropping on this hardware is claimed.
+    """
+    import json
+
+    import numpy as np
+
+    from lzbench.backends.ort_backend import OrtBackend, load_frames
+    from lzbench.envinfo import cpu_model, environment
+    from lzbench.errors import DataError
+    from lzbench.timing import StepTimer, percentiles
+
+    model = Path(model)
+    if not model.exists():
+        raise DataError(model, "model file not found")
+    if frames < 1 or warmup < 0:
+        raise DataError(None, f"--frames must be >= 1 and --warmup >= 0 (got {frames}, {warmup})")
+    sidecar_path = Path(str(model) + ".json")
+    sidecar = json.loads(sidecar_path.read_text()) if sidecar_path.exists() else {}
+    prov = provider_name(provider)
+    backend = OrtBackend(
+        threads=threads,
+        device="cuda" if prov != "CPUExecutionProvider" else "cpu",
+        providers=[prov, "CPUExecutionProvider"] if prov != "CPUExecutionProvider" else [prov],
+    )
+    backend.open(model)
+    active = backend.session.get_providers()
+    if prov not in active:
+        raise DataError(model, f"onnxruntime did not start {prov} (session runs on {', '.join(active)})")
+    frames_path = Path(inputs) if inputs else model.with_suffix(".inputs.npz")
+    if frames_path.exists():
+        real = load_frames(frames_path)
+        source = f"real frames ({len(real)}) from {frames_path.name}"
+    elif inputs:
+        raise DataError(frames_path, "frames file not found")
+    else:
+        rng = np.random.default_rng(0)
+        shapes = [[d if isinstance(d, int) else 1 for d in s] for s in backend.input_shapes]
+        real = [tuple(rng.standard_normal(s).astype(np.float32) for s in shapes)]
+        source = "random tensors (no frames file: export with --frames-from for real frames)"
+    timer = StepTimer(backend.synchronize)
+    for k in range(warmup):
+        timer(backend.predict, real[k % len(real)])
+    ms = [timer(backend.predict, real[k % len(real)])[1] for k in range(frames)]
+    arr = np.asarray(ms)
+    timing = {
+        "network_ms": float(arr.mean()),
+        "network_std_ms": float(arr.std()),
+        **{f"network_{k}": v for k, v in percentiles(arr).items()},
+        "network_hz": 1000.0 / float(arr.mean()),
+        "frames": frames,
+        "warmup": warmup,
+        "measured_steps": ["network"],
+        "inputs": source,
+        "hardware": hardware
+        or (
+            cpu_model() if prov == "CPUExecutionProvider" else f"unnamed device via {prov} (pass --hardware)"
+        ),
+    }
+    return {
+        "kind": "timing-only",
+        "method": sidecar.get("method", model.stem),
+        "backend": f"onnxruntime-{provider.lower()}",
+        "dataset": sidecar.get("dataset"),
+        "model": model.name,
+        "precision": sidecar.get("precision", "fp32"),
+        "input_shapes": sidecar.get("input_shapes"),
+        "providers": active,
+        "timing": timing,
+        "env": environment(backend.threads, gpu=False),
+    }
+
+
+def run(args: argparse.Namespace) -> int:
     from lzbench.errors import OutputExistsError
-    from lzbench.fsutil import write_json
-    from lzbench.timing import time_onnx_model
+    from lzbench.results import new_document, write_results
 
     out = args.out or args.model.with_suffix(".timing.json")
     if out.exists() and not args.force:
@@ -49,13 +145,7 @@ def run(args: argparse.Namespace) -> int:
     record = time_onnx_model(
         args.model, args.provider, args.frames, args.warmup, args.threads, args.inputs, args.hardware
     )
-    doc = {
-        "schema": "lzbench-results/1",
-        "created": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
-        "env": record["env"],
-        "runs": [record],
-    }
-    write_json(out, doc)
+    write_results(out, new_document(record["env"], [record]))
     t = record["timing"]
     print(
         f"{record['method']} on {t['hardware']} ({', '.join(record['providers'])}): network "

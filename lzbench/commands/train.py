@@ -57,12 +57,12 @@ def parse_options(items: list[str]) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from lzbench.dataset import cache_dir
     from lzbench.errors import LzbenchError
+    from lzbench.fsutil import cache_dir
     from lzbench.nn.distributed import DistContext
     from lzbench.nn.trainer import resolve_device
-    from lzbench.registry import create_dataset, create_method, get_method_class
-    from lzbench.runner import FitRunner, PipelineSource, keyed_card
+    from lzbench.registry import create_dataset, get_method_class
+    from lzbench.runner import FitRunner, PipelineSource, build_method
     from lzbench.scales import get_scale
     from lzbench.timing import fix_threads
 
@@ -80,19 +80,14 @@ def run(args: argparse.Namespace) -> int:
         dataset.ensure_ready(progress=not args.no_progress)
     ctx.barrier()
     dataset.ensure_ready(progress=False)
-    card = dataset.card()
-    options = {**method_cls.options_for_dataset(card), **parse_options(args.options)}
-    try:
-        method = create_method(args.method, scale=args.scale, seed=args.seed, device=str(device), **options)
-    except ValueError as exc:  # an unknown option or a bad value: one line, exit 2
-        raise LzbenchError(f"{args.method}: {exc}") from None
+    # the same build (and so the same checkpoint key) as `lzbench run`; bad options raise OptionError
+    built = build_method(args.method, dataset, scale, args.seed, str(device), parse_options(args.options))
     source = PipelineSource()
-    train = [i.cloud for i in source.items(dataset, method.input, "train", scale, args.seed)]
-    val = [i.cloud for i in source.items(dataset, method.input, "val", scale, args.seed)]
-    card = keyed_card(dataset, card)  # the key `lzbench run` computes
+    train = [i.cloud for i in source.items(dataset, built.method.input, "train", scale, args.seed)]
+    val = [i.cloud for i in source.items(dataset, built.method.input, "val", scale, args.seed)]
     fitter = FitRunner(cache_dir() / "checkpoints", args.retrain, not args.no_progress and ctx.is_main,
                        save=ctx.is_main)
-    fit = fitter.run(method, card, scale, args.seed, train, val)
+    fit = fitter.run(built, train, val)
     ctx.barrier()  # the checkpoint is on disk before any rank exits
     if ctx.is_main:
         summary = {k: fit.get(k) for k in ("checkpoint", "cached", "best_val_miou", "best_epoch", "epochs",

@@ -12,12 +12,11 @@ re-running anything.
 
 from lzbench.report.build import FORMATS, ReportOutput, build_report
 from lzbench.report.compare import Comparison, Tolerances, compare_results, format_comparison
-from lzbench.report.results import SCHEMA, ResultSet, RunRecord, load_results, read_results
 from lzbench.report.tables import Table, all_tables, paper_numbers
+from lzbench.results import ResultSet, RunRecord, load_results, read_results
 
 __all__ = [
     "FORMATS",
-    "SCHEMA",
     "Comparison",
     "ReportOutput",
     "ResultSet",

@@ -16,8 +16,8 @@ from lzbench.errors import DataError, OutputExistsError
 from lzbench.fsutil import write_json, write_text
 from lzbench.report import figures as figs
 from lzbench.report import render
-from lzbench.report.results import ResultSet, load_results
 from lzbench.report.tables import Table, all_tables
+from lzbench.results import ResultSet, load_results
 
 FORMATS = ("md", "csv", "tex", "html")
 MANIFEST = "report-manifest.json"
@@ -78,7 +78,6 @@ def context(rs: ResultSet, title: str) -> render.ReportContext:
         )
     if any("note" in env for env in rs.envs.values()):
         notes += [f"{src.name}: {env['note']}" for src, env in rs.envs.items() if env.get("note")]
-    notes += rs.warnings
     notes += [
         f"FAILED {f.get('method')}/{f.get('dataset')}/{f.get('backend')}: {f.get('error', '')} "
         f"({f['source']}); it has no row in the tables"

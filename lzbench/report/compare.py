@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from lzbench.errors import DataError
-from lzbench.report.results import RunRecord, read_results
+from lzbench.results import RunRecord, read_results
 
 
 @dataclass(frozen=True)

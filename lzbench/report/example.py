@@ -14,9 +14,9 @@ from typing import Any
 
 import numpy as np
 
-from lzbench.fsutil import write_json
 from lzbench.io.semantickitti import write_frame, write_predictions
 from lzbench.metrics import ConfusionMatrix
+from lzbench.results import RunFolder, new_document, write_results
 from lzbench.types import LZ, NON_LZ, PointCloud
 
 MATERIALS = {1: "grass", 2: "asphalt", 3: "water", 4: "flat roof", 5: "vegetation", 6: "rock"}
@@ -141,27 +141,28 @@ def write_example_run(
 ) -> Path:
     """Write an example run folder under `out`; returns the path of its results.json."""
     out = Path(out)
+    folder = RunFolder(out)
     runs: list[dict[str, Any]] = []
     rng = np.random.default_rng(0)
     for d_i, dataset in enumerate(datasets):
         inputs = {"map-crop": METHOD_ERRORS, "raw-scan": RAW_SCAN_METHODS}
         for input_kind, methods in inputs.items():
-            eval_rel = f"eval/{dataset}/{input_kind}"
+            eval_rel = folder.eval_rel(dataset, input_kind)
             clouds = []
             for c in range(crops):
                 n = points if input_kind == "map-crop" else points // 3
                 cloud = example_crop(seed=100 * d_i + c + (50 if input_kind == "raw-scan" else 0), n=n)
-                write_frame(out / eval_rel / "sequences" / "00", c, cloud)
+                write_frame(folder.sequence(eval_rel), c, cloud)
                 clouds.append(cloud)
             for m_i, (method, errors) in enumerate(methods.items()):
                 for backend in BACKENDS.get(method, ["torch"] if method != "scherer" else ["numpy"]):
-                    pred_rel = f"predictions/{method}/{dataset}/{backend}"
+                    pred_rel = folder.predictions_rel(method, dataset, backend)
                     cm = ConfusionMatrix()
                     per_crop_sites = []
                     for c, cloud in enumerate(clouds):
                         # Backends agree on almost every label: same seed, so identical here.
                         pred = _predict(cloud, errors, seed=1000 * d_i + 10 * m_i + c)
-                        write_predictions(out / pred_rel / "sequences" / "00", c, pred)
+                        write_predictions(folder.sequence(pred_rel), c, pred)
                         cm.update(pred, cloud.labels, cloud.materials)
                         site = _sites(cloud, pred)
                         if site is not None:
@@ -188,7 +189,7 @@ def write_example_run(
                         },
                         "metrics": metrics,
                         "timing": _timing(method, backend, points, hardware, rng),
-                        "timing_csv": f"timings/{method}__{dataset}__{backend}.csv",
+                        "timing_csv": folder.timing_rel(method, dataset, backend),
                         "predictions": pred_rel,
                         "eval": eval_rel,
                     }
@@ -210,27 +211,21 @@ def write_example_run(
                             "miou_delta": 0.0,
                         }
                     runs.append(rec)
-    doc = {
-        "schema": "lzbench-results/1",
-        "created": "2026-01-01T00:00:00Z",
-        "env": {
-            "cpu": hardware,
-            "cores": 2,
-            "threads": 2,
-            "gpu": None,
-            "platform": "example",
-            "python": "3.11",
-            "lzbench": "0.1.0",
-            "torch": None,
-            "onnxruntime": None,
-            "git_commit": commit,
-            "note": "example data written by lzbench.report.example, not a benchmark result",
-        },
-        "runs": runs,
+    env = {
+        "cpu": hardware,
+        "cores": 2,
+        "threads": 2,
+        "gpu": None,
+        "platform": "example",
+        "python": "3.11",
+        "lzbench": "0.1.0",
+        "torch": None,
+        "onnxruntime": None,
+        "git_commit": commit,
+        "note": "example data written by lzbench.report.example, not a benchmark result",
     }
-    path = out / "results.json"
-    write_json(path, doc)
-    return path
+    stamp = "2026-01-01T00:00:00Z"
+    return write_results(folder.results, new_document(env, runs, created=stamp, updated=stamp))
 
 
 def write_timing_only(
@@ -270,6 +265,5 @@ def write_timing_only(
             "env": env,
         }
     )
-    doc = {"schema": "lzbench-results/1", "created": "2026-01-02T00:00:00Z", "env": env, "runs": runs}
-    write_json(path, doc)
-    return Path(path)
+    stamp = "2026-01-02T00:00:00Z"
+    return write_results(path, new_document(env, runs, created=stamp, updated=stamp))

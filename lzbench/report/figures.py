@@ -21,8 +21,8 @@ import numpy as np
 from lzbench.errors import DataError
 from lzbench.fsutil import atomic_path
 from lzbench.report.render import Figure
-from lzbench.report.results import ResultSet, RunRecord
 from lzbench.report.tables import PROPOSED, method_order, paper_dataset, primary_records
+from lzbench.results import ResultSet, RunRecord
 from lzbench.types import LZ, NON_LZ, UNLABELED
 
 LABEL_COLOURS = {UNLABELED: (0.55, 0.55, 0.55), LZ: (0.13, 0.40, 0.95), NON_LZ: (0.90, 0.12, 0.10)}
@@ -310,8 +310,8 @@ def qualitative_figure(
     preds: list[tuple[RunRecord, np.ndarray]] = []
     notes = []
     for r in q.records:
-        pred_dir = r.path("predictions")
-        p = (pred_dir / "sequences" / seq.name / "predictions" / f"{index:06d}.label") if pred_dir else None
+        rel = r.raw.get("predictions")
+        p = r.folder.prediction_dir(str(rel)) / f"{index:06d}.label" if rel else None
         if p is None or not p.exists():
             notes.append(
                 f"{r.label}: no prediction file for {seq.name}/{index:06d} ({p}); left out of the figure"

@@ -20,7 +20,7 @@ from typing import Any
 
 import pandas as pd
 
-from lzbench.report.results import ResultSet, RunRecord
+from lzbench.results import ResultSet, RunRecord
 
 PROPOSED = "cenet-ortho"
 HEURISTIC = "scherer"

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from lzbench.metrics import ConfusionMatrix
-from lzbench.registry import create_backend
+from lzbench.backends import create_backend
 from lzbench.runner import parity
 from lzbench.timing import FrameTiming, summarise
 

@@ -1,0 +1,334 @@
+"""The benchmark: plan the cells, fit each method once per dataset, evaluate it under each backend.
+
+Writes OUT/ after every finished cell (the layout is `lzbench.results.RunFolder`'s): a killed run
+keeps what it finished, and `--resume` continues it. Deterministic by seed.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from lzbench.backends import REFERENCE_BACKEND, backend_rank, get_backend_class, list_backends
+from lzbench.backends.base import BackendUnavailableError
+from lzbench.errors import DataError, UnknownNameError
+from lzbench.fsutil import cache_dir
+from lzbench.io.semantickitti import read_label, write_frame, write_poses, write_predictions
+from lzbench.method import Method
+from lzbench.metrics import MODES
+from lzbench.results import FINISHED, NO_NETWORK, RunFolder
+from lzbench.runner.evaluate import (
+    PARITY_MAX_MIOU_DELTA,
+    PARITY_MIN_AGREEMENT,
+    EvalResult,
+    EvalRunner,
+    NotDeployable,
+    SiteFn,
+    default_site_fn,
+    deploy,
+    parity,
+    reference_parity,
+    score,
+)
+from lzbench.runner.fit import BuiltMethod, FitRunner, build_method
+from lzbench.runner.plan import Cell, plan_cells, shard_cells
+from lzbench.runner.sources import DataSource, EvalItem, PipelineSource
+from lzbench.runner.store import ResultsStore
+from lzbench.scales import get_scale
+from lzbench.timing import fix_threads, summarise, write_timing_csv
+
+
+@dataclass
+class RunConfig:
+    methods: list[str]
+    datasets: list[str]
+    backends: list[str] = field(default_factory=lambda: [REFERENCE_BACKEND])
+    scale: str = "quick"
+    seed: int = 0
+    out: Path = Path("results")
+    resume: bool = False
+    force: bool = False
+    retrain: bool = False
+    shard: tuple[int, int] = (0, 1)
+    threads: int | None = None
+    metric_mode: str = "strict"
+    device: str = "cpu"
+    progress: bool = True
+    checkpoint_dir: Path | None = None
+
+
+def _tqdm_log(msg: str) -> None:
+    from tqdm import tqdm
+
+    tqdm.write(msg, file=sys.stderr)
+
+
+class Benchmark:
+    def __init__(
+        self,
+        config: RunConfig,
+        source: DataSource | None = None,
+        site_fn: SiteFn | None | Literal["auto"] = "auto",
+        log: Callable[[str], None] | None = None,
+    ):
+        from lzbench.envinfo import cpu_model, environment, gpu_name
+        from lzbench.registry import get_method_class
+
+        self.config = config
+        if config.metric_mode not in MODES:
+            raise UnknownNameError("metric mode", config.metric_mode, list(MODES))
+        self.scale = get_scale(config.scale)
+        known_backends = list_backends()
+        for b in config.backends:
+            if b not in known_backends:
+                raise UnknownNameError("backend", b, known_backends)
+        self.method_classes = {m: get_method_class(m) for m in config.methods}
+        self.source: DataSource = source or PipelineSource()
+        self.site_fn: SiteFn | None = default_site_fn() if site_fn == "auto" else site_fn
+        self.log: Callable[[str], None] = log or _tqdm_log
+        self.folder = RunFolder(config.out)
+        self.fitter = FitRunner(
+            config.checkpoint_dir or cache_dir() / "checkpoints", config.retrain, config.progress, self.log
+        )
+        self.cells = shard_cells(
+            plan_cells(config.methods, config.datasets, config.backends, self.has_network), *config.shard
+        )
+        self._check_backends(self.cells)
+        self.threads = fix_threads(config.threads)
+        self.hardware = (gpu_name() if config.device.startswith("cuda") else None) or cpu_model()
+        self.store = ResultsStore(
+            self.folder, config.scale, config.seed, environment(self.threads), config.resume, config.force, self.log
+        )
+        self.evaluations = 0  # eval passes run (tests count on it)
+
+    # -- planning
+    def has_network(self, method: str) -> bool:
+        """Whether the method's cells run under the chosen backends (learned) or once, as its own code."""
+        return bool(self.method_classes[method].learned)
+
+    def plan(self) -> list[Cell]:
+        return list(self.cells)
+
+    @staticmethod
+    def _check_backends(cells: Sequence[Cell]) -> None:
+        for name in sorted({c.backend for c in cells} - {NO_NETWORK}, key=backend_rank):
+            reason = get_backend_class(name).unavailable_reason()
+            if reason:
+                raise BackendUnavailableError(name, reason)
+
+    def _build(self, mname: str, dname: str) -> tuple[Any, BuiltMethod]:
+        from lzbench.registry import create_dataset
+
+        c = self.config
+        dataset = create_dataset(dname, scale=c.scale, seed=c.seed)
+        dataset.ensure_ready(progress=c.progress)
+        return dataset, build_method(mname, dataset, self.scale, c.seed, c.device)
+
+    # -- running
+    def run(self) -> dict[str, Any]:
+        from tqdm import tqdm
+
+        c, store, cells = self.config, self.store, self.cells
+        todo = [cell for cell in cells if c.force or not store.finished(cell)]
+        if not c.force:
+            todo += self._stale_cells([cell for cell in cells if cell not in todo])
+            todo.sort(key=lambda cell: cells.index(cell))
+        if len(todo) < len(cells):
+            self.log(f"resume: {len(cells) - len(todo)} of {len(cells)} cells already finished in {c.out}")
+        groups: dict[tuple[str, str], list[Cell]] = {}
+        for cell in todo:
+            groups.setdefault((cell.method, cell.dataset), []).append(cell)
+        bar = tqdm(total=len(todo), desc="cells", unit="cell", disable=not c.progress)
+        try:
+            for (mname, dname), group in groups.items():
+                self._run_group(mname, dname, group, bar)
+        finally:
+            bar.close()
+        if not store.path.exists():
+            store.save()  # an empty share still leaves a valid results.json for `lzbench merge`
+        return store.document()
+
+    def _stale_cells(self, done: Sequence[Cell]) -> list[Cell]:
+        """Finished cells whose stored method settings or data differ from what this run would use.
+
+        A resumed run must not keep a result computed with other settings (a method whose preset
+        changed since) or on other data (a dataset card that changed, e.g. regenerated by a newer
+        generator): those cells are recomputed, and the log says why.
+        """
+        stale: list[Cell] = []
+        current: dict[tuple[str, str], BuiltMethod] = {}
+        for cell in done:
+            rec = self.store.get(cell)
+            if rec is None or "config" not in rec:
+                continue  # a skipped cell: nothing stored to compare
+            key = (cell.method, cell.dataset)
+            if key not in current:
+                current[key] = self._build(cell.method, cell.dataset)[1]
+            built, theirs = current[key], rec["config"]
+            ours = built.config
+            if ours != theirs:
+                diff = sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k))
+                self.log(
+                    f"resume: {cell} was computed with other {cell.method} settings ({', '.join(diff)}); recomputing it"
+                )
+                stale.append(cell)
+            elif rec.get("fit", {}).get("checkpoint_key") not in (None, built.key):
+                self.log(
+                    f"resume: {cell} was computed on other data of {cell.dataset} (its card, e.g. "
+                    "the generator version, changed); recomputing it"
+                )
+                stale.append(cell)
+        return stale
+
+    def _run_group(self, mname: str, dname: str, group: list[Cell], bar: Any) -> None:
+        c = self.config
+        dataset, built = self._build(mname, dname)
+        method = built.method
+        kind = method.input
+        train = self.source.items(dataset, kind, "train", self.scale, c.seed)
+        val = self.source.items(dataset, kind, "val", self.scale, c.seed)
+        if not train or not val:
+            raise DataError(None, f"dataset {dname} gave {len(train)} train and {len(val)} val clouds for {kind}")
+        fit = self.fitter.run(built, [i.cloud for i in train], [i.cloud for i in val])
+        eval_rel = self._write_eval(dname, kind, val)
+        runner = EvalRunner(self.scale.warmup_frames, c.metric_mode, dataset.material_names, self.site_fn, c.progress)
+        reference: EvalResult | None = None
+        common = {
+            "dataset": dname,
+            "data": dataset.kind,
+            "scale": c.scale,
+            "seed": c.seed,
+            "input": kind,
+            "config": method.config(),
+            "params": int(method.num_params()),
+            "reference_params": int(getattr(method, "reference_params", 0)),
+            "fit": fit,
+            "eval": eval_rel,
+        }
+        for cell in group:
+            try:
+                result, info = self._evaluate(method, cell, runner, train, val)
+            except NotDeployable as exc:
+                self.store.skip(cell, str(exc))
+                self.log(f"SKIPPED {cell}: {exc}")
+                bar.update(1)
+                continue
+            except Exception as exc:  # noqa: BLE001 - a deployment backend failing must not stop the matrix
+                if cell.backend in (REFERENCE_BACKEND, NO_NETWORK):
+                    raise
+                self._fail(cell, f"{type(exc).__name__}: {(str(exc).splitlines() or [''])[0][:300]}")
+                bar.update(1)
+                continue
+            par = None
+            if cell.backend == REFERENCE_BACKEND:
+                reference = result
+                par = reference_parity(result)
+            elif cell.backend != NO_NETWORK:
+                reference = reference or self._reference(method, dname, runner, val)
+                par = parity(
+                    result.predictions, reference.predictions, result.metrics["miou"], reference.metrics["miou"]
+                )
+            record = self._record(cell, common, result, info, par)
+            self.store.put(record)
+            bar.update(1)
+            self._announce(cell, record)
+
+    def _evaluate(
+        self,
+        method: Method,
+        cell: Cell,
+        runner: EvalRunner,
+        train: Sequence[EvalItem],
+        val: Sequence[EvalItem],
+    ) -> tuple[EvalResult, dict[str, Any]]:
+        stages, info = deploy(method, cell.backend, val, train, self.threads, self.config.device)
+        self.evaluations += 1
+        result = runner.run(method.name, stages, val, desc=f"{cell.method}/{cell.backend}")
+        self._write_cell_files(cell, result)
+        return result, info
+
+    def _reference(self, method: Method, dname: str, runner: EvalRunner, val: Sequence[EvalItem]) -> EvalResult:
+        """Eager fp32 labels to check another backend against: from this OUT if the torch cell is
+        finished there, else computed now (not recorded)."""
+        cell = Cell(method.name, dname, REFERENCE_BACKEND)
+        rec = self.store.get(cell)
+        pred_dir = self.folder.prediction_dir(self.folder.predictions_rel(*cell.key))
+        if rec is not None and rec.get("status", "ok") in FINISHED and pred_dir.is_dir():
+            preds = [read_label(pred_dir / f"{i:06d}.label", len(item.cloud)) for i, item in enumerate(val)]
+            return score(preds, val, self.config.metric_mode)
+        stages, _ = deploy(method, REFERENCE_BACKEND, val, [], self.threads, self.config.device)
+        self.evaluations += 1
+        quiet = EvalRunner(0, self.config.metric_mode, progress=self.config.progress)
+        return quiet.run(method.name, stages, val, desc=f"{method.name}/reference", with_sites=False)
+
+    # -- files
+    def _write_eval(self, dname: str, kind: str, val: Sequence[EvalItem]) -> str:
+        rel = self.folder.eval_rel(dname, kind)
+        if self.folder.eval_complete(rel, len(val)) and not self.config.force:
+            return rel
+        seq = self.folder.sequence(rel)
+        for i, item in enumerate(val):
+            write_frame(seq, i, item.cloud)
+        # written last: its presence marks a complete eval folder
+        write_poses(seq / "poses.txt", np.stack([item.pose if item.pose is not None else np.eye(4) for item in val]))
+        return rel
+
+    def _write_cell_files(self, cell: Cell, result: EvalResult) -> None:
+        pred_root = self.folder.path(self.folder.predictions_rel(*cell.key))
+        if pred_root.exists():
+            shutil.rmtree(pred_root)  # a recomputed cell (--force, or an interrupted one) starts clean
+        seq = self.folder.sequence(self.folder.predictions_rel(*cell.key))
+        for i, labels in enumerate(result.predictions):
+            write_predictions(seq, i, labels)
+        write_timing_csv(self.folder.path(self.folder.timing_rel(*cell.key)), result.timings)
+
+    def _record(
+        self,
+        cell: Cell,
+        common: dict[str, Any],
+        result: EvalResult,
+        info: dict[str, Any],
+        par: dict[str, Any] | None,
+    ) -> dict[str, Any]:
+        timing = summarise(result.timings, self.hardware)
+        timing["threads"] = self.threads
+        status = "ok" if par is None or par["passed"] else "parity-failed"
+        return {
+            "method": cell.method,
+            "backend": cell.backend,
+            **common,
+            "status": status,
+            "metrics": result.metrics,
+            "sites": result.sites,
+            "timing": timing,
+            "parity": par,
+            "backend_info": info,
+            "timing_csv": self.folder.timing_rel(*cell.key),
+            "predictions": self.folder.predictions_rel(*cell.key),
+        }
+
+    def _fail(self, cell: Cell, error: str) -> None:
+        self.store.fail(cell, error)
+        self.log(f"FAILED {cell}: {error}")
+
+    def _announce(self, cell: Cell, rec: dict[str, Any]) -> None:
+        m, t = rec["metrics"], rec["timing"]
+        line = (
+            f"{cell}: mIoU {m['miou']:.3f}, accuracy {m['accuracy']:.3f}, runtime {t['runtime_ms']:.1f} ms "
+            f"({t['rate_hz']:.1f} Hz), end-to-end {t['end_to_end_ms']:.1f} ms"
+        )
+        par = rec.get("parity")
+        if par and not par.get("reference"):
+            line += f", parity {par['label_agreement']:.4%} / dmIoU {par['miou_delta']:.4f}"
+        if rec["status"] == "parity-failed":
+            line = (
+                f"PARITY FAILED {line}: needs >= {PARITY_MIN_AGREEMENT:.1%} label agreement and "
+                f"mIoU within {PARITY_MAX_MIOU_DELTA} of eager fp32; marked 'parity-failed' in results.json"
+            )
+        self.log(line)

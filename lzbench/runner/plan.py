@@ -1,0 +1,77 @@
+"""What a run computes: its cells (method x dataset x backend), their order, shards and names."""
+
+from __future__ import annotations
+
+import fnmatch
+import re
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+
+from lzbench.errors import LzbenchError, UnknownNameError
+from lzbench.results import NO_NETWORK, cell_sort_key
+
+DEFAULT_DATASETS = ("holyrood-paradise-sim", "lighthouse-bell412-sim", "hkairport-amtown-sim")
+
+
+@dataclass(frozen=True, order=True)
+class Cell:
+    method: str
+    dataset: str
+    backend: str
+
+    @property
+    def key(self) -> tuple[str, str, str]:
+        return (self.method, self.dataset, self.backend)
+
+    def __str__(self) -> str:
+        return f"{self.method} / {self.dataset} / {self.backend}"
+
+
+def plan_cells(
+    methods: Sequence[str],
+    datasets: Sequence[str],
+    backends: Sequence[str],
+    has_network: Callable[[str], bool],
+) -> list[Cell]:
+    """Every (method, dataset, backend) cell, in canonical order; no-network methods get one cell."""
+    cells = set()
+    for m in methods:
+        for d in datasets:
+            for b in backends if has_network(m) else [NO_NETWORK]:
+                cells.add(Cell(m, d, b))
+    return sorted(cells, key=lambda c: cell_sort_key(*c.key))
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """'i/n' with 0 <= i < n (SLURM: --shard $SLURM_ARRAY_TASK_ID/$SLURM_ARRAY_TASK_COUNT)."""
+    m = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", text)
+    if not m or int(m.group(2)) < 1 or int(m.group(1)) >= int(m.group(2)):
+        raise LzbenchError(f"bad shard {text!r}: expected i/n with 0 <= i < n, e.g. 0/4")
+    return int(m.group(1)), int(m.group(2))
+
+
+def shard_cells(cells: Sequence[Cell], index: int, count: int) -> list[Cell]:
+    """A deterministic share: (method, dataset) groups dealt round-robin in canonical order.
+
+    Sharding by group, not by cell, keeps a method's training and all its backends on one shard,
+    so no two shards train the same checkpoint.
+    """
+    groups = sorted({(c.method, c.dataset) for c in cells})
+    mine = {g for i, g in enumerate(groups) if i % count == index}
+    return [c for c in cells if (c.method, c.dataset) in mine]
+
+
+def resolve_names(kind: str, requested: Iterable[str] | None, known: list[str], default: Sequence[str]) -> list[str]:
+    """Comma lists / globs -> names, in the order asked; an unmatched name raises UnknownNameError."""
+    out: list[str] = []
+    for item in requested or default:
+        for part in [p.strip() for p in str(item).split(",") if p.strip()]:
+            base = part.partition(":")[0] if kind == "dataset" else part
+            if kind == "dataset" and ":" in part:
+                matched = [part] if base in known else []
+            else:
+                matched = [n for n in known if fnmatch.fnmatchcase(n, part)]
+            if not matched:
+                raise UnknownNameError(kind, part, known)
+            out.extend(n for n in matched if n not in out)
+    return out

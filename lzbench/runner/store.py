@@ -1,0 +1,106 @@
+"""The results document of a run in progress: refuses to overwrite, resumes, saves after every cell."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from lzbench.errors import OutputExistsError
+from lzbench.results import (
+    FINISHED,
+    TIMING_ONLY,
+    RunFolder,
+    cell_key,
+    new_document,
+    now,
+    read_results,
+    write_results,
+)
+from lzbench.runner.plan import Cell
+
+
+class ResultsStore:
+    """OUT/results.json, rewritten atomically after every finished, failed or skipped cell."""
+
+    def __init__(
+        self,
+        folder: RunFolder,
+        scale: str,
+        seed: int,
+        env: dict[str, Any],
+        resume: bool = False,
+        force: bool = False,
+        log: Callable[[str], None] = print,
+    ):
+        self.folder = folder
+        self.scale, self.seed = scale, int(seed)
+        self.env = env
+        self.records: list[dict[str, Any]] = []
+        self.failures: list[dict[str, Any]] = []
+        self.skipped: list[dict[str, Any]] = []  # cells a backend cannot run (no fixed network)
+        self.created = now()
+        out = folder.root
+        if out.exists() and any(out.iterdir()):
+            if not (resume or force):
+                raise OutputExistsError(
+                    f"{out} is not empty; pass --resume to continue that run or "
+                    "--force to recompute (earlier results are never overwritten silently)"
+                )
+            if self.path.exists():
+                self._load(force, log)
+            elif not force:
+                raise OutputExistsError(
+                    f"{out} is not empty and holds no results.json; choose another --out or pass --force"
+                )
+
+    @property
+    def path(self) -> Path:
+        return self.folder.results
+
+    def _load(self, force: bool, log: Callable[[str], None]) -> None:
+        doc, records = read_results(self.path)
+        runs = [r.raw for r in records if r.raw.get("kind") != TIMING_ONLY]
+        other = {(r.get("scale"), r.get("seed")) for r in runs} - {(self.scale, self.seed)}
+        if other:
+            s, sd = next(iter(other))
+            if not force:
+                raise OutputExistsError(
+                    f"{self.path} holds results at scale {s!r} seed {sd}, not {self.scale!r} "
+                    f"seed {self.seed}; choose another --out or pass --force"
+                )
+            log(f"--force: dropping {len(runs)} earlier records of another scale/seed from {self.path}")
+            return
+        self.records = [r.raw for r in records]
+        self.skipped = list(doc.get("skipped", []))
+        self.created = doc.get("created", self.created)
+
+    def finished(self, cell: Cell) -> bool:
+        if any(cell_key(s) == cell.key for s in self.skipped):
+            return True
+        return any(cell_key(r) == cell.key and r.get("status", "ok") in FINISHED for r in self.records)
+
+    def get(self, cell: Cell) -> dict[str, Any] | None:
+        return next((r for r in self.records if cell_key(r) == cell.key), None)
+
+    def put(self, record: dict[str, Any]) -> None:
+        key = cell_key(record)
+        self.records = [r for r in self.records if cell_key(r) != key] + [record]
+        self.failures = [f for f in self.failures if cell_key(f) != key]
+        self.save()
+
+    def skip(self, cell: Cell, reason: str) -> None:
+        self.skipped = [f for f in self.skipped if cell_key(f) != cell.key]
+        self.skipped.append({"method": cell.method, "dataset": cell.dataset, "backend": cell.backend, "reason": reason})
+        self.save()
+
+    def fail(self, cell: Cell, error: str) -> None:
+        self.failures = [f for f in self.failures if cell_key(f) != cell.key]
+        self.failures.append({"method": cell.method, "dataset": cell.dataset, "backend": cell.backend, "error": error})
+        self.save()
+
+    def document(self) -> dict[str, Any]:
+        return new_document(self.env, self.records, created=self.created, failures=self.failures, skipped=self.skipped)
+
+    def save(self) -> None:
+        write_results(self.path, self.document())
