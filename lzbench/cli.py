@@ -15,6 +15,7 @@ from lzbench.errors import LzbenchError
 COMMANDS = {
     "methods": "lzbench.commands.listing",
     "datasets": "lzbench.commands.listing",
+    "backends": "lzbench.commands.listing",
     "generate": "lzbench.commands.generate",
     "train": "lzbench.commands.train",
     "run": "lzbench.commands.run",

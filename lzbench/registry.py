@@ -1,5 +1,8 @@
 """Registries of methods and datasets, in the style of timm's `_registry.py`.
 
+Backends have their own table in `lzbench.backends` (this module knows nothing of them, so the
+backends can be imported without the plugin machinery and the other way round).
+
 `@register_method("name")` on a Method subclass, `@register_dataset("name")` on a Dataset class (or
 a factory). Listing takes fnmatch patterns. The core never imports `lzbench.methods` or
 `lzbench.datasets` by module path: it loads them as plugins (their packages and the entry-point
@@ -12,38 +15,44 @@ import fnmatch
 import importlib
 from collections.abc import Callable
 from importlib import metadata
-from typing import Any
+from typing import Any, TypeVar
 
 from lzbench.errors import UnknownNameError
 
+_T = TypeVar("_T")
+
 _METHODS: dict[str, Any] = {}
 _DATASETS: dict[str, Any] = {}
-_BACKENDS: dict[str, Callable[[], Any]] = {}
 _loaded = False
 
 
-def _register(table: dict[str, Any], kind: str, name: str):
-    def deco(obj):
+def _register(table: dict[str, Any], kind: str, name: str) -> Callable[[_T], _T]:
+    def deco(obj: _T) -> _T:
         if name in table and table[name] is not obj:
             raise ValueError(f"{kind} {name!r} is registered twice")
         table[name] = obj
-        obj.name = name
+        obj.name = name  # type: ignore[attr-defined]
         return obj
 
     return deco
 
 
-def register_method(name: str):
+def register_method(name: str) -> Callable[[_T], _T]:
     return _register(_METHODS, "method", name)
 
 
-def register_dataset(name: str):
+def register_dataset(name: str) -> Callable[[_T], _T]:
     return _register(_DATASETS, "dataset", name)
 
 
-def register_backend(name: str, loader: Callable[[], Any]) -> None:
-    """`loader` imports the backend's module only when the backend is chosen."""
-    _BACKENDS[name] = loader
+def unregister_method(name: str) -> None:
+    """Remove a method (tests that register toy ones); a name that is not registered is ignored."""
+    _METHODS.pop(name, None)
+
+
+def unregister_dataset(name: str) -> None:
+    """Remove a dataset (tests that register toy ones); a name that is not registered is ignored."""
+    _DATASETS.pop(name, None)
 
 
 def load_plugins() -> None:
@@ -72,36 +81,31 @@ def list_datasets(pattern: str | list[str] = "*") -> list[str]:
     return _list(_DATASETS, pattern)
 
 
-def list_backends() -> list[str]:
-    import lzbench.backends  # noqa: F401  (registers the built-in backends, without heavy imports)
-
-    return sorted(_BACKENDS)
-
-
-def get_method_class(name: str):
+def get_method_class(name: str) -> Any:
     load_plugins()
     if name not in _METHODS:
         raise UnknownNameError("method", name, sorted(_METHODS))
     return _METHODS[name]
 
 
-def create_method(name: str, **kwargs):
+def create_method(name: str, **kwargs: Any) -> Any:
     return get_method_class(name)(**kwargs)
 
 
-def create_dataset(name: str, **kwargs):
-    """Dataset names may carry an argument after a colon, e.g. `semantickitti:/data/mun-frl`."""
+def get_dataset_class(name: str) -> Any:
+    """The class (or factory) registered as `name`; an argument after a colon (`semantickitti:PATH`) is
+    stripped, so `lzbench datasets` and `create_dataset` accept the same names."""
     load_plugins()
-    base, _, arg = name.partition(":")
+    base = name.partition(":")[0]
     if base not in _DATASETS:
         raise UnknownNameError("dataset", name, sorted(_DATASETS))
+    return _DATASETS[base]
+
+
+def create_dataset(name: str, **kwargs: Any) -> Any:
+    """Dataset names may carry an argument after a colon, e.g. `semantickitti:/data/mun-frl`."""
+    cls = get_dataset_class(name)
+    arg = name.partition(":")[2]
     if arg:
         kwargs.setdefault("root", arg)
-    return _DATASETS[base](**kwargs)
-
-
-def create_backend(name: str, **kwargs):
-    names = list_backends()
-    if name not in _BACKENDS:
-        raise UnknownNameError("backend", name, names)
-    return _BACKENDS[name]()(**kwargs)
+    return cls(**kwargs)

@@ -2,13 +2,26 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import torch
 
-from lzbench.backends.base import BackendUnavailableError
-from lzbench.backends.ort_backend import export_onnx
-from lzbench.registry import create_backend, list_backends
+from lzbench.backends import (
+    REFERENCE_BACKEND,
+    backend_rank,
+    backends_help,
+    create_backend,
+    get_backend_class,
+    list_backends,
+    register_backend,
+    unregister_backend,
+)
+from lzbench.backends.base import Backend, BackendUnavailableError
+from lzbench.backends.ort_backend import export_onnx, load_frames, save_frames
+from lzbench.errors import DataError, UnknownNameError
 
 torch.set_num_threads(1)
 
@@ -63,8 +76,134 @@ def _agreement(out: list[np.ndarray], ref: list[np.ndarray]) -> float:
     return float(np.mean([np.mean(o.argmax(1) == r.argmax(1)) for o, r in zip(out, ref)]))
 
 
-def test_backend_names_are_registered():
-    assert {"torch", "cpu-bf16", "onnxruntime", "ort-int8", "tensorrt"} <= set(list_backends())
+BUILTIN_ORDER = ["torch", "cpu-bf16", "onnxruntime", "ort-int8", "tensorrt"]
+
+
+def test_backends_are_listed_in_run_order():
+    assert list_backends()[: len(BUILTIN_ORDER)] == BUILTIN_ORDER
+    assert list_backends()[0] == REFERENCE_BACKEND  # the reference runs first: the others compare to it
+    assert backends_help().startswith(", ".join(BUILTIN_ORDER))
+
+
+def test_backend_rank_puts_unknown_names_last_by_name():
+    ranks = [backend_rank(n) for n in BUILTIN_ORDER]
+    assert ranks == sorted(ranks) and [r[0] for r in ranks] == list(range(len(BUILTIN_ORDER)))
+    names = ["zz-unknown", "tensorrt", "aa-unknown", "torch", "onnxruntime"]
+    assert sorted(names, key=backend_rank) == ["torch", "onnxruntime", "tensorrt", "aa-unknown", "zz-unknown"]
+    assert backend_rank("aa-unknown")[0] == backend_rank("zz-unknown")[0] == len(list_backends())
+
+
+class ToyBackend(Backend):
+    """Identity network: returns its first input (a toy for the table's tests)."""
+
+    name = "toy-identity"
+    calibration_frames = 2
+
+    def load(self, network, example, calibration=()):
+        self.seen_calibration = list(calibration)
+
+    def predict(self, inputs):
+        return np.asarray(inputs[0], dtype=np.float32)
+
+
+@pytest.mark.parametrize("target", [lambda: ToyBackend, ToyBackend, f"{__name__}:ToyBackend"],
+                         ids=["factory", "class", "module-path"])
+def test_register_and_unregister_a_toy_backend(target):
+    register_backend("toy-identity", target)
+    try:
+        register_backend("toy-identity", target)  # the same target again (a plugin imported twice): fine
+        assert list_backends()[-1] == "toy-identity"  # after the built-ins in run order
+        assert backend_rank("toy-identity")[0] == len(list_backends()) - 1
+        assert get_backend_class("toy-identity") is ToyBackend
+        b = create_backend("toy-identity", threads=1)
+        assert isinstance(b, ToyBackend) and b.threads == 1
+        frame = (np.ones((1, 2), np.float32),)
+        b.load(None, frame, [frame, frame])
+        assert len(b.seen_calibration) == 2 and b.predict(frame).shape == (1, 2)
+        with pytest.raises(ValueError, match="registered twice"):
+            register_backend("toy-identity", "somewhere.else:Backend")
+    finally:
+        unregister_backend("toy-identity")
+    assert "toy-identity" not in list_backends()
+    unregister_backend("toy-identity")  # removing what is not there is a no-op (test teardown)
+
+
+def test_registering_a_builtin_name_again_is_refused():
+    with pytest.raises(ValueError, match="registered twice"):
+        register_backend("torch", lambda: ToyBackend)
+    assert get_backend_class("torch").__name__ == "TorchBackend"
+    with pytest.raises(ValueError, match="module:Class"):
+        register_backend("toy-bad", "no_colon_here")
+    assert "toy-bad" not in list_backends()
+
+
+def test_unknown_backend_names_the_known_ones():
+    with pytest.raises(UnknownNameError, match="unknown backend 'nope'.*torch, cpu-bf16") as info:
+        get_backend_class("nope")
+    assert info.value.known[: len(BUILTIN_ORDER)] == BUILTIN_ORDER
+    with pytest.raises(UnknownNameError):
+        create_backend("nope")
+
+
+def test_unavailable_reason_is_callable_on_every_class():
+    for name in BUILTIN_ORDER:
+        cls = get_backend_class(name)
+        assert cls.name == name
+        reason = cls.unavailable_reason()
+        assert reason is None or (isinstance(reason, str) and reason)
+    assert get_backend_class("torch").unavailable_reason() is None
+    assert get_backend_class("ort-int8").calibration_frames == 8
+    assert all(get_backend_class(n).calibration_frames == 0 for n in BUILTIN_ORDER if n != "ort-int8")
+
+
+def test_backends_command_lists_availability_in_run_order(capsys):
+    import json
+
+    from lzbench.cli import main
+
+    assert main(["backends", "--json"]) == 0
+    records = json.loads(capsys.readouterr().out)
+    assert [r["name"] for r in records][: len(BUILTIN_ORDER)] == BUILTIN_ORDER
+    by_name = {r["name"]: r for r in records}
+    assert by_name["torch"]["available"] and by_name["torch"]["reason"] is None
+    assert by_name["torch"]["description"].startswith("Eager fp32")
+    for r in records:  # available, or unavailable with the reason the runner would give
+        assert r["available"] == (r["reason"] is None)
+    assert main(["backends", "o*"]) == 0
+    table = capsys.readouterr().out.splitlines()
+    assert table[0].split() == ["name", "description", "available"]
+    assert [line.split()[0] for line in table[1:]] == ["onnxruntime", "ort-int8"]
+
+
+def test_importing_the_backend_table_imports_no_runtime():
+    # a fresh interpreter: this one has torch loaded already
+    code = (
+        "import sys\n"
+        "import lzbench.backends as b\n"
+        "names = b.list_backends(); b.backend_rank('torch'); b.backends_help()\n"
+        "heavy = [m for m in ('torch', 'onnxruntime', 'onnx', 'tensorrt', 'torch_tensorrt') if m in sys.modules]\n"
+        "loaded = sorted(m for m in sys.modules if m.startswith('lzbench.backends.'))\n"
+        "print(heavy, loaded)\n"
+        "assert not heavy and not loaded, (heavy, loaded)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_frames_file_round_trip(tmp_path):
+    rng = np.random.default_rng(0)
+    frames = [(rng.standard_normal((1, 5, 4, 4)).astype(np.float32), np.arange(3)) for _ in range(3)]
+    path = tmp_path / "m.inputs.npz"
+    save_frames(path, frames)
+    back = load_frames(path)
+    assert len(back) == 3
+    for got, want in zip(back, frames):
+        assert len(got) == 2
+        for g, w in zip(got, want):
+            np.testing.assert_array_equal(g, w)
+    np.savez(tmp_path / "bad.npz", weights=np.zeros(2))
+    with pytest.raises(DataError, match="unexpected array 'weights'"):
+        load_frames(tmp_path / "bad.npz")
 
 
 def test_torch_backend_is_eager_fp32(net_and_frames):
@@ -109,9 +248,8 @@ def test_cpu_bf16_parity_and_fp32_module_untouched(net_and_frames):
 def test_ort_int8_static_calibration(net_and_frames):
     net, frames, ref = net_and_frames
     b = create_backend("ort-int8", threads=1)
-    assert b.wants_calibration
-    b.calibration = frames
-    b.load(net, frames[0])
+    assert b.calibration_frames > 0
+    b.load(net, frames[0], calibration=frames)
     out = [b.predict(f) for f in frames]
     assert _agreement(out, ref) >= 0.9
     assert b.describe()["quantisation"].startswith("static QDQ") and b.describe()["precision"] == "int8"

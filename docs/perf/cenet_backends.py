@@ -29,40 +29,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from perfutil import conv_flops, gemm_rate  # docs/perf/ is on sys.path: this script's own folder
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-
-
-def conv_flops(net: Any, x: Any) -> float:
-    """Multiply-adds x 2 of every Conv2d for input `x` (the rest of the network is elementwise)."""
-    import torch
-
-    total = [0.0]
-
-    def hook(m: torch.nn.Conv2d, _inp: Any, out: torch.Tensor) -> None:
-        k = m.kernel_size[0] * m.kernel_size[1] * m.in_channels // m.groups
-        total[0] += 2.0 * k * out.numel()
-
-    hs = [m.register_forward_hook(hook) for m in net.modules() if isinstance(m, torch.nn.Conv2d)]
-    with torch.inference_mode():
-        net(x)
-    for h in hs:
-        h.remove()
-    return total[0]
-
-
-def gemm_rate(dtype: Any, n: int = 2048, reps: int = 4) -> float:
-    """GFLOP/s of an n^3 matmul in CPU time (best of `reps`)."""
-    import torch
-
-    a = torch.randn(n, n).to(dtype)
-    a @ a
-    best = float("inf")
-    for _ in range(reps):
-        c = time.process_time()
-        a @ a
-        best = min(best, time.process_time() - c)
-    return 2.0 * n**3 / best / 1e9
 
 
 def calibrate_batchnorm(net: Any, images: list[np.ndarray]) -> None:
@@ -93,10 +62,11 @@ def main() -> None:
 
     import torch
 
+    from lzbench.backends import create_backend
     from lzbench.metrics import ConfusionMatrix
     from lzbench.pipeline.ortho import channel_stats
     from lzbench.pipeline.splits import map_crops
-    from lzbench.registry import create_backend, create_dataset, create_method
+    from lzbench.registry import create_dataset, create_method
     from lzbench.scales import get_scale
 
     torch.set_num_threads(args.threads)
@@ -135,10 +105,9 @@ def main() -> None:
     for name in args.backends.split(","):
         base, _, mode = name.partition(":")  # e.g. cpu-bf16:compile
         b = create_backend(base, threads=args.threads, **({"mode": mode} if mode else {}))
-        if b.wants_calibration:
-            b.calibration = calib
         w, c = time.perf_counter(), time.process_time()
-        b.load(net, feeds[0])
+        # all --calib crops, not the runner's calibration_frames: the published table used 3
+        b.load(net, feeds[0], calib if b.calibration_frames else ())
         b.predict(feeds[0])  # warm-up, excluded
         print(f"# {name}: load + warm-up {time.perf_counter() - w:.1f} s wall, "
               f"{time.process_time() - c:.1f} s CPU; "

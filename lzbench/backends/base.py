@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -20,15 +20,17 @@ class BackendUnavailableError(LzbenchError):
 
 
 class Backend(ABC):
+    """Runs a method's network: `load` it once at a fixed input shape, then `predict` frame by frame."""
+
     name: str = ""
     precision: str = "fp32"
-    wants_calibration: bool = False  # True: the runner fills `calibration` before `load`
+    # How many training frames `load` wants as `calibration` (static int8 quantisers); 0: none, and the
+    # runner spends no time preparing frames this backend would ignore.
+    calibration_frames: ClassVar[int] = 0
 
     def __init__(self, threads: int | None = None, device: str = "cpu"):
         self.threads = threads
         self.device = device
-        # Frames for backends that calibrate (static int8); the runner passes training frames.
-        self.calibration: Sequence[tuple[np.ndarray, ...]] = ()
 
     @classmethod
     def unavailable_reason(cls) -> str | None:
@@ -36,8 +38,14 @@ class Backend(ABC):
         return None
 
     @abstractmethod
-    def load(self, network: Any, example_inputs: tuple[np.ndarray, ...]) -> None:
-        """Take a torch.nn.Module (eval mode, no auxiliary heads) and example inputs of the fixed shape."""
+    def load(
+        self, network: Any, example: tuple[np.ndarray, ...], calibration: Sequence[tuple[np.ndarray, ...]] = ()
+    ) -> None:
+        """Take a torch.nn.Module (eval mode, no auxiliary heads) and example inputs of the fixed shape.
+
+        `calibration`: network inputs of up to `calibration_frames` training frames, for backends that
+        calibrate; the others ignore it.
+        """
 
     @abstractmethod
     def predict(self, inputs: tuple[np.ndarray, ...]) -> np.ndarray:

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from lzbench.backends.base import Backend, BackendUnavailableError
-from lzbench.errors import LzbenchError
+from lzbench.errors import DataError, LzbenchError
 from lzbench.fsutil import atomic_path
 
 OPSET = 18
@@ -87,6 +87,30 @@ def export_onnx(
     raise LzbenchError(f"ONNX export failed: {'; '.join(errors)}")
 
 
+# The frames file beside an exported model (MODEL.inputs.npz): real network inputs, written by
+# `lzbench export --frames-from` and read by `lzbench time`. Both sides live here so the key format
+# (frameK_inputJ) has one definition.
+def save_frames(path: str | Path, frames: Sequence[tuple[np.ndarray, ...]]) -> None:
+    arrays = {f"frame{k}_input{i}": a for k, frame in enumerate(frames) for i, a in enumerate(frame)}
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+
+
+def load_frames(path: str | Path) -> list[tuple[np.ndarray, ...]]:
+    """Network inputs saved by `save_frames`: arrays frame0_input0, frame0_input1, ..."""
+    try:
+        data = np.load(path)
+    except (OSError, ValueError) as exc:
+        raise DataError(path, f"cannot read frames: {exc}") from exc
+    frames: dict[int, dict[int, np.ndarray]] = {}
+    for key in data.files:
+        f, _, i = key.removeprefix("frame").partition("_input")
+        if not (f.isdigit() and i.isdigit()):
+            raise DataError(path, f"unexpected array {key!r} (expected frameK_inputJ)")
+        frames.setdefault(int(f), {})[int(i)] = data[key]
+    return [tuple(v[i] for i in sorted(v)) for _, v in sorted(frames.items())]
+
+
 def session_options(threads: int | None, ort: Any) -> Any:
     so = ort.SessionOptions()
     so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
@@ -104,6 +128,8 @@ def cpu_providers(device: str) -> list[Any]:
 
 
 class OrtBackend(Backend):
+    """ONNX Runtime fp32: the exported network, all graph optimisations, explicit intra-op threads."""
+
     name = "onnxruntime"
     precision = "fp32"
 
@@ -137,8 +163,10 @@ class OrtBackend(Backend):
         self.export_info = export_onnx(network, example_inputs, path)
         return path
 
-    def load(self, network: Any, example_inputs: tuple[np.ndarray, ...]) -> None:
-        self.open(self._export(network, example_inputs))
+    def load(
+        self, network: Any, example: tuple[np.ndarray, ...], calibration: Sequence[tuple[np.ndarray, ...]] = ()
+    ) -> None:
+        self.open(self._export(network, example))
 
     def open(self, path: str | Path) -> None:
         """Start a session on an exported model file (also what `lzbench time` uses)."""
@@ -182,8 +210,10 @@ class _FrameReader:
 
 
 class OrtInt8Backend(OrtBackend):
-    """int8 through onnxruntime's quantiser: static QDQ (per-channel weights, calibrated on the
-    frames in `calibration`, the training split's) when it has frames, dynamic otherwise.
+    """int8 through onnxruntime's quantiser: static QDQ with calibration frames, dynamic without.
+
+    Static: QDQ, per-channel weights, MinMax ranges over the frames `load` is given as `calibration`
+    (the runner passes `calibration_frames` of the training split's).
 
     `fp32_ends` (default) keeps the first and the last convolution in fp32: the first sees the raw
     five channels, whose ranges differ by orders of magnitude, and the last writes the logits whose
@@ -192,7 +222,7 @@ class OrtInt8Backend(OrtBackend):
 
     name = "ort-int8"
     precision = "int8"
-    wants_calibration = True
+    calibration_frames = 8  # training frames the static quantiser's MinMax ranges are taken over
 
     def __init__(self, threads: int | None = None, device: str = "cpu", mode: str = "auto",
                  fp32_ends: bool = True, **kw: Any):
@@ -204,26 +234,28 @@ class OrtInt8Backend(OrtBackend):
         self.kept_fp32: list[str] = []
         self.quant_mode = ""
 
-    def load(self, network: Any, example_inputs: tuple[np.ndarray, ...]) -> None:
+    def load(
+        self, network: Any, example: tuple[np.ndarray, ...], calibration: Sequence[tuple[np.ndarray, ...]] = ()
+    ) -> None:
         from onnxruntime import quantization as q
 
         fp32 = self._workdir() / "model-fp32.onnx"
-        self.export_info = export_onnx(network, example_inputs, fp32)
+        self.export_info = export_onnx(network, example, fp32)
         out = self.model_path or self._workdir() / "model-int8.onnx"
         prep = self._workdir() / "model-prep.onnx"
         try:  # shape inference + graph clean-up, which the static quantiser wants
             q.quant_pre_process(str(fp32), str(prep), skip_symbolic_shape=True)
         except Exception:  # noqa: BLE001 - pre-processing is an optimisation, never required
             prep = fp32
-        frames = list(self.calibration) or []
+        frames = list(calibration)
         static = self.mode == "static" or (self.mode == "auto" and frames)
         self.kept_fp32 = _end_convolutions(prep) if self.fp32_ends else []
         if static:
-            names = input_names(len(example_inputs))
+            names = input_names(len(example))
             q.quantize_static(
                 str(prep),
                 str(out),
-                _FrameReader(names, frames or [example_inputs]),
+                _FrameReader(names, frames or [example]),
                 quant_format=q.QuantFormat.QDQ,
                 per_channel=True,
                 activation_type=q.QuantType.QUInt8,

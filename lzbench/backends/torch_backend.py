@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import copy
 import warnings
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -109,10 +110,14 @@ def fold_batchnorm(network: Any) -> list[str]:
 
 
 class TorchBackend(Backend):
+    """Eager fp32 under inference_mode: the reference every other backend is checked against."""
+
     name = "torch"
     precision = "fp32"
 
-    def load(self, network: Any, example_inputs: tuple[np.ndarray, ...]) -> None:
+    def load(
+        self, network: Any, example: tuple[np.ndarray, ...], calibration: Sequence[tuple[np.ndarray, ...]] = ()
+    ) -> None:
         import torch
 
         self._torch = torch
@@ -162,7 +167,9 @@ class TorchBf16Backend(TorchBackend):
         self.scripted = False
         self.compiled = False
 
-    def load(self, network: Any, example_inputs: tuple[np.ndarray, ...]) -> None:
+    def load(
+        self, network: Any, example: tuple[np.ndarray, ...], calibration: Sequence[tuple[np.ndarray, ...]] = ()
+    ) -> None:
         import torch
 
         self._torch = torch
@@ -173,15 +180,15 @@ class TorchBf16Backend(TorchBackend):
         if self.mode == "autocast":
             self.network = net.to(memory_format=torch.channels_last)
             return
-        net = self._fold_checked(net, example_inputs)
+        net = self._fold_checked(net, example)
         net = net.to(torch.bfloat16).to(memory_format=torch.channels_last)
         for p in net.parameters():
             p.requires_grad_(False)
         self.network = net
         if self.mode == "compile":
-            self.network = self._compile(net, example_inputs)
+            self.network = self._compile(net, example)
         if self.mode == "frozen" or (self.mode == "compile" and not self.compiled):
-            self.network = self._freeze(net, example_inputs)
+            self.network = self._freeze(net, example)
 
     def _compile(self, net: Any, example_inputs: tuple[np.ndarray, ...]) -> Any:
         torch = self._torch

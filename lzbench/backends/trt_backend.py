@@ -10,6 +10,7 @@ runner's parity check on real frames is what shows the engine really works (ecos
 from __future__ import annotations
 
 import importlib.util
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -31,6 +32,8 @@ def _torch_trt_importable() -> bool:
 
 
 class TensorRTBackend(Backend):
+    """TensorRT fp16 on an NVIDIA GPU, via onnxruntime's TensorRT provider or Torch-TensorRT."""
+
     name = "tensorrt"
     precision = "fp16"
 
@@ -56,7 +59,9 @@ class TensorRTBackend(Backend):
             "installed; install onnxruntime-gpu with TensorRT or torch-tensorrt on a CUDA machine"
         )
 
-    def load(self, network: Any, example_inputs: tuple[np.ndarray, ...]) -> None:
+    def load(
+        self, network: Any, example: tuple[np.ndarray, ...], calibration: Sequence[tuple[np.ndarray, ...]] = ()
+    ) -> None:
         reason = self.unavailable_reason()
         if reason:
             raise BackendUnavailableError(self.name, reason)
@@ -71,7 +76,7 @@ class TensorRTBackend(Backend):
                     "CPUExecutionProvider",
                 ],
             )
-            self._ort.load(network, example_inputs)
+            self._ort.load(network, example)
             return
         import torch
         import torch_tensorrt
@@ -82,7 +87,7 @@ class TensorRTBackend(Backend):
         precisions = {torch.half, torch.float} if self.fp16 else {torch.float}
         self._trt = torch_tensorrt.compile(
             net,
-            inputs=[torch_tensorrt.Input(tuple(a.shape), dtype=torch.float32) for a in example_inputs],
+            inputs=[torch_tensorrt.Input(tuple(a.shape), dtype=torch.float32) for a in example],
             enabled_precisions=precisions,
         )
 

@@ -51,12 +51,11 @@ def example_cloud(input_kind: str, n: int = 4096, seed: int = 0):
 def run(args: argparse.Namespace) -> int:
     import json
 
-    from lzbench.backends.ort_backend import export_onnx
+    from lzbench.backends.ort_backend import export_onnx, save_frames
     from lzbench.errors import DataError, OutputExistsError
     from lzbench.fsutil import write_text
     from lzbench.runner import PipelineSource, load_checkpoint_method
     from lzbench.scales import get_scale
-    from lzbench.timing import save_frames
 
     if args.out.exists() and not args.force:
         raise OutputExistsError(f"{args.out} exists; pass --force to overwrite it")

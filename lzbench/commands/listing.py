@@ -1,12 +1,15 @@
-"""List registered methods or datasets, optionally filtered by a glob pattern."""
+"""List registered methods, datasets or backends, optionally filtered by a glob pattern."""
 
 from __future__ import annotations
 
 import argparse
+import fnmatch
+import inspect
 import json
 
 SUMMARY = {"methods": "list registered methods (name, input, parameter count)",
-           "datasets": "list registered datasets (name, kind)"}
+           "datasets": "list registered datasets (name, kind)",
+           "backends": "list inference backends in run order (name, available here or why not)"}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -26,10 +29,33 @@ def method_records(patterns: list[str]) -> list[dict]:
 
 
 def dataset_records(patterns: list[str]) -> list[dict]:
-    from lzbench.registry import _DATASETS, list_datasets
+    from lzbench.registry import get_dataset_class, list_datasets
 
-    return [{"name": n, "kind": getattr(_DATASETS[n], "kind", "real"),
-             "description": getattr(_DATASETS[n], "description", "")} for n in list_datasets(patterns)]
+    out = []
+    for name in list_datasets(patterns):
+        cls = get_dataset_class(name)
+        out.append({"name": name, "kind": getattr(cls, "kind", "real"), "description": getattr(cls, "description", "")})
+    return out
+
+
+def backend_records(patterns: list[str]) -> list[dict]:
+    """Backends in run order; `available` is checked here and now (runtime installed, device found)."""
+    from lzbench.backends import get_backend_class, list_backends
+
+    out = []
+    for name in list_backends():
+        if not any(fnmatch.fnmatchcase(name, p) for p in patterns):
+            continue
+        try:
+            cls = get_backend_class(name)
+        except ImportError as exc:  # a third-party backend whose module is missing: list it, say why
+            out.append({"name": name, "available": False, "reason": f"cannot import: {exc}", "description": ""})
+            continue
+        reason = cls.unavailable_reason()
+        doc = inspect.getdoc(cls) or ""
+        out.append({"name": name, "available": reason is None, "reason": reason,
+                    "description": doc.splitlines()[0] if doc else ""})
+    return out
 
 
 def _print(records: list[dict], as_json: bool, cols: list[str]) -> int:
@@ -51,6 +77,16 @@ def run_methods(args: argparse.Namespace) -> int:
 
 def run_datasets(args: argparse.Namespace) -> int:
     return _print(dataset_records(args.pattern), args.json, ["name", "kind", "description"])
+
+
+def run_backends(args: argparse.Namespace) -> int:
+    records = backend_records(args.pattern)
+    if args.json:
+        return _print(records, True, [])
+    rows = [{"name": r["name"], "available": "yes" if r["available"] else f"no: {r['reason']}",
+             "description": r["description"]} for r in records]
+    # the reason a backend is unavailable can be long: last, so it does not widen the other columns
+    return _print(rows, False, ["name", "description", "available"])
 
 
 run = run_methods
