@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 
@@ -27,6 +28,26 @@ class UnknownNameError(LzbenchError, KeyError):
 
     def __str__(self) -> str:  # KeyError would add quotes around the message
         return self.args[0]
+
+
+class OptionError(LzbenchError, ValueError):
+    """A method option that is unknown or has a bad value, or a scale the method has no settings for.
+
+    A ValueError too, since callers (`lzbench train`) have long caught bad options as ValueError.
+    `allowed` holds what would have been accepted (option names, or values as Python literals).
+    """
+
+    def __init__(self, method: str, option: str, problem: str, allowed: Sequence[str] = (),
+                 allowed_label: str = "allowed"):
+        self.method, self.option, self.problem, self.allowed = method, option, problem, tuple(allowed)
+        self.allowed_label = allowed_label
+        message = f"{method}: option {option!r} {problem}"
+        if self.allowed:
+            message += f"; {allowed_label}: {', '.join(self.allowed)}"
+        super().__init__(message)
+
+    def __reduce__(self):  # picklable (worker processes), though __init__ does not take the message
+        return type(self), (self.method, self.option, self.problem, self.allowed, self.allowed_label)
 
 
 class OutputExistsError(LzbenchError, FileExistsError):

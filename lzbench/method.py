@@ -11,21 +11,188 @@ scans in the sensor frame. Both receive `PointCloud`s with internal labels 0/1/2
 
 Learned methods also provide `network()` (a torch.nn.Module without auxiliary heads, for export)
 and `network_inputs(inputs)` (the tuple of arrays that module takes). A backend is handed those two.
+
+Options. A method declares its settings once, as a frozen dataclass `Options` (a `MethodOptions`
+subclass: one typed field with its default per option, `Literal[...]` for named choices) and
+`SCALES`, the fields each benchmark scale changes. `resolve_options` merges defaults < scale preset <
+the caller's overrides, rejects unknown names, wrong types and values outside a Literal with one
+`OptionError`, and returns the dataclass; the method reads `self.settings.<name>`, and `config()`
+(the checkpoint key, results.json) is `settings.as_dict()` after the method, scale and seed.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+import numbers
+import reprlib
+import types
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal, Self, TypeVar, Union, get_args, get_origin, get_type_hints
 
 import numpy as np
 
-from lzbench.errors import DataError
+from lzbench.errors import DataError, OptionError
 from lzbench.types import NON_LZ, PointCloud
 
 INPUT_KINDS = ("map-crop", "raw-scan")
+
+
+# ---- options ----------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class MethodOptions:
+    """Base of a method's options: subclass it as a frozen dataclass, one typed field per option.
+
+    Every field needs a default (the method's reference configuration); supported types are bool,
+    int, float (ints accepted), str, Literal[...], None, unions of these, tuple[T, ...] / tuple[T, T]
+    (lists accepted) and dict[K, V]. `option()` adds a normaliser or drops a None from `as_dict()`.
+    """
+
+    def as_dict(self) -> dict[str, Any]:
+        """The options in field order, JSON-able: tuples become lists (as JSON would write them)."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if value is None and f.metadata.get("omit_none"):
+                continue
+            out[f.name] = list(value) if isinstance(value, tuple) else value
+        return out
+
+    def complete(self, method: str) -> Self:
+        """Fill options derived from others and check combinations (raise OptionError); self by default.
+
+        Subclasses return `dataclasses.replace(self, ...)` to fill derived values.
+        """
+        return self
+
+
+def option(default: Any, *, normalise: Callable[[Any], Any] | None = None, omit_none: bool = False) -> Any:
+    """A field of a MethodOptions dataclass that needs more than a plain default.
+
+    `normalise` maps an accepted value to the stored one (e.g. `float` so that `cell=3` is stored
+    as 3.0); `omit_none` leaves the option out of `as_dict()` (and so out of `config()`) while it is None,
+    for options that were added after checkpoints keyed without them.
+    """
+    return dataclasses.field(default=default, metadata={"normalise": normalise, "omit_none": omit_none})
+
+
+OptionsT = TypeVar("OptionsT", bound=MethodOptions)
+
+
+def resolve_options(options_cls: type[OptionsT], method: str, scale: str,
+                    scales: Mapping[str, Mapping[str, Any]], overrides: Mapping[str, Any]) -> OptionsT:
+    """Defaults < `scales[scale]` < `overrides`, validated against the field types of `options_cls`.
+
+    Raises OptionError naming `method` for an unknown scale, an unknown option (listing the known
+    ones), a value outside a Literal (listing the allowed ones) or of the wrong type.
+    """
+    if scale not in scales:
+        raise OptionError(method, "scale", f"cannot be {scale!r}", [repr(k) for k in scales])
+    known = [f.name for f in dataclasses.fields(options_cls)]
+    for where, values in ((f" (set by scale preset {scale!r})", scales[scale]), ("", overrides)):
+        unknown = sorted(set(values) - set(known))
+        if unknown:
+            also = f" (also unknown: {', '.join(map(repr, unknown[1:]))})" if unknown[1:] else ""
+            raise OptionError(method, unknown[0], f"is unknown{where}{also}", sorted(known), "known options")
+    merged = {**scales[scale], **overrides}
+    hints = _option_types(options_cls)
+    values: dict[str, Any] = {}
+    for f in dataclasses.fields(options_cls):
+        if f.name not in merged:
+            continue
+        value, tp = merged[f.name], hints[f.name]
+        if not _accepts(value, tp):
+            allowed = _literal_values(tp)
+            if allowed is not None:
+                raise OptionError(method, f.name, f"cannot be {reprlib.repr(value)}", allowed)
+            raise OptionError(method, f.name, f"must be {_describe(tp)}, got {reprlib.repr(value)} "
+                                              f"({type(value).__name__})")
+        normalise = f.metadata.get("normalise")
+        values[f.name] = normalise(value) if normalise is not None else value
+    return options_cls(**values).complete(method)
+
+
+@functools.cache
+def _option_types(options_cls: type) -> dict[str, Any]:
+    # resolved once per class: the fields' annotations are strings under `from __future__ import annotations`
+    return get_type_hints(options_cls)
+
+
+def _members(tp: Any) -> tuple[Any, ...]:
+    """The members of a union (X | Y, Optional[X]), or (tp,)."""
+    return get_args(tp) if get_origin(tp) in (Union, types.UnionType) else (tp,)
+
+
+def _literal_values(tp: Any) -> list[str] | None:
+    """The allowed values (as literals) of a Literal, possibly with None; None for any other type."""
+    members = _members(tp)
+    if not any(get_origin(m) is Literal for m in members):
+        return None
+    out: list[str] = []
+    for m in members:
+        if get_origin(m) is Literal:
+            out += [repr(a) for a in get_args(m)]
+        elif m is type(None):
+            out.append("None")
+        else:
+            return None  # a Literal beside another type: the message describes the types instead
+    return out
+
+
+def _accepts(value: Any, tp: Any) -> bool:
+    if tp is Any:
+        return True
+    origin, args = get_origin(tp), get_args(tp)
+    if origin in (Union, types.UnionType):
+        return any(_accepts(value, a) for a in args)
+    if origin is Literal:  # the type first: True is not 1, 1 is not 1.0, and arrays never compare
+        return any(type(value) is type(a) and value == a for a in args)
+    if tp is type(None):
+        return value is None
+    if tp is bool:
+        return isinstance(value, bool | np.bool_)
+    if tp is int:
+        return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+    if tp is float:
+        return isinstance(value, numbers.Real) and not isinstance(value, bool | np.bool_)
+    if tp is str:
+        return isinstance(value, str)
+    if tp is tuple or origin is tuple:
+        if not isinstance(value, tuple | list):
+            return False
+        if len(args) == 2 and args[1] is Ellipsis:
+            return all(_accepts(v, args[0]) for v in value)
+        return not args or (len(value) == len(args) and all(_accepts(v, a) for v, a in zip(value, args)))
+    if tp is dict or origin is dict:
+        if not isinstance(value, dict):
+            return False
+        return not args or all(_accepts(k, args[0]) and _accepts(v, args[1]) for k, v in value.items())
+    raise TypeError(f"unsupported option type {tp!r}")  # a mistake in an Options class, not in the input
+
+
+def _describe(tp: Any, plural: bool = False) -> str:
+    """`tp` in words for an error message: "a number or None", "a list of ints"."""
+    origin, args = get_origin(tp), get_args(tp)
+    if origin in (Union, types.UnionType):
+        return " or ".join(_describe(a, plural) for a in args)
+    if origin is Literal:
+        return ("values among " if plural else "one of ") + ", ".join(repr(a) for a in args)
+    if tp is type(None):
+        return "None"
+    if tp is tuple or origin is tuple:
+        if len(args) == 2 and args[1] is Ellipsis:
+            inner = f"of {_describe(args[0], True)}"
+        else:
+            inner = f"of {len(args)} ({', '.join(_describe(a) for a in args)})" if args else ""
+        return f"{'lists' if plural else 'a list'} {inner}".rstrip()
+    if tp is dict or origin is dict:
+        inner = f" of {_describe(args[0], True)} to {_describe(args[1], True)}" if args else ""
+        return ("dicts" if plural else "a dict") + inner
+    names = {bool: ("a bool", "bools"), int: ("an int", "ints"), float: ("a number", "numbers"),
+             str: ("a string", "strings"), Any: ("anything", "anything")}
+    return names[tp][plural] if tp in names else repr(tp)
 
 
 class Method(ABC):
@@ -36,17 +203,34 @@ class Method(ABC):
     # fit() trains through lzbench.nn.Trainer, so it runs data-parallel under torchrun (`lzbench train`)
     distributed: ClassVar[bool] = False
     description: ClassVar[str] = ""
+    # Typed options and their per-scale presets (module docstring). A method that keeps the base
+    # `MethodOptions` takes any keyword options unchecked and reports them as given.
+    Options: ClassVar[type[MethodOptions]] = MethodOptions
+    SCALES: ClassVar[Mapping[str, Mapping[str, Any]]] = {}
 
     def __init__(self, scale: str = "quick", seed: int = 0, device: str = "cpu", **config: Any):
         self.scale = scale
         self.seed = int(seed)
         self.device = device
+        # The options as passed (convpoint, fidnet and scherer record all resolved ones instead): checkpoints
+        # store them as init.options and rebuild the method with create_method(**options).
         self.options: dict[str, Any] = dict(config)
+        self.settings: MethodOptions = self.resolve_options(scale, config) if self._typed() else MethodOptions()
+
+    @classmethod
+    def _typed(cls) -> bool:
+        return cls.Options is not MethodOptions
+
+    @classmethod
+    def resolve_options(cls, scale: str, overrides: Mapping[str, Any]) -> MethodOptions:
+        """This method's options at `scale` with `overrides` (OptionError if one is bad)."""
+        return resolve_options(cls.Options, cls.name, scale, cls.SCALES, overrides)
 
     # ---- description -------------------------------------------------------------------------
     def config(self) -> dict[str, Any]:
         """Every setting that changes the result (JSON-able); part of the checkpoint cache key."""
-        return {"method": self.name, "scale": self.scale, "seed": self.seed, **self.options}
+        options = self.settings.as_dict() if self._typed() else self.options
+        return {"method": self.name, "scale": self.scale, "seed": self.seed, **options}
 
     @classmethod
     def options_for_dataset(cls, card: dict[str, Any]) -> dict[str, Any]:

@@ -21,7 +21,7 @@ Where the paper and the code differ, both are options (defaults follow the paper
   x and y scaled independently to the crop) or "metric" with `pixel_m` (one pixel size on both
   axes: the paper's "each pixel captures 0.11 m^2" holds for every crop, partial in-flight crops
   included); `size` the image edge (300); see `lzbench.pipeline.ortho`. The paper scale uses
-  minmax; the CPU quick preset uses metric 0.78 m pixels (SCALE_CONFIG, docs/perf/cenet-quick.md).
+  minmax; the CPU quick preset uses metric 0.78 m pixels (`SCALES`, docs/perf/scale-presets.md).
 - `backproject` (ortho): "pixel" (paper: each point takes its pixel's label) or "knn" (the code
   runs its KNN post-processing on the orthographic range image too).
 - `normalisation`: "train" (statistics of the training split's images; our default, since the code's
@@ -43,15 +43,16 @@ import hashlib
 import json
 import time
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch
 from torch import nn
 
 from lzbench.errors import DataError
-from lzbench.method import Method
+from lzbench.method import Method, MethodOptions
 from lzbench.metrics import ConfusionMatrix
 from lzbench.nn.augment import AugmentConfig, augment_cloud
 from lzbench.nn.blocks import BasicConv2d, count_params, make_res_layer, scale_channels, upsample_to
@@ -109,17 +110,68 @@ class CENetNetwork(nn.Module):
 
 
 # ---- shared method code ---------------------------------------------------------------------------
-COMMON_DEFAULTS: dict[str, Any] = {
-    "width": 1.0, "activation": "hardswish", "aux_heads": True,
-    "epochs": 100, "batch_size": 6, "lr": 0.01, "min_lr": 1e-4, "warmup_epochs": 1.0, "cycle_epochs": 50,
-    "momentum": 0.9, "weight_decay": 1e-4, "optimizer": "sgd",
-    "lovasz_weight": 1.5, "boundary_weight": 1.0, "aux_weights": (1.0, 1.0, 1.0), "prob_clamp": None,
-    "select_on": "point", "amp": True, "augment": True, "drop_last": True, "resume": True, "workers": 0,
-    "normalisation": "train", "argmax": "lz-nonlz",
-    "knn": 7, "search": 7, "sigma": 1.0, "cutoff": 2.0, "fallback": "non-lz",
-}
-NORMALISATIONS = ("train", "kitti", "aerial")
-ARGMAXES = ("lz-nonlz", "all")
+# Named choices of the shared building blocks, checked when a method is built rather than when it
+# first trains or projects (tests/test_method_options.py keeps them equal to their sources).
+Activation = Literal["hardswish", "leakyrelu", "relu", "silu"]  # lzbench.nn.blocks.ACTIVATIONS
+Fallback = Literal["non-lz", "lz", "unlabeled"]  # lzbench.pipeline.spherical.FALLBACKS
+Sensor = Literal["vlp16", "avia"]  # lzbench.pipeline.spherical.SENSOR_FOV
+
+
+@dataclass(frozen=True)
+class CENetOptions(MethodOptions):
+    """Options of both registrations (module docstring); the defaults are the paper's configuration."""
+
+    width: float = 1.0
+    activation: Activation = "hardswish"
+    aux_heads: bool = True
+    epochs: int = 100
+    batch_size: int = 6
+    lr: float = 0.01
+    min_lr: float = 1e-4
+    warmup_epochs: float = 1.0
+    cycle_epochs: float | None = 50  # None: one cosine cycle over the whole run
+    momentum: float = 0.9
+    weight_decay: float = 1e-4
+    optimizer: Literal["sgd", "adamw"] = "sgd"
+    lovasz_weight: float = 1.5
+    boundary_weight: float = 1.0
+    aux_weights: tuple[float, ...] = (1.0, 1.0, 1.0)
+    prob_clamp: float | None = None
+    select_on: Literal["point", "pixel"] = "point"
+    amp: bool = True
+    augment: bool | dict[str, Any] | None = True  # a dict: AugmentConfig fields; False / None: off
+    drop_last: bool = True
+    resume: bool = True
+    workers: int = 0
+    normalisation: Literal["train", "kitti", "aerial"] = "train"
+    argmax: Literal["lz-nonlz", "all"] = "lz-nonlz"
+    knn: int = 7
+    search: int = 7
+    sigma: float = 1.0
+    cutoff: float = 2.0
+    fallback: Fallback = "non-lz"
+
+
+@dataclass(frozen=True)
+class CENetOrthoOptions(CENetOptions):
+    size: int = 300
+    winner: Literal["highest", "nearest", "lowest"] = "highest"
+    ortho_scale: Literal["minmax", "metric"] = "minmax"
+    pixel_m: float | None = None
+    drop_index0: bool = False
+    backproject: Literal["pixel", "knn"] = "pixel"
+
+
+@dataclass(frozen=True)
+class CENetSphericalOptions(CENetOptions):
+    sensor: Sensor = "vlp16"
+    H: int | None = None  # H .. fov_h: None takes the sensor's value
+    W: int | None = None
+    fov_up: float | None = None
+    fov_down: float | None = None
+    fov_h: float | None = None
+    backproject: Literal["knn", "pixel"] = "knn"
+    W_div: int = 1
 
 
 class _CENetMethod(Method):
@@ -128,39 +180,22 @@ class _CENetMethod(Method):
     learned: ClassVar[bool] = True
     distributed: ClassVar[bool] = True  # trains with lzbench.nn.Trainer
     reference_params: ClassVar[int] = 6_773_196
-    DEFAULTS: ClassVar[dict[str, Any]] = {}
-    SCALE_CONFIG: ClassVar[dict[str, dict[str, Any]]] = {}
+    settings: CENetOptions
 
     def __init__(self, scale: str = "quick", seed: int = 0, device: str = "cpu", **config: Any):
         super().__init__(scale=scale, seed=seed, device=device, **config)
-        if scale not in self.SCALE_CONFIG:
-            raise ValueError(f"{self.name}: no settings for scale {scale!r}; "
-                             f"known: {', '.join(self.SCALE_CONFIG)}")
-        known = {**COMMON_DEFAULTS, **self.DEFAULTS}
-        unknown = sorted(set(config) - set(known))
-        if unknown:
-            raise ValueError(f"{self.name}: unknown options {unknown}; known: {', '.join(sorted(known))}")
-        self.settings: dict[str, Any] = {**known, **self.SCALE_CONFIG[scale], **config}
         s = self.settings
-        if s["normalisation"] not in NORMALISATIONS:
-            raise ValueError(f"normalisation must be one of {NORMALISATIONS}, got {s['normalisation']!r}")
-        if s["argmax"] not in ARGMAXES:
-            raise ValueError(f"argmax must be one of {ARGMAXES}, got {s['argmax']!r}")
         self.torch_device = resolve_device(device)
         with torch.random.fork_rng(devices=[]):  # the initial weights depend on the seed only
             torch.manual_seed(self.seed)
-            self.model = CENetNetwork(IN_CHANNELS, NUM_CLASSES, float(s["width"]), bool(s["aux_heads"]),
-                                      s["activation"])
+            self.model = CENetNetwork(IN_CHANNELS, NUM_CLASSES, float(s.width), bool(s.aux_heads),
+                                      s.activation)
         self.model.to(self.torch_device).eval()
         self.mean, self.std = self._fixed_stats()
         self.fitted = False
         self._deploy: nn.Module | None = None
 
     # ---- description ------------------------------------------------------------------------------
-    def config(self) -> dict[str, Any]:
-        return {"method": self.name, "scale": self.scale, "seed": self.seed,
-                **{k: (list(v) if isinstance(v, tuple) else v) for k, v in self.settings.items()}}
-
     def num_params(self) -> int:
         """Parameters of the whole network, auxiliary heads included (as `reference_params`)."""
         return count_params(self.model)
@@ -175,7 +210,7 @@ class _CENetMethod(Method):
     def _fixed_stats(self) -> tuple[np.ndarray, np.ndarray]:
         from lzbench.pipeline.ortho import AERIAL_MEAN, AERIAL_STD, KITTI_MEAN, KITTI_STD
 
-        if self.settings["normalisation"] == "aerial":
+        if self.settings.normalisation == "aerial":
             return AERIAL_MEAN.copy(), AERIAL_STD.copy()
         return KITTI_MEAN.copy(), KITTI_STD.copy()  # "train" before fit() has seen the training split
 
@@ -197,14 +232,14 @@ class _CENetMethod(Method):
 
     def pixel_labels(self, logits: np.ndarray) -> np.ndarray:
         """(H, W) uint8 from (C, H, W) logits: argmax over LZ / non-LZ, or over all outputs."""
-        if self.settings["argmax"] == "all":
+        if self.settings.argmax == "all":
             return logits.argmax(axis=0).astype(np.uint8)
         return (logits[1:3].argmax(axis=0) + 1).astype(np.uint8)
 
     def finish(self, outputs: Any, inputs: dict[str, Any], cloud: PointCloud) -> np.ndarray:
         logits = _as_logits(outputs)
         labels = self.backproject(self.pixel_labels(logits), inputs["proj"], cloud)
-        if self.settings["argmax"] != "all":  # points outside a metric image: the safe answer
+        if self.settings.argmax != "all":  # points outside a metric image: the safe answer
             labels[labels == UNLABELED] = NON_LZ
         return labels.astype(np.uint8, copy=False)
 
@@ -233,7 +268,7 @@ class _CENetMethod(Method):
         except RuntimeError as exc:
             theirs = state.get("config", {}).get("width")
             raise DataError(None, f"{self.name} state does not fit this network (state width {theirs}, "
-                                  f"this {self.settings['width']}): {str(exc).splitlines()[0]}") from exc
+                                  f"this {self.settings.width}): {str(exc).splitlines()[0]}") from exc
         self.mean = np.asarray(state["mean"], np.float32)
         self.std = np.asarray(state["std"], np.float32)
         self.fitted = bool(state.get("fitted", True))
@@ -254,7 +289,7 @@ class _CENetMethod(Method):
         return self._normalised(proj), self._label_image(proj, cloud.labels)
 
     def _augment_config(self) -> AugmentConfig | None:
-        a = self.settings["augment"]
+        a = self.settings.augment
         if a is False or a is None:
             return None
         return AugmentConfig(**a) if isinstance(a, dict) else AugmentConfig()
@@ -279,7 +314,7 @@ class _CENetMethod(Method):
         self._deploy = None
 
         train_proj = [self.project(c) for c in train]
-        if s["normalisation"] == "train":
+        if s.normalisation == "train":
             from lzbench.pipeline.ortho import channel_stats
 
             self.mean, self.std = channel_stats(train_proj)
@@ -289,14 +324,14 @@ class _CENetMethod(Method):
         fixed = None if aug is not None else [(self._normalised(p), self._label_image(p, c.labels))
                                               for p, c in zip(train_proj, train)]
         del train_proj
-        batches = _EpochBatches(self, train, fixed, aug, int(s["batch_size"]), bool(s["drop_last"]),
-                                int(s["workers"]))
+        batches = _EpochBatches(self, train, fixed, aug, int(s.batch_size), bool(s.drop_last),
+                                int(s.workers))
         val_inputs = [self.prepare(c) for c in val]
         val_pixel_labels = [self._label_image(inp["proj"], c.labels) for inp, c in zip(val_inputs, val)]
 
         def validate(model: nn.Module) -> dict[str, float]:
             point, pixel = ConfusionMatrix("strict"), ConfusionMatrix("reference")
-            bs = int(s["batch_size"])
+            bs = int(s.batch_size)
             for start in range(0, len(val), bs):
                 chunk = val_inputs[start:start + bs]
                 x = torch.from_numpy(np.stack([inp["image"] for inp in chunk])).to(self.torch_device)
@@ -311,17 +346,17 @@ class _CENetMethod(Method):
                     "iou_non_lz": p["iou_non_lz"], "pixel_miou": q["miou"]}
 
         cfg = TrainConfig(
-            epochs=int(s["epochs"]), batch_size=int(s["batch_size"]), lr=float(s["lr"]),
-            optimizer=s["optimizer"], momentum=float(s["momentum"]), weight_decay=float(s["weight_decay"]),
-            warmup_epochs=float(s["warmup_epochs"]), lovasz_weight=float(s["lovasz_weight"]),
-            boundary_weight=float(s["boundary_weight"]), aux_weights=tuple(s["aux_weights"]),
-            select_on=s["select_on"], amp=bool(s["amp"]), seed=self.seed, device=str(self.torch_device),
-            min_lr=float(s["min_lr"]), cycle_epochs=s["cycle_epochs"], prob_clamp=s["prob_clamp"])
+            epochs=int(s.epochs), batch_size=int(s.batch_size), lr=float(s.lr),
+            optimizer=s.optimizer, momentum=float(s.momentum), weight_decay=float(s.weight_decay),
+            warmup_epochs=float(s.warmup_epochs), lovasz_weight=float(s.lovasz_weight),
+            boundary_weight=float(s.boundary_weight), aux_weights=tuple(s.aux_weights),
+            select_on=s.select_on, amp=bool(s.amp), seed=self.seed, device=str(self.torch_device),
+            min_lr=float(s.min_lr), cycle_epochs=s.cycle_epochs, prob_clamp=s.prob_clamp)
         trainer = Trainer(self.model, cfg, weights, ignore_index=UNLABELED)
         checkpoint, temporary = None, False
         if workdir is not None:
             checkpoint = Path(workdir) / f"{self.name}-trainer.pt"
-        elif s["resume"]:
+        elif s.resume:
             # keyed by the settings and the data, so an interrupted run resumes and no other does
             checkpoint, temporary = self._resume_path(train, val), True
         result = trainer.fit(batches, validate if val else None, checkpoint=checkpoint, progress=progress)
@@ -337,16 +372,16 @@ class _CENetMethod(Method):
             "best_val_pixel_miou": result["best_val_pixel_miou"], "best_epoch": result["best_epoch"],
             "select_on": result["select_on"], "final_loss": result["final_loss"],
             "first_loss": result["history"][0]["loss"] if result["history"] else None,
-            "train_samples": len(train), "val_samples": len(val), "width": float(s["width"]),
+            "train_samples": len(train), "val_samples": len(val), "width": float(s.width),
             "params": self.num_params(), "steps": result["steps"], "device": result["device"],
             "amp": result["amp"], "resumed_from": result["resumed_from"], "world_size": result["world_size"],
             "class_weights": [round(float(w), 4) for w in weights],
-            "normalisation": s["normalisation"],
+            "normalisation": s.normalisation,
         }
 
 
     def _resume_path(self, train: Sequence[PointCloud], val: Sequence[PointCloud]) -> Path:
-        from lzbench.dataset import cache_dir
+        from lzbench.fsutil import cache_dir
 
         h = hashlib.sha256(json.dumps(self.config(), sort_keys=True, default=str).encode())
         for c in [*train, *val]:  # a cheap fingerprint of the data: sizes, sums, label counts
@@ -447,45 +482,38 @@ class CENetOrtho(_CENetMethod):
     input: ClassVar[str] = "map-crop"
     description: ClassVar[str] = ("CENet (ResNet-34, Hardswish, 3 aux heads) on the 300x300 orthographic "
                                   "image of 100 m map crops; the paper's method")
-    DEFAULTS: ClassVar[dict[str, Any]] = {
-        "size": 300, "winner": "highest", "ortho_scale": "minmax", "pixel_m": None, "drop_index0": False,
-        "backproject": "pixel",
-    }
-    SCALE_CONFIG: ClassVar[dict[str, dict[str, Any]]] = {
+    Options: ClassVar[type[MethodOptions]] = CENetOrthoOptions
+    settings: CENetOrthoOptions
+    SCALES: ClassVar[dict[str, dict[str, Any]]] = {
         # seconds: a few steps of a narrow net on small images (tests, CI)
         "smoke": {"width": 0.125, "size": 64, "epochs": 16, "batch_size": 2, "cycle_epochs": None},
-        # minutes on 2 CPU cores; a smaller image keeps each step affordable. AdamW (lr 3e-3) instead
-        # of the paper's SGD: on quick holyrood it reached val mIoU 0.795 vs 0.751 for SGD at the same
-        # cost. A fixed metric pixel (100 m / 128 px) instead of the paper's per-axis min-max: the
-        # in-flight validation crops are partial (36-100 m of the 100 m box), which min-max stretches
-        # up to 2.8x along one axis; metric pixels gave 0.862 / 0.831 / 0.911 against 0.778 / 0.833 /
-        # 0.907 (docs/perf/cenet-quick.md). Paper scale keeps min-max, as the paper and its code.
+        # minutes on 2 CPU cores: a narrow net on a smaller image. AdamW and metric pixels (the
+        # in-flight validation crops are partial, which min-max would stretch) won the quick sweeps:
+        # docs/perf/scale-presets.md. Paper scale keeps min-max, as the paper and its code.
         "quick": {"width": 0.125, "size": 128, "epochs": 12, "batch_size": 4, "cycle_epochs": None,
                   "warmup_epochs": 1.0, "optimizer": "adamw", "lr": 0.003,
                   "ortho_scale": "metric", "pixel_m": 100.0 / 128},
-        # the paper (docs/reference.md §1.6): full width, 300 x 300, 100 epochs, batch 6, two cosine cycles
-        "paper": {"width": 1.0, "size": 300, "epochs": 100, "batch_size": 6, "cycle_epochs": 50,
-                  "workers": 6},
+        # the defaults are the paper's (docs/reference.md §1.6: full width, 300 x 300, 100 epochs,
+        # batch 6, two cosine cycles); a GPU run also builds its batches on 6 threads
+        "paper": {"workers": 6},
     }
 
     def project(self, cloud: PointCloud):
         from lzbench.pipeline.ortho import project_ortho
 
         s = self.settings
-        return project_ortho(cloud.xyz, cloud.intensity, size=int(s["size"]), winner=s["winner"],
-                             scale=s["ortho_scale"], pixel_m=s["pixel_m"], drop_index0=bool(s["drop_index0"]))
+        return project_ortho(cloud.xyz, cloud.intensity, size=int(s.size), winner=s.winner,
+                             scale=s.ortho_scale, pixel_m=s.pixel_m, drop_index0=bool(s.drop_index0))
 
     def backproject(self, pixel_labels: np.ndarray, proj, cloud: PointCloud) -> np.ndarray:
         from lzbench.pipeline.ortho import backproject_ortho
         from lzbench.pipeline.spherical import knn_backproject
 
         s = self.settings
-        if s["backproject"] == "pixel":
+        if s.backproject == "pixel":
             return backproject_ortho(pixel_labels, proj).astype(np.uint8)
-        if s["backproject"] == "knn":
-            return knn_backproject(pixel_labels, proj, knn=int(s["knn"]), search=int(s["search"]),
-                                   sigma=float(s["sigma"]), cutoff=float(s["cutoff"]), fallback=s["fallback"])
-        raise ValueError(f"backproject must be 'pixel' or 'knn', got {s['backproject']!r}")
+        return knn_backproject(pixel_labels, proj, knn=int(s.knn), search=int(s.search),
+                               sigma=float(s.sigma), cutoff=float(s.cutoff), fallback=s.fallback)
 
 
 @register_method("cenet-spherical")
@@ -495,16 +523,14 @@ class CENetSpherical(_CENetMethod):
     input: ClassVar[str] = "raw-scan"
     description: ClassVar[str] = ("CENet (ResNet-34, Hardswish, 3 aux heads) on the 16x2048 spherical "
                                   "range image of raw scans, KNN back-projection")
-    DEFAULTS: ClassVar[dict[str, Any]] = {
-        "sensor": "vlp16", "H": None, "W": None, "fov_up": None, "fov_down": None, "fov_h": None,
-        "backproject": "knn", "W_div": 1,
-    }
+    Options: ClassVar[type[MethodOptions]] = CENetSphericalOptions
+    settings: CENetSphericalOptions
     # CPU presets narrow the image of a 360-degree sensor (W_div); a narrow-FOV sensor such as the
-    # Livox Avia keeps its full (already small) image.
-    SCALE_CONFIG: ClassVar[dict[str, dict[str, Any]]] = {
+    # Livox Avia keeps its full (already small) image. The defaults are the paper's (as cenet-ortho).
+    SCALES: ClassVar[dict[str, dict[str, Any]]] = {
         "smoke": {"width": 0.125, "W_div": 8, "epochs": 2, "batch_size": 2, "cycle_epochs": None},
         "quick": {"width": 0.125, "W_div": 2, "epochs": 12, "batch_size": 4, "cycle_epochs": None},
-        "paper": {"width": 1.0, "epochs": 100, "batch_size": 6, "cycle_epochs": 50, "workers": 6},
+        "paper": {"workers": 6},
     }
 
     @classmethod
@@ -518,12 +544,12 @@ class CENetSpherical(_CENetMethod):
         from lzbench.pipeline.spherical import sensor_settings
 
         s = self.settings
-        kw = sensor_settings(s["sensor"])
+        kw = sensor_settings(s.sensor)
         if kw["W"] >= 512:
-            kw["W"] //= int(s["W_div"])
+            kw["W"] //= int(s.W_div)
         for k in ("H", "W", "fov_up", "fov_down", "fov_h"):
-            if s[k] is not None:
-                kw[k] = s[k]
+            if getattr(s, k) is not None:
+                kw[k] = getattr(s, k)
         return kw
 
     def project(self, cloud: PointCloud):
@@ -535,12 +561,10 @@ class CENetSpherical(_CENetMethod):
         from lzbench.pipeline.spherical import knn_backproject
 
         s = self.settings
-        if s["backproject"] == "knn":
-            return knn_backproject(pixel_labels, proj, knn=int(s["knn"]), search=int(s["search"]),
-                                   sigma=float(s["sigma"]), cutoff=float(s["cutoff"]), fallback=s["fallback"])
-        if s["backproject"] == "pixel":
+        if s.backproject == "pixel":
             return pixel_labels[proj.py, proj.px].astype(np.uint8)
-        raise ValueError(f"backproject must be 'knn' or 'pixel', got {s['backproject']!r}")
+        return knn_backproject(pixel_labels, proj, knn=int(s.knn), search=int(s.search),
+                               sigma=float(s.sigma), cutoff=float(s.cutoff), fallback=s.fallback)
 
 
 __all__ = ["CENetNetwork", "CENetOrtho", "CENetSpherical", "LZ", "NON_LZ"]

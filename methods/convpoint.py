@@ -53,8 +53,9 @@ from __future__ import annotations
 import copy
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch
@@ -62,8 +63,9 @@ import torch.nn.functional as F
 from scipy.spatial import cKDTree
 from torch import nn
 
+from lzbench.errors import OptionError
 from lzbench.fsutil import atomic_path
-from lzbench.method import Method, check_training_clouds, evenly_spaced
+from lzbench.method import Method, MethodOptions, check_training_clouds, evenly_spaced, option
 from lzbench.metrics import ConfusionMatrix
 from lzbench.registry import register_method
 from lzbench.types import LZ, NON_LZ, UNLABELED, PointCloud
@@ -73,35 +75,48 @@ REFERENCE_SCHEDULE = (2048, 1024, 256, 64, 16, 8)  # output points of cv1..cv6, 
 SAMPLERS = ("least-used", "fps", "random")
 KNN_BACKENDS = ("auto", "torch", "kdtree")
 
-# Per-scale settings. `paper`: reference width, the paper's 3,000 points / batch 24, 100 epochs of
-# 100 iterations (the LZ code's iterations per epoch; the paper trains every method 100 epochs).
-# `quick` quarters the width and uses batch 8 so training takes minutes on 2 CPU cores, and slides
-# its blocks by 16 m (tiling) rather than the LZ script's 8 m; `smoke` is for tests (a reduced point
-# schedule, so tiny blocks work). With a step as large as the block, the reference grid (truncation
-# toward zero) leaves the ring around 0 uncovered (a double-width cell there), so those scales use the
-# cells' centres.
-SCALE_CONFIG: dict[str, dict[str, Any]] = {
-    "smoke": {"width": 0.25, "npoints": 512, "batch_size": 4, "epochs": 2, "iters_per_epoch": 4,
-              "schedule": (256, 128, 64, 32, 16, 8), "sampler": "random", "val_every": 1,
-              "max_val_crops": 2, "val_step": 16.0, "test_step": 16.0, "grid": "centred"},
-    # sized so that `make bench` (all methods x three presets) stays within 30 minutes on 2 cores
-    "quick": {"width": 0.25, "npoints": 3000, "batch_size": 8, "epochs": 4, "iters_per_epoch": 8,
-              "schedule": REFERENCE_SCHEDULE, "sampler": "least-used", "val_every": 3, "max_val_crops": 2,
-              "val_step": 16.0, "test_step": 16.0, "grid": "centred"},
-    "paper": {"width": 1.0, "npoints": 3000, "batch_size": 24, "epochs": 100, "iters_per_epoch": 100,
-              "schedule": REFERENCE_SCHEDULE, "sampler": "least-used", "val_every": 1,
-              "max_val_crops": None, "val_step": 8.0, "test_step": 8.0, "grid": "reference"},
-}
 
-DEFAULTS: dict[str, Any] = {
-    "block_size": 16.0,
-    "test_batch": 8,
-    "bn_warm_start": True,
-    "accumulate": "logits",  # or "softmax"
-    "dropout": 0.5,
-    "lr": 1e-3,
-    "knn_backend": "auto",  # kdtree for CPU tensors (several times faster there), torch on CUDA
-}
+@dataclass(frozen=True)
+class ConvPointOptions(MethodOptions):
+    """ConvPoint's options (module docstring); the defaults are the paper's configuration."""
+
+    block_size: float = 16.0
+    test_batch: int = 8
+    bn_warm_start: bool = True
+    accumulate: Literal["logits", "softmax"] = "logits"
+    dropout: float = 0.5
+    lr: float = 1e-3
+    knn_backend: Literal["auto", "torch", "kdtree"] = "auto"  # kdtree on CPU (several times faster), torch on CUDA
+    # reference width, the paper's 3,000 points / batch 24, 100 epochs of 100 iterations (the LZ
+    # code's iterations per epoch; the paper trains every method 100 epochs)
+    width: float = 1.0
+    npoints: int = 3000
+    batch_size: int = 24
+    epochs: int = 100
+    iters_per_epoch: int = 100
+    schedule: tuple[int, ...] = option(REFERENCE_SCHEDULE, normalise=tuple)
+    sampler: Literal["least-used", "fps", "random"] = "least-used"
+    val_every: int = 1
+    max_val_crops: int | None = None
+    val_step: float = 8.0
+    test_step: float = 8.0
+    grid: Literal["reference", "centred"] = "reference"
+
+    def complete(self, method: str) -> ConvPointOptions:
+        problem = schedule_problem(self.schedule)
+        if problem:
+            raise OptionError(method, "schedule", problem)
+        if self.npoints < self.schedule[0]:
+            raise OptionError(method, "npoints", f"is {self.npoints}, below the first reduction "
+                                                 f"{self.schedule[0]} of the point schedule")
+        return self
+
+
+def schedule_problem(schedule: Sequence[int]) -> str | None:
+    """Why `schedule` cannot be SegBig's point schedule, or None if it can."""
+    if len(schedule) != 6 or any(a < b for a, b in zip(schedule, schedule[1:])) or schedule[-1] < 4:
+        return f"must be 6 non-increasing point counts >= 4, got {tuple(schedule)}"
+    return None
 
 
 # ---- neighbours ------------------------------------------------------------------------------------
@@ -285,8 +300,9 @@ class SegBig(nn.Module):
         if knn_backend not in KNN_BACKENDS:
             raise ValueError(f"knn_backend must be one of {KNN_BACKENDS}, got {knn_backend!r}")
         schedule = tuple(int(s) for s in schedule)
-        if len(schedule) != 6 or any(a < b for a, b in zip(schedule, schedule[1:])) or schedule[-1] < 4:
-            raise ValueError(f"schedule must be 6 non-increasing point counts >= 4, got {schedule}")
+        problem = schedule_problem(schedule)
+        if problem:
+            raise ValueError(f"schedule {problem}")
         self.schedule, self.sampler, self.knn_backend = schedule, sampler, knn_backend
         pl = max(4, int(round(64 * width)))
         self.convs = nn.ModuleDict()
@@ -414,25 +430,32 @@ class ConvPoint(Method):
     description: ClassVar[str] = ("ConvPoint SegBig (continuous point convolutions) on 16 m blocks of map "
                                   "crops, sliding-block inference with nearest-neighbour fill")
 
+    Options: ClassVar[type[MethodOptions]] = ConvPointOptions
+    # `quick` quarters the width and uses batch 8 so training takes minutes on 2 CPU cores, and slides
+    # its blocks by 16 m (tiling) rather than the LZ script's 8 m; `smoke` is for tests (a reduced point
+    # schedule, so tiny blocks work). With a step as large as the block, the reference grid (truncation
+    # toward zero) leaves the ring around 0 uncovered (a double-width cell there), so those scales use the
+    # cells' centres.
+    SCALES: ClassVar[dict[str, dict[str, Any]]] = {
+        "smoke": {"width": 0.25, "npoints": 512, "batch_size": 4, "epochs": 2, "iters_per_epoch": 4,
+                  "schedule": (256, 128, 64, 32, 16, 8), "sampler": "random", "val_every": 1,
+                  "max_val_crops": 2, "val_step": 16.0, "test_step": 16.0, "grid": "centred"},
+        # sized so that `make bench` (all methods x three presets) stays within 30 minutes on 2 cores
+        "quick": {"width": 0.25, "npoints": 3000, "batch_size": 8, "epochs": 4, "iters_per_epoch": 8,
+                  "schedule": REFERENCE_SCHEDULE, "sampler": "least-used", "val_every": 3, "max_val_crops": 2,
+                  "val_step": 16.0, "test_step": 16.0, "grid": "centred"},
+        "paper": {},  # the defaults
+    }
+    settings: ConvPointOptions
+
     def __init__(self, scale: str = "quick", seed: int = 0, device: str = "cpu", **config: Any):
-        if scale not in SCALE_CONFIG:
-            raise ValueError(f"unknown scale {scale!r} for convpoint; known: {', '.join(SCALE_CONFIG)}")
-        unknown = set(config) - set(DEFAULTS) - set(SCALE_CONFIG[scale])
-        if unknown:
-            raise ValueError(f"unknown convpoint options: {', '.join(sorted(unknown))}")
-        resolved = {**DEFAULTS, **SCALE_CONFIG[scale], **config}
-        resolved["schedule"] = [int(s) for s in resolved["schedule"]]
-        if resolved["accumulate"] not in ("logits", "softmax"):
-            raise ValueError(f"accumulate must be 'logits' or 'softmax', got {resolved['accumulate']!r}")
-        if resolved["grid"] not in ("reference", "centred"):
-            raise ValueError(f"grid must be 'reference' or 'centred', got {resolved['grid']!r}")
-        if int(resolved["npoints"]) < resolved["schedule"][0]:
-            raise ValueError(f"npoints {resolved['npoints']} is below the first reduction "
-                             f"{resolved['schedule'][0]} of the point schedule")
-        super().__init__(scale=scale, seed=seed, device=device, **resolved)
+        super().__init__(scale=scale, seed=seed, device=device, **config)
+        # Checkpoints have always recorded every resolved option here (init.options), not only those given.
+        self.options = self.settings.as_dict()
+        o = self.settings
         torch.manual_seed(self.seed)  # deterministic kernel centres and weights
-        self.model = SegBig(1, N_CLASSES, float(resolved["width"]), float(resolved["dropout"]),
-                            resolved["schedule"], resolved["sampler"], resolved["knn_backend"]).to(device)
+        self.model = SegBig(1, N_CLASSES, float(o.width), float(o.dropout), o.schedule, o.sampler,
+                            o.knn_backend).to(device)
         self.model.eval()
 
     # ---- description -------------------------------------------------------------------------
@@ -447,7 +470,7 @@ class ConvPoint(Method):
     def _run_blocks(self, model: nn.Module, pts: np.ndarray, generator: torch.Generator) -> np.ndarray:
         """logits (B, S, 2) of blocks pts (B, S, 3), in batches of test_batch."""
         out = []
-        tb = int(self.options["test_batch"])
+        tb = int(self.settings.test_batch)
         with torch.no_grad():
             for s in range(0, len(pts), tb):
                 p = torch.from_numpy(pts[s:s + tb]).to(self.device)
@@ -458,10 +481,10 @@ class ConvPoint(Method):
     def _sliding_blocks(self, cloud: PointCloud, step: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
         """(sample indices (B, S), block-centred coordinates (B, S, 3) float32) of the sliding window."""
         xyz = np.asarray(cloud.xyz, np.float64)
-        centres = block_centres(xyz[:, :2], step, self.options["grid"])
+        centres = block_centres(xyz[:, :2], step, self.settings.grid)
         index = BlockIndex(xyz[:, :2])
-        half = float(self.options["block_size"]) / 2
-        s = int(self.options["npoints"])
+        half = float(self.settings.block_size) / 2
+        s = int(self.settings.npoints)
         rng = np.random.default_rng([self.seed, seed])
         samples, kept = [], []
         for cx, cy in centres:  # a loop over blocks; the points of each are handled as arrays
@@ -476,13 +499,13 @@ class ConvPoint(Method):
         return idx, pts.astype(np.float32)
 
     def _labels_from_logits(self, cloud: PointCloud, idx: np.ndarray, logits: np.ndarray) -> np.ndarray:
-        scores, counts = accumulate_block_scores(len(cloud), idx, logits, self.options["accumulate"])
+        scores, counts = accumulate_block_scores(len(cloud), idx, logits, self.settings.accumulate)
         scores = fill_unsampled(cloud.xyz, scores, counts)
         return np.where(scores[:, 0] >= scores[:, 1], LZ, NON_LZ).astype(np.uint8)
 
     # ---- prediction --------------------------------------------------------------------------
     def prepare(self, cloud: PointCloud) -> dict[str, Any]:
-        idx, pts = self._sliding_blocks(cloud, float(self.options["test_step"]), seed=1)
+        idx, pts = self._sliding_blocks(cloud, float(self.settings.test_step), seed=1)
         return {"sample_idx": idx, "pts": pts}
 
     def forward(self, inputs: dict[str, Any]) -> np.ndarray:
@@ -497,8 +520,8 @@ class ConvPoint(Method):
     def _training_batch(self, clouds: list[PointCloud], indexes: list[BlockIndex],
                         rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """(pts (B, S, 3) float32, targets (B, S) int64 with -100 = ignore) of random rotated blocks."""
-        b, s = int(self.options["batch_size"]), int(self.options["npoints"])
-        half = float(self.options["block_size"]) / 2
+        b, s = int(self.settings.batch_size), int(self.settings.npoints)
+        half = float(self.settings.block_size) / 2
         pts = np.empty((b, s, 3), np.float32)
         tgt = np.empty((b, s), np.int64)
         for i in range(b):
@@ -521,7 +544,7 @@ class ConvPoint(Method):
         cm = ConfusionMatrix()
         gen = torch.Generator().manual_seed(self.seed)
         for i, cloud in enumerate(val):
-            idx, pts = self._sliding_blocks(cloud, float(self.options["val_step"]), seed=1000 + i)
+            idx, pts = self._sliding_blocks(cloud, float(self.settings.val_step), seed=1000 + i)
             cm.update(self._labels_from_logits(cloud, idx, self._run_blocks(model, pts, gen)), cloud.labels)
         r = cm.compute()
         return {"miou": r["miou"], "accuracy": r["accuracy"]}
@@ -530,18 +553,18 @@ class ConvPoint(Method):
             workdir: Path | None = None) -> dict[str, Any]:
         """Adam + unweighted cross-entropy on random blocks; best state by point-level val mIoU."""
         train = _labelled(train, "training")
-        val = _limit(_labelled(val, "validation"), self.options["max_val_crops"])
+        val = _limit(_labelled(val, "validation"), self.settings.max_val_crops)
         start = time.perf_counter()
         indexes = [BlockIndex(np.asarray(c.xyz)[:, :2]) for c in train]
         torch.manual_seed(self.seed)
         model = self.model
-        opt = torch.optim.Adam(model.parameters(), lr=float(self.options["lr"]))
+        opt = torch.optim.Adam(model.parameters(), lr=float(self.settings.lr))
         gen = torch.Generator().manual_seed(self.seed)
-        epochs, every = int(self.options["epochs"]), max(1, int(self.options["val_every"]))
+        epochs, every = int(self.settings.epochs), max(1, int(self.settings.val_every))
         best, best_state, history = -1.0, None, []
         bar = _progress(epochs, progress)
         norms = [mod for mod in model.modules() if isinstance(mod, nn.modules.batchnorm._BatchNorm)]
-        if self.options["bn_warm_start"]:
+        if self.settings.bn_warm_start:
             # The first training batch sets the BatchNorm running statistics (momentum 1 once). The
             # pre-BN activations of SegBig are tiny (variance ~1e-4 at cv0) while running_var starts
             # at 1, so with momentum 0.1 eval mode is wrong for the first ~90 iterations; the
@@ -553,7 +576,7 @@ class ConvPoint(Method):
             rng = np.random.default_rng([self.seed, epoch])
             model.train()
             losses = []
-            for _ in range(int(self.options["iters_per_epoch"])):
+            for _ in range(int(self.settings.iters_per_epoch)):
                 pts, tgt = self._training_batch(train, indexes, rng)
                 p = torch.from_numpy(pts).to(self.device)
                 logits = model(torch.ones((*p.shape[:2], 1), device=self.device), p, gen)
@@ -586,10 +609,10 @@ class ConvPoint(Method):
                 torch.save(self.state_dict(), tmp)
         return {
             "epochs": epochs, "seconds": float(time.perf_counter() - start), "best_val_miou": float(best),
-            "train_samples": len(train), "val_samples": len(val), "width": float(self.options["width"]),
+            "train_samples": len(train), "val_samples": len(val), "width": float(self.settings.width),
             "params": self.num_params(), "first_loss": history[0]["loss"], "last_loss": history[-1]["loss"],
-            "iterations": epochs * int(self.options["iters_per_epoch"]),
-            "npoints": int(self.options["npoints"]), "batch_size": int(self.options["batch_size"]),
+            "iterations": epochs * int(self.settings.iters_per_epoch),
+            "npoints": int(self.settings.npoints), "batch_size": int(self.settings.batch_size),
         }
 
     # ---- checkpoints -------------------------------------------------------------------------

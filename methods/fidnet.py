@@ -38,14 +38,15 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch
 from torch import nn
 
-from lzbench.method import Method, check_training_clouds, evenly_spaced
+from lzbench.method import Method, MethodOptions, check_training_clouds, evenly_spaced
 from lzbench.metrics import ConfusionMatrix
 from lzbench.nn.blocks import BasicConv2d, count_params, make_res_layer, scale_channels, upsample_to
 from lzbench.pipeline.ortho import KITTI_MEAN, KITTI_STD, channel_stats, normalise
@@ -59,34 +60,38 @@ N_CLASSES = 3  # unlabeled (empty pixel), LZ, non-LZ: the reference keeps class 
 FID_LR_TABLE = (0.0004, 0.0008, 0.0012, 0.0016, 0.002, 0.0016, 0.0012, 0.0008, 0.0012, 0.0006,
                 0.0008, 0.0004, 0.0002)
 
-# Per-scale training settings. `paper`: reference width, 100 epochs (the paper trains every method
-# for the same 100 epochs, Section IV-A), FiD's batch 2. `quick` and `smoke` reduce the width so a
-# run fits 2 CPU cores (one batch-2 step at width 0.125 costs ~2 CPU-seconds: every layer before
-# layer2 runs at the full 32,768 pixels); the image stays 16 x 2048 (the network's input is fixed).
-SCALE_CONFIG: dict[str, dict[str, Any]] = {
-    "smoke": {"width": 0.0625, "epochs": 2, "batch_size": 2, "max_train_scans": 4, "max_val_scans": 2},
-    # CPU preset: every quick raw scan of the split (24), 12 epochs, statistics of the training images
-    # (the code's KITTI values scale aerial ranges and heights badly): on quick holyrood the selection
-    # mIoU went from 0.556 (KITTI statistics) to 0.582 at this cost (docs/perf/cenet-quick.md)
-    "quick": {"width": 0.125, "epochs": 12, "batch_size": 2, "max_train_scans": 24, "max_val_scans": 4,
-              "norm": "train"},
-    "paper": {"width": 1.0, "epochs": 100, "batch_size": 2, "max_train_scans": None, "max_val_scans": None},
-}
 
-DEFAULTS: dict[str, Any] = {
-    "recipe": "fid",  # or "cenet"
-    "lr": None,  # None: the recipe's (FiD: the manual table's peak 0.002; CENet: max lr 0.01)
-    "weight_decay": None,  # None: FiD 0.005, CENet 1e-4
-    "sensor": "vlp16",
-    "norm": "kitti",  # or "train"
-    "activation": "leakyrelu",
-    "aux": False,
-    "backproject": "nla",  # or "knn"
-    "select_on": "point",  # or "pixel" (the reference's 2-D validation mIoU)
-    "augment": True,
-}
+@dataclass(frozen=True)
+class FiDNetOptions(MethodOptions):
+    """FiDNet's options (module docstring); the defaults are the paper's configuration."""
 
-RECIPES = ("fid", "cenet")
+    recipe: Literal["fid", "cenet"] = "fid"
+    lr: float | None = None  # None: the recipe's (FiD: the manual table's peak 0.002; CENet: max lr 0.01)
+    weight_decay: float | None = None  # None: FiD 0.005, CENet 1e-4
+    sensor: Literal["vlp16", "avia"] = "vlp16"  # lzbench.pipeline.spherical.SENSOR_FOV
+    norm: Literal["kitti", "train"] = "kitti"
+    activation: Literal["hardswish", "leakyrelu", "relu", "silu"] = "leakyrelu"  # lzbench.nn.blocks.ACTIVATIONS
+    aux: bool = False
+    backproject: Literal["nla", "knn"] = "nla"
+    select_on: Literal["point", "pixel"] = "point"  # pixel: the reference's 2-D validation mIoU
+    augment: bool = True
+    # reference width and 100 epochs (the paper trains every method for the same 100 epochs,
+    # Section IV-A), FiD's batch 2, every scan of the split
+    width: float = 1.0
+    epochs: int = 100
+    batch_size: int = 2
+    max_train_scans: int | None = None
+    max_val_scans: int | None = None
+    H: int | None = None  # H .. fov_h: None takes the sensor's value
+    W: int | None = None
+    fov_up: float | None = None
+    fov_down: float | None = None
+    fov_h: float | None = None
+
+    def complete(self, method: str) -> FiDNetOptions:
+        # the projection is fixed at construction, so the sensor's geometry is part of config()
+        geometry = sensor_settings(self.sensor)
+        return replace(self, **{k: v for k, v in geometry.items() if getattr(self, k) is None})
 
 
 class FiDNetwork(nn.Module):
@@ -185,6 +190,20 @@ class FiDNet(Method):
     description: ClassVar[str] = ("FiDNet: ResNet-34 point encoder + fully-interpolation decoding on the "
                                   "16 x 2048 spherical image, nearest label assignment back to points")
 
+    Options: ClassVar[type[MethodOptions]] = FiDNetOptions
+    # `quick` and `smoke` reduce the width so a run fits 2 CPU cores (one batch-2 step at width 0.125
+    # costs ~2 CPU-seconds: every layer before layer2 runs at the full 32,768 pixels); the image stays
+    # 16 x 2048 (the network's input is fixed).
+    SCALES: ClassVar[dict[str, dict[str, Any]]] = {
+        "smoke": {"width": 0.0625, "epochs": 2, "batch_size": 2, "max_train_scans": 4, "max_val_scans": 2},
+        # CPU preset: every quick raw scan of the split (24), 12 epochs, statistics of the training
+        # images (the code's KITTI values scale aerial ranges and heights badly; docs/perf/scale-presets.md)
+        "quick": {"width": 0.125, "epochs": 12, "batch_size": 2, "max_train_scans": 24, "max_val_scans": 4,
+                  "norm": "train"},
+        "paper": {},  # the defaults
+    }
+    settings: FiDNetOptions
+
     @classmethod
     def options_for_dataset(cls, card: dict[str, Any]) -> dict[str, Any]:
         """The spherical image of the dataset's sensor (VLP-16 rings or the Livox Avia cone)."""
@@ -193,32 +212,20 @@ class FiDNet(Method):
         return sensor_option(card)
 
     def __init__(self, scale: str = "quick", seed: int = 0, device: str = "cpu", **config: Any):
-        if scale not in SCALE_CONFIG:
-            raise ValueError(f"unknown scale {scale!r} for fidnet; known: {', '.join(SCALE_CONFIG)}")
-        unknown = set(config) - set(DEFAULTS) - set(SCALE_CONFIG[scale]) - {"H", "W", "fov_up", "fov_down",
-                                                                             "fov_h"}
-        if unknown:
-            raise ValueError(f"unknown fidnet options: {', '.join(sorted(unknown))}")
-        resolved = {**DEFAULTS, **SCALE_CONFIG[scale], **sensor_settings(config.get("sensor", "vlp16")),
-                    **config}
-        if resolved["recipe"] not in RECIPES:
-            raise ValueError(f"recipe must be one of {RECIPES}, got {resolved['recipe']!r}")
-        if resolved["norm"] not in ("kitti", "train"):
-            raise ValueError(f"norm must be 'kitti' or 'train', got {resolved['norm']!r}")
-        if resolved["backproject"] not in ("nla", "knn"):
-            raise ValueError(f"backproject must be 'nla' or 'knn', got {resolved['backproject']!r}")
-        super().__init__(scale=scale, seed=seed, device=device, **resolved)
+        super().__init__(scale=scale, seed=seed, device=device, **config)
+        # Checkpoints have always recorded every resolved option here (init.options), not only those given.
+        self.options = self.settings.as_dict()
+        o = self.settings
         self.mean = KITTI_MEAN.copy()
         self.std = KITTI_STD.copy()
         torch.manual_seed(self.seed)  # deterministic initial weights
-        self.model = FiDNetwork(N_CLASSES, 5, float(resolved["width"]), resolved["activation"],
-                                bool(resolved["aux"])).to(device)
+        self.model = FiDNetwork(N_CLASSES, 5, float(o.width), o.activation, bool(o.aux)).to(device)
         self.model.eval()
 
     # ---- description -------------------------------------------------------------------------
     @property
     def image_size(self) -> tuple[int, int]:
-        return int(self.options["H"]), int(self.options["W"])
+        return int(self.settings.H), int(self.settings.W)
 
     def network(self) -> nn.Module:
         """The inference network: (1, 5, H, W) normalised image -> (1, 3, H, W) logits (aux off)."""
@@ -229,9 +236,9 @@ class FiDNet(Method):
 
     # ---- prediction --------------------------------------------------------------------------
     def _project(self, xyz: np.ndarray, intensity: np.ndarray | None):
-        o = self.options
-        return project_spherical(xyz, intensity, H=int(o["H"]), W=int(o["W"]), fov_up=float(o["fov_up"]),
-                                 fov_down=float(o["fov_down"]), fov_h=float(o["fov_h"]))
+        o = self.settings
+        return project_spherical(xyz, intensity, H=int(o.H), W=int(o.W), fov_up=float(o.fov_up),
+                                 fov_down=float(o.fov_down), fov_h=float(o.fov_h))
 
     def prepare(self, cloud: PointCloud) -> dict[str, Any]:
         proj = self._project(cloud.xyz, cloud.intensity)
@@ -253,7 +260,7 @@ class FiDNet(Method):
             scores = scores[0]
         pred = argmax_lz(scores)
         proj = inputs["proj"]
-        if self.options["backproject"] == "nla":
+        if self.settings.backproject == "nla":
             labels = nla_backproject(pred, proj)
         else:  # FiD's if_KNN=1 settings
             labels = knn_backproject(pred, proj, knn=5, search=5, sigma=1.0, cutoff=1.0, fallback="non-lz")
@@ -273,27 +280,27 @@ class FiDNet(Method):
     def _train_config(self):
         from lzbench.nn.trainer import TrainConfig
 
-        o = self.options
-        epochs = int(o["epochs"])
-        if o["recipe"] == "fid":
+        o = self.settings
+        epochs = int(o.epochs)
+        if o.recipe == "fid":
             # AdamW (wd 0.005) with FiD's manual table (peak 0.002), stretched from its 26 epochs
             # over the run; the loss is `fid_loss` (handed to the trainer as loss_fn).
             return TrainConfig(
-                epochs=epochs, batch_size=int(o["batch_size"]),
-                lr=float(o["lr"] if o["lr"] is not None else max(FID_LR_TABLE)), optimizer="adamw",
-                weight_decay=float(o["weight_decay"] if o["weight_decay"] is not None else 0.005),
+                epochs=epochs, batch_size=int(o.batch_size),
+                lr=float(o.lr if o.lr is not None else max(FID_LR_TABLE)), optimizer="adamw",
+                weight_decay=float(o.weight_decay if o.weight_decay is not None else 0.005),
                 schedule="fidnet-manual", cycle_epochs=float(epochs), lovasz_weight=3.0, boundary_weight=0.0,
-                select_on=o["select_on"], seed=self.seed, device=self.device)
+                select_on=o.select_on, seed=self.seed, device=self.device)
         # CENet's fid pipeline: SGD, warm-up 1 epoch 1e-4 -> 1e-2, cosine over half the run (LZ: 50 of
         # 100 epochs), CE + Lovasz (1.5 with aux heads) + boundary loss.
         return TrainConfig(
-            epochs=epochs, batch_size=int(o["batch_size"]),
-            lr=float(o["lr"] if o["lr"] is not None else 0.01), optimizer="sgd",
-            weight_decay=float(o["weight_decay"] if o["weight_decay"] is not None else 1e-4),
+            epochs=epochs, batch_size=int(o.batch_size),
+            lr=float(o.lr if o.lr is not None else 0.01), optimizer="sgd",
+            weight_decay=float(o.weight_decay if o.weight_decay is not None else 1e-4),
             schedule="warmup-cosine", cycle_epochs=max(1.0, epochs / 2),
             warmup_epochs=1.0 if epochs > 1 else 0.0,
-            lovasz_weight=1.5 if o["aux"] else 1.0, boundary_weight=1.0,
-            select_on=o["select_on"], seed=self.seed, device=self.device)
+            lovasz_weight=1.5 if o.aux else 1.0, boundary_weight=1.0,
+            select_on=o.select_on, seed=self.seed, device=self.device)
 
     def _training_image(self, cloud: PointCloud, rng: np.random.Generator
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -301,7 +308,7 @@ class FiDNet(Method):
         weights mask * range / 100."""
         xyz = cloud.xyz.astype(np.float32, copy=True)
         roll = 0
-        if self.options["augment"]:
+        if self.settings.augment:
             # FiD: random sign flips of y and x (p 0.5 each), then a roll of the image columns at a
             # random split in [100, W - 100] (a yaw rotation in image space).
             if rng.random() < 0.5:
@@ -325,13 +332,13 @@ class FiDNet(Method):
         from lzbench.nn.losses import class_frequencies, class_weights
         from lzbench.nn.trainer import Trainer
 
-        train = _limit(_labelled(train, "training"), self.options["max_train_scans"])
-        val = _limit(_labelled(val, "validation"), self.options["max_val_scans"])
+        train = _limit(_labelled(train, "training"), self.settings.max_train_scans)
+        val = _limit(_labelled(val, "validation"), self.settings.max_val_scans)
         start = time.perf_counter()
-        if self.options["norm"] == "train":
+        if self.settings.norm == "train":
             self.mean, self.std = channel_stats(self._project(c.xyz, c.intensity) for c in train)
         weights = class_weights(class_frequencies([c.labels for c in train], N_CLASSES))
-        batch = int(self.options["batch_size"])
+        batch = int(self.settings.batch_size)
         n_batches = max(1, len(train) // batch)  # drop_last, as the reference loaders
 
         def make_batches(epoch: int) -> Iterator[tuple[torch.Tensor, ...]]:
@@ -358,7 +365,7 @@ class FiDNet(Method):
         config = self._train_config()
         config.steps_per_epoch = n_batches
         torch.manual_seed(self.seed)
-        if self.options["recipe"] == "fid":
+        if self.settings.recipe == "fid":
             loss_fn = FiDLoss(weights)
         else:
             from lzbench.nn.losses import SegmentationLoss
@@ -381,8 +388,8 @@ class FiDNet(Method):
             "best_val_miou": float(report["best_val_miou"]) if report.get("best_val_miou") is not None
             else float("nan"),
             "train_samples": len(train), "val_samples": len(val),
-            "width": float(self.options["width"]), "params": self.num_params(),
-            "recipe": self.options["recipe"],
+            "width": float(self.settings.width), "params": self.num_params(),
+            "recipe": self.settings.recipe,
             **{k: v for k, v in report.items() if isinstance(v, int | float | str) and k not in
                ("epochs", "seconds", "best_val_miou")},
         }
@@ -406,4 +413,4 @@ def _labelled(clouds: Sequence[PointCloud], what: str) -> list[PointCloud]:
 _limit = evenly_spaced
 
 
-__all__ = ["FID_LR_TABLE", "FiDLoss", "FiDNet", "FiDNetwork", "SCALE_CONFIG", "argmax_lz", "pixel_labels"]
+__all__ = ["FID_LR_TABLE", "FiDLoss", "FiDNet", "FiDNetOptions", "FiDNetwork", "argmax_lz", "pixel_labels"]

@@ -22,7 +22,8 @@ are options (docs/reference.md §5 GUESSes and §7 item 10):
 Threshold presets (n_min / sigma_max / rho_max / theta_max_deg): `scherer-default`, Scherer's
 values as the paper lists them (>15 / <0.50 m / <4 / <5 deg), and the paper's tuned values per
 dataset, `holyrood-paradise`, `lighthouse-bell412`, `hkairport-amtown` (the `-sim` dataset names
-are accepted too). Options n_min, sigma_max, rho_max, theta_max_deg override single values.
+are accepted too). Options n_min, sigma_max, rho_max, theta_max_deg override single values;
+`search_grid` ({threshold: values}) replaces single axes of the tuning grid.
 
 `fit` tunes the thresholds on the training split, as the paper did ("all of its parameters were
 fine-tuned"): per-cell statistics are computed once, every cell is reduced to the first index at
@@ -38,12 +39,12 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 
-from lzbench.errors import DataError, UnknownNameError
-from lzbench.method import Method
+from lzbench.errors import DataError, OptionError, UnknownNameError
+from lzbench.method import Method, MethodOptions, option
 from lzbench.registry import register_method
 from lzbench.types import LZ, NON_LZ, PointCloud
 
@@ -88,6 +89,35 @@ def get_preset(name: str) -> Thresholds:
     if key not in PRESETS:
         raise UnknownNameError("scherer preset", name, sorted(PRESETS))
     return PRESETS[key]
+
+
+@dataclass(frozen=True)
+class SchererOptions(MethodOptions):
+    """The heuristic's options (module docstring); none depends on the benchmark scale."""
+
+    preset: str = "scherer-default"  # a PRESETS name, "-sim" suffix allowed
+    tune: bool = True
+    residual: Literal["ssr", "rms"] = "ssr"  # RESIDUALS
+    fit_success: Literal["lstsq", "rank"] = "lstsq"  # FIT_SUCCESS
+    cell: float = option(3.0, normalise=float)
+    tune_metric: Literal["miou", "accuracy"] = "miou"  # TUNE_METRICS
+    # Single thresholds over the preset's. Out of config() while unset, as they always were, so
+    # checkpoint keys of runs that set none stay the same.
+    n_min: float | None = option(None, omit_none=True)
+    sigma_max: float | None = option(None, omit_none=True)
+    rho_max: float | None = option(None, omit_none=True)
+    theta_max_deg: float | None = option(None, omit_none=True)
+    search_grid: dict[str, tuple[float, ...]] | None = option(None, omit_none=True)
+
+    def complete(self, method: str) -> SchererOptions:
+        try:
+            get_preset(self.preset)
+        except UnknownNameError:
+            raise OptionError(method, "preset", f"cannot be {self.preset!r}",
+                              [*map(repr, sorted(PRESETS)), "any of these + '-sim'"]) from None
+        if not self.cell > 0:
+            raise OptionError(method, "cell", f"must be positive, got {self.cell}")
+        return self
 
 
 # ---- per-cell statistics ----------------------------------------------------------------------------
@@ -223,37 +253,26 @@ class Scherer(Method):
     learned: ClassVar[bool] = False
     reference_params: ClassVar[int] = 0
     description: ClassVar[str] = "Scherer et al. 2012 coarse evaluation: 3 m cells, five plane-fit rules"
+    Options: ClassVar[type[MethodOptions]] = SchererOptions
+    SCALES: ClassVar[dict[str, dict[str, Any]]] = {"smoke": {}, "quick": {}, "paper": {}}
+    settings: SchererOptions
 
-    def __init__(self, scale: str = "quick", seed: int = 0, device: str = "cpu", *,
-                 preset: str = "scherer-default", tune: bool = True, residual: str = "ssr",
-                 fit_success: str = "lstsq", cell: float = 3.0, tune_metric: str = "miou",
-                 n_min: float | None = None, sigma_max: float | None = None, rho_max: float | None = None,
-                 theta_max_deg: float | None = None, **config: Any):
-        overrides = {"n_min": n_min, "sigma_max": sigma_max, "rho_max": rho_max,
-                     "theta_max_deg": theta_max_deg}
-        given = {k: v for k, v in overrides.items() if v is not None}
-        super().__init__(scale, seed, device, preset=preset, tune=bool(tune), residual=residual,
-                         fit_success=fit_success, cell=float(cell), tune_metric=tune_metric,
-                         **given, **config)
-        if residual not in RESIDUALS:
-            raise UnknownNameError("residual definition", residual, list(RESIDUALS))
-        if fit_success not in FIT_SUCCESS:
-            raise UnknownNameError("fit-success definition", fit_success, list(FIT_SUCCESS))
-        if tune_metric not in TUNE_METRICS:
-            raise UnknownNameError("tuning metric", tune_metric, list(TUNE_METRICS))
-        if not cell > 0:
-            raise DataError(None, f"scherer: cell must be positive, got {cell}")
-        base = asdict(get_preset(preset))
-        base.update({k: float(v) for k, v in given.items()})
+    def __init__(self, scale: str = "quick", seed: int = 0, device: str = "cpu", **config: Any):
+        super().__init__(scale, seed, device, **config)
+        # Checkpoints have always recorded every resolved option here (init.options), not only those given.
+        self.options = self.settings.as_dict()
+        o = self.settings
+        base = asdict(get_preset(o.preset))
+        base.update({k: float(getattr(o, k)) for k in THRESHOLD_KEYS if getattr(o, k) is not None})
         self.thresholds = Thresholds(**base)
-        self.residual, self.fit_success, self.cell = residual, fit_success, float(cell)
-        self.tune, self.tune_metric = bool(tune), tune_metric
+        self.residual, self.fit_success, self.cell = o.residual, o.fit_success, o.cell
+        self.tune, self.tune_metric = o.tune, o.tune_metric
 
     # ---- training: a grid search over the thresholds ----------------------------------------------
     def search_grid(self) -> dict[str, tuple[float, ...]]:
         grid = {k: v for k, v in SEARCH_GRID.items() if not k.startswith("rho_max")}
         grid["rho_max"] = SEARCH_GRID[f"rho_max_{self.residual}"]
-        custom = self.options.get("search_grid") or {}
+        custom = self.settings.search_grid or {}
         grid.update({k: tuple(float(x) for x in v) for k, v in custom.items()})
         return grid
 

@@ -9,7 +9,7 @@ import pytest
 import torch
 from lzbench.methods.cenet import CENetNetwork, CENetOrtho, CENetSpherical
 
-from lzbench.errors import DataError
+from lzbench.errors import DataError, OptionError
 from lzbench.metrics import ConfusionMatrix
 from lzbench.registry import create_method, get_method_class
 from lzbench.types import LZ, NON_LZ, PointCloud
@@ -65,7 +65,7 @@ def test_exact_parameter_count_at_reference_width():
         cls = get_method_class(name)
         assert cls.reference_params == 6_773_196
         m = create_method(name, scale="paper")
-        assert m.settings["width"] == 1.0
+        assert m.settings.width == 1.0
         assert m.num_params() == 6_773_196  # 3 outputs including unlabeled, three auxiliary heads
     assert sum(p.numel() for p in CENetNetwork(aux_heads=False).parameters()) == 6_772_035
     assert sum(p.numel() for p in CENetNetwork(num_classes=20).parameters()) == 6_781_968  # KITTI CENet
@@ -141,10 +141,12 @@ def test_ortho_options_pass_through_to_the_projection():
     assert set(np.unique(m.predict(cloud))) <= {LZ, NON_LZ}
     kitti = CENetOrtho(scale="smoke", normalisation="kitti", **TINY)
     np.testing.assert_allclose(kitti.mean[0], 11.71279, rtol=1e-6)
-    with pytest.raises(ValueError, match="unknown options"):
+    with pytest.raises(OptionError, match="cenet-ortho: option 'windth' is unknown; known options: .*width"):
         CENetOrtho(scale="smoke", windth=0.5)
-    with pytest.raises(ValueError):
+    with pytest.raises(OptionError, match="'normalisation' cannot be 'imagenet'; allowed: 'train', 'kitti', 'aerial'"):
         CENetOrtho(scale="smoke", normalisation="imagenet")
+    with pytest.raises(OptionError, match="'backproject' cannot be 'nla'; allowed: 'knn', 'pixel'"):
+        CENetSpherical(scale="smoke", backproject="nla")  # FiDNet's, not CENet's
 
 
 # ---- training -------------------------------------------------------------------------------------------
@@ -229,11 +231,16 @@ def test_spherical_trains_on_raw_scans_with_knn_back_projection():
 
 def test_scale_configs():
     for cls in (CENetOrtho, CENetSpherical):
-        assert set(cls.SCALE_CONFIG) == {"smoke", "quick", "paper"}
+        assert set(cls.SCALES) == {"smoke", "quick", "paper"}
         paper = cls(scale="paper").settings
-        assert (paper["width"], paper["epochs"], paper["batch_size"]) == (1.0, 100, 6)
-        assert (paper["lr"], paper["min_lr"], paper["cycle_epochs"]) == (0.01, 1e-4, 50)
-        assert paper["lovasz_weight"] == 1.5
-    assert CENetOrtho(scale="paper").settings["size"] == 300
+        assert (paper.width, paper.epochs, paper.batch_size) == (1.0, 100, 6)
+        assert (paper.lr, paper.min_lr, paper.cycle_epochs) == (0.01, 1e-4, 50)
+        assert paper.lovasz_weight == 1.5 and paper.optimizer == "sgd" and paper.workers == 6
+        quick = cls(scale="quick").settings
+        assert (quick.width, quick.epochs, quick.batch_size, quick.cycle_epochs) == (0.125, 12, 4, None)
+    assert CENetOrtho(scale="paper").settings.size == 300
+    assert CENetOrtho(scale="paper").settings.ortho_scale == "minmax"
+    quick = CENetOrtho(scale="quick").settings
+    assert (quick.optimizer, quick.lr, quick.ortho_scale, quick.pixel_m) == ("adamw", 0.003, "metric", 100.0 / 128)
     s = CENetSpherical(scale="paper")
     assert s._projection_kwargs()["H"] == 16 and s._projection_kwargs()["W"] == 2048

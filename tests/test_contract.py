@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from lzbench.errors import DataError
+from lzbench.errors import DataError, OptionError
 from lzbench.registry import create_method, get_method_class, list_methods
 from lzbench.types import LZ, NON_LZ, PointCloud
 
@@ -106,7 +106,7 @@ def test_method_contract(name: str):
         method.predict(PointCloud(np.zeros((0, 3), np.float32)))
 
     if cls.learned and method.network() is not None:  # what backends are handed must run
-        from lzbench.registry import create_backend
+        from lzbench.backends import create_backend
 
         args = tuple(method.network_inputs(inputs))
         assert all(isinstance(a, np.ndarray) for a in args)
@@ -117,3 +117,18 @@ def test_method_contract(name: str):
         backend.load(net, args)
         via_backend = np.asarray(method.finish(backend.predict(args), inputs, test))
         np.testing.assert_array_equal(via_backend, labels)
+
+
+@pytest.mark.parametrize("name", list_methods())
+def test_method_options_contract(name: str):
+    """Options go through lzbench.method.resolve_options: one error type, naming the method."""
+    with pytest.raises(OptionError, match=f"^{name}: option 'no_such_option' is unknown; known options: "):
+        create_method(name, scale="smoke", no_such_option=1)
+    with pytest.raises(OptionError, match=f"^{name}: option 'scale' cannot be 'huge'"):
+        create_method(name, scale="huge")
+    method = create_method(name, scale="smoke", seed=3)
+    config = method.config()
+    assert (config["method"], config["scale"], config["seed"]) == (name, "smoke", 3)
+    # a checkpoint rebuilds the method from init.options: the same configuration again
+    again = create_method(name, scale=method.scale, seed=method.seed, **method.options)
+    assert again.config() == config

@@ -21,7 +21,7 @@ from lzbench.methods.convpoint import (
     random_sample,
 )
 
-from lzbench.errors import DataError
+from lzbench.errors import DataError, OptionError
 from lzbench.registry import create_method, get_method_class
 from lzbench.types import LZ, NON_LZ, PointCloud
 
@@ -173,8 +173,12 @@ def test_fit_rejects_bad_input():
         method.fit([crop.with_fields(labels=None)], [crop], progress=False)
     with pytest.raises(DataError):
         method.fit([], [crop], progress=False)
-    with pytest.raises(ValueError):
+    with pytest.raises(OptionError, match="option 'npoints' is 100, below the first reduction 256"):
         ConvPoint(scale="smoke", npoints=100)  # below the first reduction of the schedule
+    with pytest.raises(OptionError, match="option 'schedule' must be 6 non-increasing"):
+        ConvPoint(scale="smoke", schedule=(256, 128))
+    with pytest.raises(OptionError, match="option 'sampler' cannot be 'grid'; allowed: 'least-used', 'fps'"):
+        ConvPoint(scale="smoke", sampler="grid")
 
 
 def test_short_training_learns_flat_versus_rough():

@@ -8,7 +8,7 @@ import pytest
 import torch
 from lzbench.methods.fidnet import FiDLoss, FiDNet, FiDNetwork, argmax_lz, pixel_labels
 
-from lzbench.errors import DataError
+from lzbench.errors import DataError, OptionError
 from lzbench.registry import create_method, get_method_class
 from lzbench.types import LZ, NON_LZ, PointCloud
 
@@ -49,6 +49,18 @@ def test_width_scales_channels_and_keeps_the_output_shape():
     assert out.shape == (1, 3, 16, 64)
     aux = FiDNetwork(width=0.125, aux=True).train()(torch.zeros(2, 5, 16, 64))
     assert len(aux) == 4 and all(o.shape == (2, 3, 16, 64) for o in aux)
+
+
+def test_options_take_the_sensor_geometry_unless_given():
+    vlp = FiDNet(scale="smoke")
+    assert vlp.image_size == (16, 2048) and vlp.config()["fov_h"] == 360.0
+    avia = FiDNet(scale="smoke", sensor="avia", W=100)
+    assert avia.image_size == (96, 100) and avia.settings.fov_up == 38.6
+    assert FiDNet(scale="quick").settings.norm == "train" and FiDNet(scale="paper").settings.norm == "kitti"
+    with pytest.raises(OptionError, match="fidnet: option 'sensor' cannot be 'hdl64'; allowed: 'vlp16', 'avia'"):
+        FiDNet(scale="smoke", sensor="hdl64")
+    with pytest.raises(OptionError, match="fidnet: option 'epochs' must be an int, got 1.5"):
+        FiDNet(scale="smoke", epochs=1.5)
 
 
 def test_same_seed_same_weights_other_seed_other_weights():

@@ -17,7 +17,7 @@ from lzbench.methods.scherer import (
     grid_search,
 )
 
-from lzbench.errors import DataError, UnknownNameError
+from lzbench.errors import DataError, OptionError, UnknownNameError
 from lzbench.registry import create_method, get_method_class
 from lzbench.types import LZ, NON_LZ, PointCloud
 
@@ -47,9 +47,22 @@ def test_registration_and_presets():
     assert Scherer().thresholds == PRESETS["scherer-default"]  # the paper's default until fit tunes it
     assert Scherer(preset="holyrood-paradise", theta_max_deg=7).thresholds == Thresholds(20, 0.6, 0.9, 7.0)
     with pytest.raises(UnknownNameError):
+        get_preset("nowhere")
+    with pytest.raises(OptionError, match="scherer: option 'preset' cannot be 'nowhere'; allowed: .*'holyrood"):
         Scherer(preset="nowhere")
-    with pytest.raises(UnknownNameError):
+    with pytest.raises(OptionError, match="option 'residual' cannot be 'mad'; allowed: 'ssr', 'rms'"):
         Scherer(residual="mad")
+    with pytest.raises(OptionError, match="option 'cell' must be positive"):
+        Scherer(cell=0)
+    with pytest.raises(OptionError, match="option 'n_min' must be a number or None"):
+        Scherer(n_min="many")
+    with pytest.raises(OptionError, match="option 'scale' cannot be 'huge'"):
+        Scherer(scale="huge")
+    # single thresholds and the tuning grid are recorded only when given (the checkpoint key of a
+    # run that sets none is unchanged)
+    assert "n_min" not in Scherer().config() and "search_grid" not in Scherer().config()
+    assert Scherer(n_min=20, cell=3).config()["n_min"] == 20 and Scherer(cell=3).config()["cell"] == 3.0
+    assert Scherer(search_grid={"n_min": [3, 5]}).search_grid()["n_min"] == (3.0, 5.0)
 
 
 def test_flat_plane_is_lz_slope_is_not():
