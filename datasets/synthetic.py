@@ -1,6 +1,7 @@
-"""The synthetic presets as datasets.
+"""The synthetic presets as datasets: one registered per entry of lzbench.sim.presets.PRESETS.
 
-`holyrood-paradise-sim`, `lighthouse-bell412-sim` and `hkairport-amtown-sim`.
+`holyrood-paradise-sim`, `lighthouse-bell412-sim` and `hkairport-amtown-sim`, each a subclass of
+SyntheticDataset named after its preset (HolyroodParadiseSim, LighthouseBell412Sim, ...).
 
 Each generates its SemanticKITTI tree on first use (lzbench.sim.generate) into
 cache_dir()/data/<name>/<scale>-seed<seed>/ and then reads it back through exactly the code path
@@ -13,8 +14,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from lzbench.dataset import Dataset, cache_dir
+from lzbench.dataset import Dataset
+from lzbench.fsutil import cache_dir
 from lzbench.registry import register_dataset
+from lzbench.sim.presets import PRESETS
 
 
 class SyntheticDataset(Dataset):
@@ -68,23 +71,20 @@ class SyntheticDataset(Dataset):
         return True
 
 
-@register_dataset("holyrood-paradise-sim")
-class HolyroodParadiseSim(SyntheticDataset):
-    preset = "holyrood-paradise-sim"
-    description = (
-        "synthetic: VLP-16 on a hexacopter; football field, marine-base parking lot, water, rock armour"
-    )
+def _class_name(preset: str) -> str:
+    return "".join(word.capitalize() for word in preset.split("-"))
 
 
-@register_dataset("lighthouse-bell412-sim")
-class LighthouseBell412Sim(SyntheticDataset):
-    preset = "lighthouse-bell412-sim"
-    description = (
-        "synthetic: VLP-16; helipad, ocean, snowy rocks (28 m), taxiway (25 m), airport town loop (168 m)"
-    )
+def _register_presets() -> None:
+    for name, preset in PRESETS.items():
+        # a real subclass (not a factory) so that `kind` and `description` read as class attributes
+        # in the listing, and a module attribute of the class's own name so that pickle finds it
+        cls = type(
+            _class_name(name),
+            (SyntheticDataset,),
+            {"__module__": __name__, "preset": name, "description": preset.dataset_description},
+        )
+        globals()[cls.__name__] = register_dataset(name)(cls)
 
 
-@register_dataset("hkairport-amtown-sim")
-class HKairportAMtownSim(SyntheticDataset):
-    preset = "hkairport-amtown-sim"
-    description = "synthetic: Livox Avia on a quadrotor; concrete runway at 80 m, rural town at 12 m/s"
+_register_presets()

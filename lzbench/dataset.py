@@ -10,7 +10,6 @@ Synthetic presets generate their SemanticKITTI tree into the cache on first use
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, ClassVar
@@ -21,11 +20,6 @@ from lzbench.labels import LabelSchema
 from lzbench.types import Frame
 
 SPLITS = ("train", "val")
-
-
-def cache_dir() -> Path:
-    """Where generated data and checkpoints go: $LZBENCH_CACHE, else ~/.cache/lzbench."""
-    return Path(os.environ.get("LZBENCH_CACHE", Path.home() / ".cache" / "lzbench"))
 
 
 class Dataset:

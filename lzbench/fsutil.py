@@ -1,9 +1,15 @@
-"""Atomic writes: write to a temporary name in the same folder, then rename."""
+"""Atomic writes: write to a temporary name in the same folder, then rename.
+
+Also where lzbench keeps its files (`cache_dir`).
+"""
 
 from __future__ import annotations
 
 import json
 import os
+import re
+import secrets
+import shutil
 import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -29,6 +35,107 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
+
+
+def cache_dir() -> Path:
+    """Where generated data and checkpoints go: $LZBENCH_CACHE, else ~/.cache/lzbench."""
+    return Path(os.environ.get("LZBENCH_CACHE", Path.home() / ".cache" / "lzbench"))
+
+
+@contextmanager
+def atomic_dir(path: str | Path, *, replace: bool = False) -> Iterator[Path]:
+    """Yield a new, empty hidden sibling folder of `path`; rename it to `path` if the block succeeds.
+
+    The folder is `.NAME.tmp-PID-HEX` beside `path`, so the rename never crosses a file system and
+    readers see either no tree or a whole one. If the block raises (anything, KeyboardInterrupt
+    included) the folder is removed and `path` is left as it was.
+
+    An existing `path`: with `replace=False` it raises FileExistsError, on entry (before any work)
+    and again at the end should one have appeared meanwhile. With `replace=True` it is renamed to
+    `.NAME.old-PID-HEX`, the new tree renamed into place, then the old one deleted; if the second
+    rename fails the old tree is put back.
+
+    A process killed inside the block leaves its sibling behind; on entry, siblings of the same
+    target whose PID is no longer running are deleted (their `.old-` siblings too, but only while
+    `path` exists, since one left between the two renames is the only copy of the old tree). A PID
+    that is alive, or that cannot be checked, is left alone: a reused PID only delays the clean-up.
+    """
+    path = Path(path)
+    if os.path.lexists(path) and not replace:
+        raise FileExistsError(f"{path} exists")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_siblings(path)
+    tmp = _new_sibling(path)
+    try:
+        yield tmp
+        if os.path.lexists(path):
+            if not replace:
+                raise FileExistsError(f"{path} exists")
+            old = tmp.with_name(f".{path.name}.old-{tmp.name.rsplit('.tmp-', 1)[1]}")
+            os.replace(path, old)
+            try:
+                os.replace(tmp, path)
+            except BaseException:
+                os.replace(old, path)
+                raise
+            _remove(old)
+        else:
+            os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _new_sibling(path: Path) -> Path:
+    # os.mkdir, not tempfile.mkdtemp: the tree gets the mode a plain mkdir gives (mkdtemp's is 0700)
+    while True:
+        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{secrets.token_hex(4)}")
+        try:
+            tmp.mkdir()
+        except FileExistsError:
+            continue
+        return tmp
+
+
+def remove_stale_siblings(path: str | Path) -> list[Path]:
+    """Delete what killed `atomic_dir` blocks left beside `path` (see there); return what was deleted."""
+    path = Path(path)
+    # the optional -HEX also matches the plain `.NAME.tmp-PID` older versions of lzbench wrote
+    pattern = re.compile(rf"\.{re.escape(path.name)}\.(tmp|old)-(\d+)(?:-[0-9a-f]+)?")
+    try:
+        entries = list(path.parent.iterdir())
+    except FileNotFoundError:
+        return []
+    removed = []
+    target_exists = os.path.lexists(path)
+    for entry in entries:
+        m = pattern.fullmatch(entry.name)
+        if m is None or _pid_alive(int(m.group(2))):
+            continue
+        if m.group(1) == "old" and not target_exists:
+            continue
+        _remove(entry)
+        removed.append(entry)
+    return removed
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid <= 0:  # os.kill(0 or negative) would signal a process group, not check one process
+        return True
+    try:
+        os.kill(pid, 0)
+    except (ProcessLookupError, OverflowError):  # OverflowError: beyond any PID the OS hands out
+        return False
+    except OSError:  # PermissionError: someone else's live process; anything else: don't guess
+        return True
+    return True
+
+
+def _remove(p: Path) -> None:
+    if p.is_dir() and not p.is_symlink():
+        shutil.rmtree(p, ignore_errors=True)
+    else:
+        p.unlink(missing_ok=True)
 
 
 def atomic_write(path: str | Path, writer: Callable[[IO[Any]], None], mode: str = "wb") -> None:

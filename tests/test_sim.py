@@ -14,9 +14,10 @@ from lzbench.sim import scene as sc
 from lzbench.sim.flight import fly, line_path
 from lzbench.sim.generate import World, build_world, generate, get_preset, plan, simulate
 from lzbench.sim.materials import LANDABLE, mid
-from lzbench.sim.presets import PRESETS, pond
+from lzbench.sim.presets import PRESETS
 from lzbench.sim.raycast import Heightfield, brute_force_cast
 from lzbench.sim.sensors import VLP16, VLP16_ELEVATIONS_DEG, VLP16_VERT_OFFSET_M, LivoxAvia
+from lzbench.sim.terrain import pond
 from lzbench.types import LZ, NON_LZ
 
 

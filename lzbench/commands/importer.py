@@ -26,9 +26,7 @@ existing DIR instead.
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -256,7 +254,7 @@ def _dataset_json(args: argparse.Namespace, seq_info: dict[str, Any], existing: 
 
 
 def run(args: argparse.Namespace) -> int:
-    from lzbench.fsutil import write_json, write_text
+    from lzbench.fsutil import atomic_dir, write_json, write_text
     from lzbench.labels import LabelSchema
 
     fmt = "las" if args.format == "laz" else args.format
@@ -279,40 +277,16 @@ def run(args: argparse.Namespace) -> int:
         final = out / "sequences" / seq
         if final.exists() and not args.force:
             raise OutputExistsError(f"{final} exists; use --force to replace it")
-        (out / "sequences").mkdir(exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{seq}.tmp-", dir=out / "sequences"))
-        try:
+        with atomic_dir(final, replace=args.force) as tmp:
             info = importer(args, tmp, schema)
-            old = None
-            if final.exists():
-                old = final.with_name(f".{seq}.old-{tmp.name.rsplit('-', 1)[-1]}")
-                final.rename(old)
-            tmp.rename(final)
-            if old is not None:
-                shutil.rmtree(old)
-            write_json(out / "dataset.json", _dataset_json(args, info, existing))
-        finally:
-            if tmp.exists():
-                shutil.rmtree(tmp)
+        write_json(out / "dataset.json", _dataset_json(args, info, existing))
     else:
         if out.exists() and not args.force:
             raise OutputExistsError(f"{out} exists; use --force to replace it")
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-        try:
+        with atomic_dir(out, replace=args.force) as tmp:
             info = importer(args, tmp / "sequences" / seq, schema)
             write_json(tmp / "dataset.json", _dataset_json(args, info, {"name": out.name}))
             write_text(tmp / "labels.yaml", schema.to_yaml())
-            old = None
-            if out.exists():
-                old = out.with_name(f".{out.name}.old-{tmp.name.rsplit('-', 1)[-1]}")
-                out.rename(old)
-            tmp.rename(out)
-            if old is not None:
-                shutil.rmtree(old)
-        finally:
-            if tmp.exists():
-                shutil.rmtree(tmp)
     share = info.get("lz_share")
     scans = f"{info['frames']} scan" + ("" if info["frames"] == 1 else "s")
     print(f"imported {info['points']:,} points as {scans} into {out}/sequences/{seq}"

@@ -7,7 +7,9 @@ sensors     Velodyne VLP-16 and Livox Avia (Risley prisms) firing models
 returns     hits -> returns: dropouts, water glints, vegetation partial returns, intensity, noise
 flight      survey / loop / line trajectories, 10 Hz poses, optional SLAM-like pose noise
 groundtruth the LZ rule (landable material, slope, roughness, clearance)
-presets     holyrood-paradise-sim, lighthouse-bell412-sim, hkairport-amtown-sim
+terrain     terrain primitives: rolling ground, trees, parking lots, roads, ponds, sea, houses, parcels
+layouts     each part's terrain recipe, built from the terrain primitives
+presets     the preset table: holyrood-paradise-sim, lighthouse-bell412-sim, hkairport-amtown-sim
 generate    writes the SemanticKITTI tree (`lzbench generate`, datasets/synthetic.py)
 preview     top-down pictures (intensity, materials, labels)
 """

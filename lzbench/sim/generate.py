@@ -20,8 +20,6 @@ interrupted generation never leaves a half tree behind.
 
 from __future__ import annotations
 
-import os
-import shutil
 import time
 import zlib
 from collections.abc import Iterator
@@ -31,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from lzbench.errors import DataError, OutputExistsError, UnknownNameError
-from lzbench.fsutil import write_json, write_text
+from lzbench.fsutil import atomic_dir, write_json, write_text
 from lzbench.io.semantickitti import write_frame, write_poses
 from lzbench.labels import LabelSchema
 from lzbench.scales import get_scale
@@ -45,7 +43,7 @@ from lzbench.sim.scene import Scene
 from lzbench.sim.sensors import SensorBase, make_sensor
 from lzbench.types import LZ, PointCloud
 
-GENERATOR_VERSION = "1.1"  # 1.1: lighthouse snow drawn by share (presets.SNOW_SHARE)
+GENERATOR_VERSION = "1.1"  # 1.1: lighthouse snow drawn by share (layouts.SNOW_SHARE)
 SEQUENCE_SPACING_M = 5000.0
 RAYS_PER_BATCH = 240_000
 
@@ -224,25 +222,11 @@ def generate(
     out = Path(out)
     if out.exists() and not force:
         raise OutputExistsError(f"{out} exists; use --force to replace it")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
     t0 = time.perf_counter()
-    try:
+    with atomic_dir(out, replace=force) as tmp:
         info = _write_tree(preset, scale, int(seed), tmp, progress, pose_noise, preview, scans)
         info["seconds"] = round(time.perf_counter() - t0, 2)
         write_json(tmp / "generation.json", {"seconds": info["seconds"]})  # timing kept out of dataset.json
-        if out.exists():
-            old = out.parent / f".{out.name}.old-{os.getpid()}"
-            os.replace(out, old)
-            os.replace(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, out)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
     return out
 
 
