@@ -8,7 +8,7 @@ BACKENDS ?= torch,onnxruntime
 STAMP   := $(VENV)/.installed
 export LZBENCH_CACHE ?= $(CURDIR)/.cache/lzbench
 
-.PHONY: setup bench test lint smoke-gate benchmarks baseline clean
+.PHONY: setup bench test test-fast lint typecheck smoke-gate benchmarks baseline clean
 
 setup: $(STAMP)
 
@@ -36,13 +36,25 @@ test: $(STAMP)
 	$(BIN)/python -m pytest
 	$(MAKE) --no-print-directory smoke-gate
 
+# The unit tests without those marked slow (over 3 s each on the 2-core machine), for quick checks
+# while editing; `make test` (and CI) still runs them all.
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -m "not slow"
+
 SMOKE_OUT := .cache/smoke-run
 smoke-gate: $(STAMP)
 	$(BIN)/lzbench run --scale smoke --datasets holyrood-paradise-sim --backend torch,onnxruntime --out $(SMOKE_OUT) --force --retrain --no-progress
 	$(BIN)/lzbench compare reports/baselines/smoke.json $(SMOKE_OUT)/results.json
 
+LINT_PATHS := lzbench methods datasets tests docs/perf
 lint: $(STAMP)
-	$(BIN)/ruff check lzbench methods datasets tests
+	$(BIN)/ruff check $(LINT_PATHS)
+	$(BIN)/ruff format --check $(LINT_PATHS)
+
+# mypy on the core packages; which files (lzbench/ without sim/ and report/) is set in
+# pyproject.toml's [tool.mypy], so an editor's mypy checks the same set.
+typecheck: $(STAMP)
+	$(BIN)/mypy
 
 # pytest-benchmark micro-benchmarks of the hot paths, saved under reports/benchmarks/.
 benchmarks: $(STAMP)

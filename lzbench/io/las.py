@@ -71,7 +71,7 @@ class AsprsLabelRule:
     ignore_classes: tuple[int, ...] = (7, 18)
     unknown: str = "non-lz"  # a landable point in an empty/sparse patch: "non-lz" or "ignore"
     ground_cell_m: float = 1.0  # grid cell of the ground surface used for height above ground
-    prelabel: dict[str, float] = field(default_factory=dict)  # overrides of prelabel()'s parameters
+    prelabel: dict[str, Any] = field(default_factory=dict)  # overrides of prelabel()'s parameters
 
     def __post_init__(self) -> None:
         self.landable_classes = tuple(int(c) for c in self.landable_classes)

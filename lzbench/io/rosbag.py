@@ -463,6 +463,7 @@ class BagScans:
         if reader is None:
             with _reader(self.path) as own:
                 return self.read_poses(own)
+        assert self.pose_topic is not None  # __post_init__ resolved the automatic choice
         conns = [c for c in reader.connections if c.topic == self.pose_topic]
         get = POSE_TYPES[self.topics[self.pose_topic]]
         times, mats = [], []

@@ -172,6 +172,8 @@ class SegmentationLoss(nn.Module):
     boundary_weight = 0 turns the boundary term off (FiDNet's recipe has none).
     """
 
+    class_weights: Tensor  # a registered buffer; declared so the checker does not see Tensor | Module
+
     def __init__(self, class_weights: Tensor, ignore_index: int = 0, lovasz_weight: float = 1.0,
                  boundary_weight: float = 1.0, aux_weights: Sequence[float] = (1.0, 1.0, 1.0),
                  prob_clamp: float | None = None):

@@ -256,6 +256,7 @@ class Trainer:
                 self.model.train()
                 losses: list[float] = []
                 parts_sum: dict[str, float] = {}
+                assert schedule is not None  # made from steps_per_epoch by now
                 for batch in batches:
                     inputs, labels, *extras = (self._to_device(b) for b in batch)
                     lr = schedule.lr_at(step)

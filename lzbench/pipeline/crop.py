@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterable, Iterator
+from typing import cast
 
 import numpy as np
 
@@ -79,7 +80,8 @@ def training_crops(pmap: PointMap, n: int, size=(100.0, 100.0), min_points: int 
         return []
     if not len(pmap):
         raise DataError(None, "the map is empty: no training crops can be cut")
-    sx, sy = (float(size), float(size)) if np.isscalar(size) else (float(size[0]), float(size[1]))
+    # np.isscalar's stub narrows to every scalar type (complex too); size is a real number here
+    sx, sy = (float(cast(float, size)),) * 2 if np.isscalar(size) else (float(size[0]), float(size[1]))
     x0, x1, y0, y1, _, _ = pmap.bounds
     lo_x, hi_x = (x0 + sx / 2, x1 - sx / 2) if x1 - x0 > sx else ((x0 + x1) / 2,) * 2
     lo_y, hi_y = (y0 + sy / 2, y1 - sy / 2) if y1 - y0 > sy else ((y0 + y1) / 2,) * 2

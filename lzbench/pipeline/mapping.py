@@ -29,6 +29,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 
@@ -228,7 +229,8 @@ class PointMap:
         local float32 frame whose origin is (cx, cy, map z_min) (module docstring). Every map field
         is kept. An empty box gives an empty cloud with the same fields."""
         cx, cy = float(centre_xy[0]), float(centre_xy[1])
-        sx, sy = (float(size), float(size)) if np.isscalar(size) else (float(size[0]), float(size[1]))
+        # np.isscalar's stub narrows to every scalar type (complex too); size is a real number here
+        sx, sy = (float(cast(float, size)),) * 2 if np.isscalar(size) else (float(size[0]), float(size[1]))
         x1, x2, y1, y2 = cx - sx / 2, cx + sx / 2, cy - sy / 2, cy + sy / 2
         z0 = float(self.z_min) if np.isfinite(self.z_min) else 0.0
         origin = np.array([cx, cy, z0])
@@ -246,6 +248,7 @@ class PointMap:
         edge_row = np.zeros(len(rows), bool)
         edge_row[[0, -1]] = True
         pieces: list[tuple[_Chunk, int, int, np.ndarray | None]] = []
+        sel: np.ndarray | None  # rows of a piece to copy; None: the whole slice
         total = 0
         for chunk in self._chunks:
             cuts = chunk.starts[np.searchsorted(chunk.cells, bounds.ravel())].reshape(-1, 4)

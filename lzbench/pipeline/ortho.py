@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -82,11 +83,14 @@ class OrthoProjection:
         self.outside = outside  # how many points fell outside a metric image
 
     def __repr__(self) -> str:
-        n = len(self.slot if self._px is None else self._px)
+        pts = self.slot if self._px is None else self._px
+        assert pts is not None  # the constructor requires px and py, or slot
+        n = len(pts)
         return (f"OrthoProjection(shape={self.shape}, points={n}, "
                 f"channels={self.channels}, pixel_m={self.pixel_m}, outside={self.outside})")
 
     def _pixels_from_slot(self) -> None:
+        assert self.slot is not None  # only called when px / py were left out, so slot was given
         w = self.mask.shape[1]
         py, px = np.divmod(self.slot, w)
         if self.outside:
@@ -99,6 +103,7 @@ class OrthoProjection:
     def px(self) -> np.ndarray:
         if self._px is None:
             self._pixels_from_slot()
+        assert self._px is not None  # set by _pixels_from_slot
         return self._px
 
     @px.setter
@@ -109,6 +114,7 @@ class OrthoProjection:
     def py(self) -> np.ndarray:
         if self._py is None:
             self._pixels_from_slot()
+        assert self._py is not None  # set by _pixels_from_slot
         return self._py
 
     @py.setter
@@ -328,7 +334,8 @@ def _minmax_slots(xyz: np.ndarray, lo: np.ndarray, hi: np.ndarray, h: int, w: in
     """
     n = len(xyz)
     # per axis: subtract, divide, multiply (then truncate); a constant axis is 0 plus the middle pixel
-    ops = []
+    # (min, extent, pixels - 1, middle pixel or None) per axis
+    ops: list[tuple[Any, Any, np.float32, np.float32 | None]] = []
     for axis, size in ((0, w), (1, h)):
         extent = hi[axis] - lo[axis]
         if extent > 0:
@@ -450,6 +457,7 @@ def project_ortho(xyz: np.ndarray, intensity: np.ndarray | None, size: int | Seq
         pixel = (float(x_hi - x_lo) / max(w - 1, 1), float(y_hi - y_lo) / max(h - 1, 1))
         bounds = (float(x_lo), float(x_hi), float(y_lo), float(y_hi))
     else:
+        assert pixel_m is not None  # _metric_pixels resolved it
         pixel = (pixel_m, pixel_m)
     if drop_index0:
         flat_idx[flat_idx == 0] = -1
@@ -519,7 +527,8 @@ def channel_stats(projections: Iterable[OrthoProjection] | Iterable[tuple[np.nda
     total = sq = None
     count = 0
     for p in projections:
-        image, mask = (p.image, p.mask) if hasattr(p, "image") else p
+        q: Any = p  # duck typed: anything with .image and .mask, or an (image, mask) pair
+        image, mask = (q.image, q.mask) if hasattr(q, "image") else q
         vals = np.asarray(image)[:, np.asarray(mask, bool)].astype(np.float64)
         if total is None:
             total, sq = np.zeros(len(vals)), np.zeros(len(vals))
@@ -528,6 +537,7 @@ def channel_stats(projections: Iterable[OrthoProjection] | Iterable[tuple[np.nda
         count += vals.shape[1]
     if not count:
         raise ValueError("no filled pixels to compute channel statistics from")
+    assert total is not None and sq is not None  # count > 0, so the loop ran
     mean = total / count
     var = np.maximum(sq / count - mean**2, 0.0)
     return mean.astype(np.float32), np.maximum(np.sqrt(var), min_std).astype(np.float32)

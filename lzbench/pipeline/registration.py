@@ -76,6 +76,7 @@ def icp_scipy(source: np.ndarray, target: np.ndarray, max_distance: float, init:
             break
         p, q = moved[ok], target[j[ok]]
         if point_to_plane:
+            assert normals is not None  # computed above whenever point_to_plane
             n = normals[j[ok]]
             jac = np.hstack([np.cross(p, n), n])  # d residual / d (rotation, translation)
             res = np.einsum("ij,ij->i", p - q, n)

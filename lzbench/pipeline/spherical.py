@@ -29,6 +29,7 @@ released CENet-LZ runs the same KNN on its orthographic range image.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -237,7 +238,8 @@ def knn_backproject(pred_image: np.ndarray, proj, knn: int = 7, search: int = 7,
         best = np.zeros(len(d), np.int64)
         label = np.full(len(d), fallback_label, np.uint8)
         for c in range(1, nclasses):
-            count = (total >> (6 * (c - 1))) & 63 if digits else np.count_nonzero(votes == c, axis=1)
+            # total is an array whenever digits is set
+            count = (cast(np.ndarray, total) >> (6 * (c - 1))) & 63 if digits else np.count_nonzero(votes == c, axis=1)
             better = count > best  # strictly more: ties stay with the lower class, as argmax does
             label[better] = c
             best[better] = count[better]
