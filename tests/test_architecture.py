@@ -144,3 +144,15 @@ def test_no_module_is_oversized():
     sizes = {m: len(p.read_text().splitlines()) for m, p in module_files().items()}
     big = sorted((n, m) for m, n in sizes.items() if n > MAX_LINES)
     assert not big, f"modules over {MAX_LINES} lines: " + ", ".join(f"{m} ({n})" for n, m in big[::-1])
+
+
+def test_no_private_name_crosses_a_module():
+    # a name with a leading underscore is its module's own business: another module that needs it
+    # needs a public function instead (e.g. registry.get_dataset_class, not registry._DATASETS)
+    files = module_files()
+    crossing = []
+    for module, path in files.items():
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] == "lzbench":
+                crossing += [f"{module}: {node.module}.{a.name}" for a in node.names if a.name.startswith("_")]
+    assert not crossing, "private names imported across modules: " + ", ".join(crossing)

@@ -97,7 +97,7 @@ class Benchmark:
             config.checkpoint_dir or cache_dir() / "checkpoints", config.retrain, config.progress, self.log
         )
         self.cells = shard_cells(
-            plan_cells(config.methods, config.datasets, config.backends, self.has_network), *config.shard
+            plan_cells(config.methods, config.datasets, config.backends, self.uses_backends), *config.shard
         )
         self._check_backends(self.cells)
         self.threads = fix_threads(config.threads)
@@ -108,8 +108,8 @@ class Benchmark:
         self.evaluations = 0  # eval passes run (tests count on it)
 
     # -- planning
-    def has_network(self, method: str) -> bool:
-        """Whether the method's cells run under the chosen backends (learned) or once, as its own code."""
+    def uses_backends(self, method: str) -> bool:
+        """Learned methods run under every chosen backend; the others once, as their own code."""
         return bool(self.method_classes[method].learned)
 
     def plan(self) -> list[Cell]:

@@ -31,13 +31,13 @@ def plan_cells(
     methods: Sequence[str],
     datasets: Sequence[str],
     backends: Sequence[str],
-    has_network: Callable[[str], bool],
+    uses_backends: Callable[[str], bool],
 ) -> list[Cell]:
-    """Every (method, dataset, backend) cell, in canonical order; no-network methods get one cell."""
+    """Every (method, dataset, backend) cell, in canonical order; a method that uses no backend gets one cell."""
     cells = set()
     for m in methods:
         for d in datasets:
-            for b in backends if has_network(m) else [NO_NETWORK]:
+            for b in backends if uses_backends(m) else [NO_NETWORK]:
                 cells.add(Cell(m, d, b))
     return sorted(cells, key=lambda c: cell_sort_key(*c.key))
 

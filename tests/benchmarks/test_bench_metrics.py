@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 import torch
 
-from lzbench.metrics import ConfusionMatrix
 from lzbench.backends import create_backend
+from lzbench.metrics import ConfusionMatrix
 from lzbench.runner import parity
 from lzbench.timing import FrameTiming, summarise
 
