@@ -138,7 +138,7 @@ def _remove(p: Path) -> None:
         p.unlink(missing_ok=True)
 
 
-def atomic_write(path: str | Path, writer: Callable[[IO[Any]], None], mode: str = "wb") -> None:
+def atomic_write(path: str | Path, writer: Callable[[IO[Any]], object], mode: str = "wb") -> None:
     with atomic_path(path) as tmp, open(tmp, mode) as f:
         writer(f)
 

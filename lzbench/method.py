@@ -28,9 +28,9 @@ import numbers
 import reprlib
 import types
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Hashable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, ClassVar, Literal, Self, TypeVar, Union, get_args, get_origin, get_type_hints
+from typing import Any, ClassVar, Literal, Self, TypeVar, Union, cast, get_args, get_origin, get_type_hints
 
 import numpy as np
 
@@ -91,13 +91,13 @@ def resolve_options(options_cls: type[OptionsT], method: str, scale: str,
     if scale not in scales:
         raise OptionError(method, "scale", f"cannot be {scale!r}", [repr(k) for k in scales])
     known = [f.name for f in dataclasses.fields(options_cls)]
-    for where, values in ((f" (set by scale preset {scale!r})", scales[scale]), ("", overrides)):
-        unknown = sorted(set(values) - set(known))
+    for where, given in ((f" (set by scale preset {scale!r})", scales[scale]), ("", overrides)):
+        unknown = sorted(set(given) - set(known))
         if unknown:
             also = f" (also unknown: {', '.join(map(repr, unknown[1:]))})" if unknown[1:] else ""
             raise OptionError(method, unknown[0], f"is unknown{where}{also}", sorted(known), "known options")
     merged = {**scales[scale], **overrides}
-    hints = _option_types(options_cls)
+    hints = _option_types(cast(Hashable, options_cls))
     values: dict[str, Any] = {}
     for f in dataclasses.fields(options_cls):
         if f.name not in merged:
@@ -115,7 +115,7 @@ def resolve_options(options_cls: type[OptionsT], method: str, scale: str,
 
 
 @functools.cache
-def _option_types(options_cls: type) -> dict[str, Any]:
+def _option_types(options_cls: Hashable) -> dict[str, Any]:
     # resolved once per class: the fields' annotations are strings under `from __future__ import annotations`
     return get_type_hints(options_cls)
 

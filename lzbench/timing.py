@@ -102,7 +102,7 @@ class FrameTiming:
         return {k: d[k] for k in CSV_COLUMNS}
 
 
-def percentiles(values: Sequence[float], qs: Sequence[int] = PERCENTILES) -> dict[str, float]:
+def percentiles(values: Sequence[float] | np.ndarray, qs: Sequence[int] = PERCENTILES) -> dict[str, float]:
     """{"p50_ms": ..., ...}; linear interpolation between order statistics (numpy's default)."""
     if len(values) == 0:
         return {f"p{q}_ms": float("nan") for q in qs}

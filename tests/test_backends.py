@@ -215,6 +215,7 @@ def test_torch_backend_is_eager_fp32(net_and_frames):
     assert b.describe()["precision"] == "fp32" and b.describe()["torch_threads"] == 1
 
 
+@pytest.mark.slow
 def test_onnxruntime_parity(net_and_frames, tmp_path):
     net, frames, ref = net_and_frames
     b = create_backend("onnxruntime", threads=1, model_path=tmp_path / "m.onnx")
@@ -278,6 +279,7 @@ def test_tensorrt_is_unavailable_here_with_a_clear_error(net_and_frames):
         create_backend("tensorrt").load(net_and_frames[0], net_and_frames[1][0])
 
 
+@pytest.mark.slow
 def test_export_is_checked_and_failures_leave_no_file(net_and_frames, tmp_path):
     import onnx
 

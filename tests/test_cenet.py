@@ -157,6 +157,7 @@ def _fit_ortho(seed: int = 0, epochs: int = 6, **kw):
     return m, m.fit(train, val, progress=False), val
 
 
+@pytest.mark.slow
 def test_short_training_drives_the_loss_down_and_beats_chance():
     m, report, val = _fit_ortho(epochs=8)
     assert report["epochs"] == 8 and report["train_samples"] == 6 and report["val_samples"] == 2
@@ -168,6 +169,7 @@ def test_short_training_drives_the_loss_down_and_beats_chance():
     assert point_miou(m, val) == pytest.approx(report["best_val_miou"], abs=1e-9)
 
 
+@pytest.mark.slow
 def test_training_is_deterministic_under_a_seed():
     a, _, _ = _fit_ortho(seed=5, epochs=2, augment=True)
     b, _, _ = _fit_ortho(seed=5, epochs=2, augment=True, workers=2)  # threads build the same samples
@@ -177,6 +179,7 @@ def test_training_is_deterministic_under_a_seed():
     assert not all(torch.equal(sa[k], sc[k]) for k in sa)
 
 
+@pytest.mark.slow
 def test_state_dict_round_trip_gives_identical_predictions():
     m, _, val = _fit_ortho(epochs=2)
     buf = io.BytesIO()
@@ -216,6 +219,7 @@ def test_fit_rejects_unlabelled_clouds():
         m.fit([], [], progress=False)
 
 
+@pytest.mark.slow
 def test_spherical_trains_on_raw_scans_with_knn_back_projection():
     train = [scan_scene(s) for s in range(4)]
     val = [scan_scene(100 + s) for s in range(2)]

@@ -82,6 +82,7 @@ def fitted(name: str, seed: int):
     return method, test
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list_methods())
 def test_method_contract(name: str):
     cls = get_method_class(name)

@@ -181,6 +181,7 @@ def test_fit_rejects_bad_input():
         ConvPoint(scale="smoke", sampler="grid")
 
 
+@pytest.mark.slow
 def test_short_training_learns_flat_versus_rough():
     train = [rough_and_flat_crop(s) for s in range(3)]
     val = [rough_and_flat_crop(10)]
@@ -194,6 +195,7 @@ def test_short_training_learns_flat_versus_rough():
     assert (pred[labelled] == val[0].labels[labelled]).mean() > 0.9
 
 
+@pytest.mark.slow
 def test_training_is_deterministic_under_a_seed():
     train, val = [rough_and_flat_crop(1)], [rough_and_flat_crop(2)]
     states = []

@@ -182,6 +182,7 @@ def _cli(*args):
     return subprocess.run([sys.executable, "-m", "lzbench.cli", *args], capture_output=True, text=True)
 
 
+@pytest.mark.slow
 def test_cli_methods_json():
     r = _cli("methods", "--json")
     assert r.returncode == 0, r.stderr
@@ -194,6 +195,7 @@ def test_cli_methods_json():
     assert records["scherer"]["params"] == 0
 
 
+@pytest.mark.slow
 def test_cli_unknown_name_is_one_line_and_nonzero():
     r = _cli("run", "--methods", "nope", "--scale", "smoke", "--out", "/tmp/lzbench-never-written")
     assert r.returncode == 2

@@ -121,6 +121,7 @@ def test_fit_rejects_unlabelled_scans():
         method.fit([cloud.with_fields(labels=None)], [cloud], progress=False)
 
 
+@pytest.mark.slow
 def test_short_training_learns_the_scene_and_is_deterministic():
     train = [ring_scan(s) for s in range(4)]
     val = [ring_scan(10)]

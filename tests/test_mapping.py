@@ -303,6 +303,7 @@ def structured_world(rng):
     return np.concatenate(parts)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend", ["scipy", "open3d"])
 def test_icp_registration_drift_against_ground_truth(backend):
     from lzbench.pipeline.registration import open3d_available, register_scans, trajectory_drift

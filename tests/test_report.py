@@ -228,6 +228,7 @@ def test_paper_numbers_match_the_papers_text():
 # ---- the written report ----------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_report_writes_tables_figures_and_pages(run_dir, timing_file, tmp_path):
     out = tmp_path / "report"
     result = build_report([run_dir, timing_file], out, crops=[1])

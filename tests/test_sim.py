@@ -205,6 +205,7 @@ def test_water_and_flat_roofs_are_non_lz_grass_and_runway_lz():
 
 
 # ---- presets ---------------------------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(PRESETS))
 def test_preset_lz_share_within_25_to_75_percent(name):
     preset = get_preset(name)
@@ -218,6 +219,7 @@ def test_preset_lz_share_within_25_to_75_percent(name):
     assert 0.25 <= n_lz / n <= 0.75
 
 
+@pytest.mark.slow
 def test_generate_layout_determinism_and_dataset(tmp_path, monkeypatch):
     a = generate("hkairport-amtown-sim", "smoke", 3, tmp_path / "a", progress=False, scans=2)
     b = generate("hkairport-amtown-sim", "smoke", 3, tmp_path / "b", progress=False, scans=2)
@@ -288,6 +290,7 @@ def test_dataset_generates_into_cache_atomically(tmp_path, monkeypatch):
     assert json.loads((ds.root / "dataset.json").read_text())["seed"] == 1
 
 
+@pytest.mark.slow
 def test_cached_data_of_an_older_generator_is_regenerated(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("LZBENCH_CACHE", str(tmp_path))
     from lzbench.registry import create_dataset

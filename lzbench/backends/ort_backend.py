@@ -91,7 +91,7 @@ def export_onnx(
 # `lzbench export --frames-from` and read by `lzbench time`. Both sides live here so the key format
 # (frameK_inputJ) has one definition.
 def save_frames(path: str | Path, frames: Sequence[tuple[np.ndarray, ...]]) -> None:
-    arrays = {f"frame{k}_input{i}": a for k, frame in enumerate(frames) for i, a in enumerate(frame)}
+    arrays: dict[str, Any] = {f"frame{k}_input{i}": a for k, frame in enumerate(frames) for i, a in enumerate(frame)}
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         np.savez(fh, **arrays)
 

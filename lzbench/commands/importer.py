@@ -145,8 +145,11 @@ def _asprs_rule(args: argparse.Namespace):
                           unknown=args.unknown)
 
 
-def _materials(classes: np.ndarray, rule) -> tuple[dict[str, dict], dict[str, int]]:
+def _materials(classes: np.ndarray | None, rule, source: Path) -> tuple[dict[str, dict], dict[str, int]]:
     from lzbench.io.las import asprs_name
+
+    if classes is None:
+        raise DataError(source, "no ASPRS classification to build the material legend from")
 
     codes, counts = np.unique(classes, return_counts=True)
     legend = {str(int(c)): {"name": asprs_name(int(c)), "landable": int(c) in rule.landable_classes}
@@ -167,7 +170,7 @@ def import_las(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any
     if not tiles:
         raise DataError(args.inputs[0], f"no tile has {args.min_tile_points} points or more")
     _write_tiles(seq_dir, tiles, schema)
-    materials, classes = _materials(cloud.materials, rule)
+    materials, classes = _materials(cloud.materials, rule, args.inputs[0])
     return {"origin": cloud.origin, "frames": len(tiles), "points": len(cloud),
             "tile_size": args.tile_size, "poses": "tile centres", "classes": classes,
             "label_rule": {"rule": "none"} if args.no_labels else rule.to_dict(),
@@ -187,7 +190,7 @@ def import_pointfile(args: argparse.Namespace, seq_dir: Path, schema) -> dict[st
         asprs = _asprs_rule(args)
         if not args.no_labels:
             cloud.labels = asprs.apply(cloud.xyz, cloud.materials, source=args.inputs[0])
-        extra["materials"], extra["classes"] = _materials(cloud.materials, asprs)
+        extra["materials"], extra["classes"] = _materials(cloud.materials, asprs, args.inputs[0])
         rule = asprs.to_dict() if not args.no_labels else {"rule": "none"}
     elif cloud.labels is not None and not args.no_labels:
         rule = {"rule": "file-labels", "label_ids": args.label_ids,

@@ -119,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
     if args.k < 1:
         raise DataError(None, f"--k must be at least 1, got {args.k}")
     inputs = _scan_inputs(args)
-    records = []
+    records: list[dict[str, Any]] = []
     for name, scan, label_path in inputs:
         data = read_bin(scan)
         if len(data) == 0:
