@@ -42,8 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
         module = importlib.import_module(module_name)
         doc = (module.__doc__ or "").strip()
         summary = getattr(module, "SUMMARY", {}).get(name) or doc.splitlines()[0] if doc else name
-        p = sub.add_parser(name, help=summary, description=doc,
-                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        p = sub.add_parser(name, help=summary, description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
         adder = getattr(module, f"add_arguments_{name}", None) or module.add_arguments
         adder(p)
         p.set_defaults(_run=getattr(module, f"run_{name}", None) or module.run)

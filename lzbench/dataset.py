@@ -27,8 +27,14 @@ class Dataset:
     kind: ClassVar[str] = "real"  # "synthetic" or "real"
     description: ClassVar[str] = ""
 
-    def __init__(self, root: str | Path | None = None, scale: str = "quick", seed: int = 0,
-                 splits: dict[str, list[str]] | None = None, label_yaml: str | Path | None = None):
+    def __init__(
+        self,
+        root: str | Path | None = None,
+        scale: str = "quick",
+        seed: int = 0,
+        splits: dict[str, list[str]] | None = None,
+        label_yaml: str | Path | None = None,
+    ):
         self.scale = scale
         self.seed = int(seed)
         self._root = Path(root) if root is not None else None

@@ -37,8 +37,9 @@ class OptionError(LzbenchError, ValueError):
     `allowed` holds what would have been accepted (option names, or values as Python literals).
     """
 
-    def __init__(self, method: str, option: str, problem: str, allowed: Sequence[str] = (),
-                 allowed_label: str = "allowed"):
+    def __init__(
+        self, method: str, option: str, problem: str, allowed: Sequence[str] = (), allowed_label: str = "allowed"
+    ):
         self.method, self.option, self.problem, self.allowed = method, option, problem, tuple(allowed)
         self.allowed_label = allowed_label
         message = f"{method}: option {option!r} {problem}"

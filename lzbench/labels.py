@@ -40,7 +40,8 @@ class LabelSchema:
             raise DataError(path, f"label YAML lacks {', '.join(missing)}")
         as_int = lambda d: {int(k): v for k, v in d.items()}  # noqa: E731
         return cls(
-            labels=as_int(data["labels"]), color_map=as_int(data["color_map"]),
+            labels=as_int(data["labels"]),
+            color_map=as_int(data["color_map"]),
             learning_map={int(k): int(v) for k, v in data["learning_map"].items()},
             learning_map_inv={int(k): int(v) for k, v in data["learning_map_inv"].items()},
             learning_ignore={int(k): bool(v) for k, v in data["learning_ignore"].items()},

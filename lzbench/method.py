@@ -81,8 +81,13 @@ def option(default: Any, *, normalise: Callable[[Any], Any] | None = None, omit_
 OptionsT = TypeVar("OptionsT", bound=MethodOptions)
 
 
-def resolve_options(options_cls: type[OptionsT], method: str, scale: str,
-                    scales: Mapping[str, Mapping[str, Any]], overrides: Mapping[str, Any]) -> OptionsT:
+def resolve_options(
+    options_cls: type[OptionsT],
+    method: str,
+    scale: str,
+    scales: Mapping[str, Mapping[str, Any]],
+    overrides: Mapping[str, Any],
+) -> OptionsT:
     """Defaults < `scales[scale]` < `overrides`, validated against the field types of `options_cls`.
 
     Raises OptionError naming `method` for an unknown scale, an unknown option (listing the known
@@ -107,8 +112,9 @@ def resolve_options(options_cls: type[OptionsT], method: str, scale: str,
             allowed = _literal_values(tp)
             if allowed is not None:
                 raise OptionError(method, f.name, f"cannot be {reprlib.repr(value)}", allowed)
-            raise OptionError(method, f.name, f"must be {_describe(tp)}, got {reprlib.repr(value)} "
-                                              f"({type(value).__name__})")
+            raise OptionError(
+                method, f.name, f"must be {_describe(tp)}, got {reprlib.repr(value)} ({type(value).__name__})"
+            )
         normalise = f.metadata.get("normalise")
         values[f.name] = normalise(value) if normalise is not None else value
     return options_cls(**values).complete(method)
@@ -190,8 +196,13 @@ def _describe(tp: Any, plural: bool = False) -> str:
     if tp is dict or origin is dict:
         inner = f" of {_describe(args[0], True)} to {_describe(args[1], True)}" if args else ""
         return ("dicts" if plural else "a dict") + inner
-    names = {bool: ("a bool", "bools"), int: ("an int", "ints"), float: ("a number", "numbers"),
-             str: ("a string", "strings"), Any: ("anything", "anything")}
+    names = {
+        bool: ("a bool", "bools"),
+        int: ("an int", "ints"),
+        float: ("a number", "numbers"),
+        str: ("a string", "strings"),
+        Any: ("anything", "anything"),
+    }
     return names[tp][plural] if tp in names else repr(tp)
 
 
@@ -248,8 +259,14 @@ class Method(ABC):
 
     # ---- training ----------------------------------------------------------------------------
     @abstractmethod
-    def fit(self, train: Sequence[PointCloud], val: Sequence[PointCloud], *, progress: bool = True,
-            workdir: Path | None = None) -> dict[str, Any]:
+    def fit(
+        self,
+        train: Sequence[PointCloud],
+        val: Sequence[PointCloud],
+        *,
+        progress: bool = True,
+        workdir: Path | None = None,
+    ) -> dict[str, Any]:
         """Train or tune on labelled clouds; return a flat report (epochs, seconds, val mIoU, ...)."""
 
     # ---- prediction --------------------------------------------------------------------------

@@ -27,12 +27,36 @@ class Scale:
 
 
 SCALES = {
-    "smoke": Scale("smoke", train_crops=6, val_crops=3, crop_size_m=100.0, min_crop_points=2_000,
-                   max_eval_frames=6, timing_frames=3, warmup_frames=1),
-    "quick": Scale("quick", train_crops=48, val_crops=12, crop_size_m=100.0, min_crop_points=20_000,
-                   max_eval_frames=24, timing_frames=10, warmup_frames=2),
-    "paper": Scale("paper", train_crops=480, val_crops=120, crop_size_m=100.0, min_crop_points=200_000,
-                   max_eval_frames=1000, timing_frames=100, warmup_frames=10),
+    "smoke": Scale(
+        "smoke",
+        train_crops=6,
+        val_crops=3,
+        crop_size_m=100.0,
+        min_crop_points=2_000,
+        max_eval_frames=6,
+        timing_frames=3,
+        warmup_frames=1,
+    ),
+    "quick": Scale(
+        "quick",
+        train_crops=48,
+        val_crops=12,
+        crop_size_m=100.0,
+        min_crop_points=20_000,
+        max_eval_frames=24,
+        timing_frames=10,
+        warmup_frames=2,
+    ),
+    "paper": Scale(
+        "paper",
+        train_crops=480,
+        val_crops=120,
+        crop_size_m=100.0,
+        min_crop_points=200_000,
+        max_eval_frames=1000,
+        timing_frames=100,
+        warmup_frames=10,
+    ),
 }
 
 

@@ -97,15 +97,18 @@ class SiteGrid:
     def centres(self) -> tuple[np.ndarray, np.ndarray]:
         """x (nx,) and y (ny,) of the cell centres."""
         ny, nx = self.shape
-        return (self.origin[0] + (np.arange(nx) + 0.5) * self.cell,
-                self.origin[1] + (np.arange(ny) + 0.5) * self.cell)
+        return (self.origin[0] + (np.arange(nx) + 0.5) * self.cell, self.origin[1] + (np.arange(ny) + 0.5) * self.cell)
 
     @property
     def extent(self) -> tuple[float, float, float, float]:
         """left, right, bottom, top, for matplotlib's imshow(origin="lower")."""
         ny, nx = self.shape
-        return (float(self.origin[0]), float(self.origin[0] + nx * self.cell),
-                float(self.origin[1]), float(self.origin[1] + ny * self.cell))
+        return (
+            float(self.origin[0]),
+            float(self.origin[0] + nx * self.cell),
+            float(self.origin[1]),
+            float(self.origin[1] + ny * self.cell),
+        )
 
 
 @dataclass
@@ -183,8 +186,7 @@ def _plane_slope_deg(m: np.ndarray) -> np.ndarray:
     return np.degrees(np.arctan(np.hypot(a, b)))
 
 
-def rasterise(xyz: np.ndarray, cell: float = 0.5, slope_window: int = 3,
-              source: str | None = None) -> SiteGrid:
+def rasterise(xyz: np.ndarray, cell: float = 0.5, slope_window: int = 3, source: str | None = None) -> SiteGrid:
     """Bin points into a padded top-down grid and compute per-cell moments and slopes."""
     if not (cell > 0 and math.isfinite(cell)):
         raise DataError(source, f"cell size must be positive, got {cell}")
@@ -211,16 +213,24 @@ def rasterise(xyz: np.ndarray, cell: float = 0.5, slope_window: int = 3,
     moments = np.stack([np.bincount(flat, weights=w, minlength=size) for w in weights]).reshape(9, ny, nx)
     if slope_window > 1:
         area = float(slope_window * slope_window)
-        windowed = np.stack([ndimage.uniform_filter(m, size=slope_window, mode="constant") * area
-                             for m in moments])
+        windowed = np.stack([ndimage.uniform_filter(m, size=slope_window, mode="constant") * area for m in moments])
     else:
         windowed = moments
-    return SiteGrid(origin=origin, cell=float(cell), shape=(ny, nx), cell_of_point=flat, moments=moments,
-                    slope_deg=_plane_slope_deg(windowed), bounds=np.concatenate([lo, hi]), z_ref=z_ref)
+    return SiteGrid(
+        origin=origin,
+        cell=float(cell),
+        shape=(ny, nx),
+        cell_of_point=flat,
+        moments=moments,
+        slope_deg=_plane_slope_deg(windowed),
+        bounds=np.concatenate([lo, hi]),
+        z_ref=z_ref,
+    )
 
 
-def label_cells(grid: SiteGrid, labels: np.ndarray, ignore_unlabeled: bool = False,
-                source: str | None = None) -> LabelGrid:
+def label_cells(
+    grid: SiteGrid, labels: np.ndarray, ignore_unlabeled: bool = False, source: str | None = None
+) -> LabelGrid:
     """Cell states from per-point labels: LZ only if every point of the cell is LZ.
 
     ignore_unlabeled: count unlabelled points as absent instead of as unknown evidence.
@@ -242,8 +252,14 @@ def label_cells(grid: SiteGrid, labels: np.ndarray, ignore_unlabeled: bool = Fal
     return LabelGrid(grid, states.reshape(grid.shape), source or "")
 
 
-def label_grid(xyz: np.ndarray, labels: np.ndarray, cell: float = 0.5, slope_window: int = 3,
-               ignore_unlabeled: bool = False, source: str | None = None) -> LabelGrid:
+def label_grid(
+    xyz: np.ndarray,
+    labels: np.ndarray,
+    cell: float = 0.5,
+    slope_window: int = 3,
+    ignore_unlabeled: bool = False,
+    source: str | None = None,
+) -> LabelGrid:
     return label_cells(rasterise(xyz, cell, slope_window, source), labels, ignore_unlabeled, source)
 
 
@@ -264,7 +280,7 @@ def _candidates(lg: LabelGrid, max_slope_deg: float) -> _Candidates:
     dx = nearest[1] - np.arange(nx, dtype=np.int32)[None, :]
     d2 = dy * dy + dx * dx
     regions, n_regions = ndimage.label(safe)
-    area = np.bincount(regions.ravel(), minlength=n_regions + 1).astype(np.float64) * grid.cell ** 2
+    area = np.bincount(regions.ravel(), minlength=n_regions + 1).astype(np.float64) * grid.cell**2
     area[0] = 0.0
     return _Candidates(safe, d2, regions, area, grid.cell)
 
@@ -275,14 +291,19 @@ def _disc_slope_deg(grid: SiteGrid, cx: float, cy: float, radius: float) -> floa
     c = grid.cell
     i0, i1 = np.searchsorted(xs, [cx - radius - c, cx + radius + c])
     j0, j1 = np.searchsorted(ys, [cy - radius - c, cy + radius + c])
-    inside = (xs[i0:i1][None, :] - cx) ** 2 + (ys[j0:j1][:, None] - cy) ** 2 <= radius ** 2
+    inside = (xs[i0:i1][None, :] - cx) ** 2 + (ys[j0:j1][:, None] - cy) ** 2 <= radius**2
     m = grid.moments[:, j0:j1, i0:i1][:, inside].sum(axis=1)
     return float(_plane_slope_deg(m))
 
 
-def sites_from_grid(lg: LabelGrid, vehicle: str | Vehicle, k: int = 5,
-                    position: Sequence[float] | None = None, min_separation_m: float | None = None,
-                    _cand: _Candidates | None = None) -> list[Site]:
+def sites_from_grid(
+    lg: LabelGrid,
+    vehicle: str | Vehicle,
+    k: int = 5,
+    position: Sequence[float] | None = None,
+    min_separation_m: float | None = None,
+    _cand: _Candidates | None = None,
+) -> list[Site]:
     """The k best distinct sites for `vehicle` on a label grid (see the module docstring)."""
     vehicle = get_vehicle(vehicle)
     grid = lg.grid
@@ -331,19 +352,36 @@ def sites_from_grid(lg: LabelGrid, vehicle: str | Vehicle, k: int = 5,
         while len(sites) < k and alive.any():  # greedy suppression inside the level
             i = int(np.argmax(alive))
             clearance = float((root_d2[members[i]] - HALF_DIAGONAL) * grid.cell)
-            sites.append(Site(centre=(float(cx[i]), float(cy[i])), radius=radius, clearance_m=clearance,
-                              slope_deg=_disc_slope_deg(grid, cx[i], cy[i], radius),
-                              score=clearance / radius, rank=len(sites) + 1,
-                              distance_m=float(np.sqrt(dist2[i])), area_m2=float(area[i]),
-                              vehicle=vehicle.name))
+            sites.append(
+                Site(
+                    centre=(float(cx[i]), float(cy[i])),
+                    radius=radius,
+                    clearance_m=clearance,
+                    slope_deg=_disc_slope_deg(grid, cx[i], cy[i], radius),
+                    score=clearance / radius,
+                    rank=len(sites) + 1,
+                    distance_m=float(np.sqrt(dist2[i])),
+                    area_m2=float(area[i]),
+                    vehicle=vehicle.name,
+                )
+            )
             alive &= (cx - cx[i]) ** 2 + (cy - cy[i]) ** 2 >= separation2
         chosen_xy = np.array([s.centre for s in sites])
     return sites
 
 
-def select_sites(xyz: np.ndarray, labels: np.ndarray, vehicle: str | Vehicle, cell: float = 0.5, k: int = 5,
-                 position: Sequence[float] | None = None, *, slope_window: int = 3,
-                 ignore_unlabeled: bool = False, min_separation_m: float | None = None) -> list[Site]:
+def select_sites(
+    xyz: np.ndarray,
+    labels: np.ndarray,
+    vehicle: str | Vehicle,
+    cell: float = 0.5,
+    k: int = 5,
+    position: Sequence[float] | None = None,
+    *,
+    slope_window: int = 3,
+    ignore_unlabeled: bool = False,
+    min_separation_m: float | None = None,
+) -> list[Site]:
     """The k best distinct landing sites for `vehicle` from per-point labels (0/1/2) of a cloud.
 
     Returns [] when no disc of the vehicle's clear area is all LZ and flat enough. Sites are in the
@@ -368,7 +406,7 @@ def disc_is_safe(lg: LabelGrid, centre: Sequence[float], radius: float) -> bool:
     dy = np.maximum(np.abs(ys - cy) - half, 0.0)
     cols = np.flatnonzero(dx < radius)
     rows = np.flatnonzero(dy < radius)
-    overlap = dx[cols][None, :] ** 2 + dy[rows][:, None] ** 2 < radius ** 2 * (1 - 1e-9)
+    overlap = dx[cols][None, :] ** 2 + dy[rows][:, None] ** 2 < radius**2 * (1 - 1e-9)
     return bool((lg.states[np.ix_(rows, cols)][overlap] == LZ).all())
 
 
@@ -380,9 +418,14 @@ def evaluate_sites(sites: Iterable[Site], gt: LabelGrid) -> list[Site]:
     return out
 
 
-def site_metrics(xyz: np.ndarray, pred: np.ndarray, gt: np.ndarray,
-                 vehicles: Iterable[str | Vehicle] = tuple(VEHICLES), cell: float = 0.5,
-                 position: Sequence[float] | None = None) -> dict[str, dict[str, Any]]:
+def site_metrics(
+    xyz: np.ndarray,
+    pred: np.ndarray,
+    gt: np.ndarray,
+    vehicles: Iterable[str | Vehicle] = tuple(VEHICLES),
+    cell: float = 0.5,
+    position: Sequence[float] | None = None,
+) -> dict[str, dict[str, Any]]:
     """Per vehicle: {"unsafe_site", "site_found", "site_offset_m"} for one evaluated cloud.
 
     unsafe_site: 1 if the top-1 site chosen from `pred` overlaps a ground-truth non-LZ or unknown
@@ -401,13 +444,14 @@ def site_metrics(xyz: np.ndarray, pred: np.ndarray, gt: np.ndarray,
     for v in vehicles:
         vehicle = get_vehicle(v)
         if vehicle.max_slope_deg not in cache:
-            cache[vehicle.max_slope_deg] = (_candidates(pred_lg, vehicle.max_slope_deg),
-                                            _candidates(gt_lg, vehicle.max_slope_deg))
+            cache[vehicle.max_slope_deg] = (
+                _candidates(pred_lg, vehicle.max_slope_deg),
+                _candidates(gt_lg, vehicle.max_slope_deg),
+            )
         pred_cand, gt_cand = cache[vehicle.max_slope_deg]
         chosen = sites_from_grid(pred_lg, vehicle, k=1, position=position, _cand=pred_cand)
         gt_ok = gt_cand.candidates(vehicle.clear_radius_m)
-        result: dict[str, Any] = {"unsafe_site": 0, "site_found": None if len(gt_ok) == 0 else 0,
-                                  "site_offset_m": None}
+        result: dict[str, Any] = {"unsafe_site": 0, "site_found": None if len(gt_ok) == 0 else 0, "site_offset_m": None}
         if chosen:
             site = chosen[0]
             safe = disc_is_safe(gt_lg, site.centre, site.radius)
@@ -435,10 +479,15 @@ def aggregate_site_metrics(per_crop: Iterable[dict[str, dict[str, Any]]]) -> dic
                 s["found"].append(m["site_found"])
             if m["site_offset_m"] is not None:
                 s["offset"].append(m["site_offset_m"])
-    return {name: {"unsafe_site_rate": float(np.mean(s["unsafe"])) if s["unsafe"] else 0.0,
-                   "site_found_rate": float(np.mean(s["found"])) if s["found"] else None,
-                   "site_offset_m": float(np.mean(s["offset"])) if s["offset"] else None,
-                   "crops": len(s["unsafe"])} for name, s in sums.items()}
+    return {
+        name: {
+            "unsafe_site_rate": float(np.mean(s["unsafe"])) if s["unsafe"] else 0.0,
+            "site_found_rate": float(np.mean(s["found"])) if s["found"] else None,
+            "site_offset_m": float(np.mean(s["offset"])) if s["offset"] else None,
+            "crops": len(s["unsafe"]),
+        }
+        for name, s in sums.items()
+    }
 
 
 # ---- 4. figures -----------------------------------------------------------------------------------
@@ -446,9 +495,17 @@ SITE_COLOURS = {"safe": "#1a9850", "unsafe": "#d73027", "unchecked": "#2c7bb6"}
 STATE_COLOURS = {UNKNOWN: (0.80, 0.80, 0.80), LZ: (0.78, 0.92, 0.76), NON_LZ: (0.96, 0.76, 0.73)}
 
 
-def draw_sites(ax: Any, sites: Sequence[Site], gt_labels_grid: LabelGrid | None = None, *,
-               show_grid: bool = False, annotate: bool = True, linewidth: float = 1.8,
-               colours: dict[str, str] | None = None, legend: bool = True) -> list[Any]:
+def draw_sites(
+    ax: Any,
+    sites: Sequence[Site],
+    gt_labels_grid: LabelGrid | None = None,
+    *,
+    show_grid: bool = False,
+    annotate: bool = True,
+    linewidth: float = 1.8,
+    colours: dict[str, str] | None = None,
+    legend: bool = True,
+) -> list[Any]:
     """Draw sites' clear areas as circles on a matplotlib axis, in the x/y frame of the cloud.
 
     With `gt_labels_grid` each site is checked against the ground truth and drawn safe (green) or
@@ -462,26 +519,59 @@ def draw_sites(ax: Any, sites: Sequence[Site], gt_labels_grid: LabelGrid | None 
     artists: list[Any] = []
     if show_grid and gt_labels_grid is not None:
         lut = np.array([STATE_COLOURS[UNKNOWN], STATE_COLOURS[LZ], STATE_COLOURS[NON_LZ]])
-        artists.append(ax.imshow(lut[gt_labels_grid.states], origin="lower", interpolation="nearest",
-                                 extent=gt_labels_grid.grid.extent, zorder=0))
+        artists.append(
+            ax.imshow(
+                lut[gt_labels_grid.states],
+                origin="lower",
+                interpolation="nearest",
+                extent=gt_labels_grid.grid.extent,
+                zorder=0,
+            )
+        )
     used = set()
     for s in sites:
         safe = disc_is_safe(gt_labels_grid, s.centre, s.radius) if gt_labels_grid is not None else s.safe
         kind = "unchecked" if safe is None else ("safe" if safe else "unsafe")
         used.add(kind)
         colour = colours[kind]
-        circle = Circle(s.centre, s.radius, fill=False, edgecolor=colour, linewidth=linewidth,
-                        linestyle="-" if s.rank == 1 else "--", zorder=5)
+        circle = Circle(
+            s.centre,
+            s.radius,
+            fill=False,
+            edgecolor=colour,
+            linewidth=linewidth,
+            linestyle="-" if s.rank == 1 else "--",
+            zorder=5,
+        )
         ax.add_patch(circle)
         artists.append(circle)
-        artists.extend(ax.plot([s.centre[0]], [s.centre[1]], marker="+", color=colour, markersize=8,
-                               zorder=6))
+        artists.extend(ax.plot([s.centre[0]], [s.centre[1]], marker="+", color=colour, markersize=8, zorder=6))
         if annotate:
-            artists.append(ax.annotate(str(s.rank), s.centre, xytext=(4, 4), textcoords="offset points",
-                                       color=colour, fontsize=8, fontweight="bold", zorder=6))
+            artists.append(
+                ax.annotate(
+                    str(s.rank),
+                    s.centre,
+                    xytext=(4, 4),
+                    textcoords="offset points",
+                    color=colour,
+                    fontsize=8,
+                    fontweight="bold",
+                    zorder=6,
+                )
+            )
     if legend and used:
-        handles = [Line2D([], [], color=colours[k], marker="o", linestyle="none", markerfacecolor="none",
-                          label={"safe": "safe site", "unsafe": "unsafe site", "unchecked": "site"}[k])
-                   for k in ("safe", "unsafe", "unchecked") if k in used]
+        handles = [
+            Line2D(
+                [],
+                [],
+                color=colours[k],
+                marker="o",
+                linestyle="none",
+                markerfacecolor="none",
+                label={"safe": "safe site", "unsafe": "unsafe site", "unchecked": "site"}[k],
+            )
+            for k in ("safe", "unsafe", "unchecked")
+            if k in used
+        ]
         artists.append(ax.legend(handles=handles, loc="upper right", fontsize=8))
     return artists

@@ -58,8 +58,7 @@ class Vehicle:
             if not (math.isfinite(value) and value > 0):
                 raise DataError(None, f"vehicle {self.name!r}: {field_name} must be positive, got {value}")
         if not (math.isfinite(self.max_slope_deg) and 0 < self.max_slope_deg < 90):
-            raise DataError(None, f"vehicle {self.name!r}: max_slope_deg must be in (0, 90), "
-                            f"got {self.max_slope_deg}")
+            raise DataError(None, f"vehicle {self.name!r}: max_slope_deg must be in (0, 90), got {self.max_slope_deg}")
 
     @property
     def clear_m(self) -> float:
@@ -75,22 +74,34 @@ class Vehicle:
 
 
 VEHICLES: dict[str, Vehicle] = {
-    "m600": Vehicle("m600", 1.67, max_slope_deg=5.0,
-                    description="DJI Matrice 600-class hexacopter (1668 mm overall)"),
-    "m300": Vehicle("m300", 1.43, max_slope_deg=5.0,
-                    description="DJI Matrice 300 RTK-class quadrotor (895 mm wheelbase + 533 mm propeller)"),
-    "bell412": Vehicle("bell412", 17.1, max_slope_deg=5.0,
-                       description="Bell 412-class helicopter (17.1 m overall, rotors turning)"),
+    "m600": Vehicle("m600", 1.67, max_slope_deg=5.0, description="DJI Matrice 600-class hexacopter (1668 mm overall)"),
+    "m300": Vehicle(
+        "m300",
+        1.43,
+        max_slope_deg=5.0,
+        description="DJI Matrice 300 RTK-class quadrotor (895 mm wheelbase + 533 mm propeller)",
+    ),
+    "bell412": Vehicle(
+        "bell412", 17.1, max_slope_deg=5.0, description="Bell 412-class helicopter (17.1 m overall, rotors turning)"
+    ),
 }
 
 # Keys accepted in specs and YAML records, and the Vehicle field each one sets.
-_KEYS = {"name": "name", "length": "length_m", "length_m": "length_m", "d": "length_m",
-         "slope": "max_slope_deg", "max_slope": "max_slope_deg", "max_slope_deg": "max_slope_deg",
-         "clear": "clear_factor", "clear_factor": "clear_factor", "description": "description"}
+_KEYS = {
+    "name": "name",
+    "length": "length_m",
+    "length_m": "length_m",
+    "d": "length_m",
+    "slope": "max_slope_deg",
+    "max_slope": "max_slope_deg",
+    "max_slope_deg": "max_slope_deg",
+    "clear": "clear_factor",
+    "clear_factor": "clear_factor",
+    "description": "description",
+}
 
 
-def _vehicle_from_record(record: dict[str, Any], source: str | Path | None,
-                         default_name: str = "") -> Vehicle:
+def _vehicle_from_record(record: dict[str, Any], source: str | Path | None, default_name: str = "") -> Vehicle:
     kw: dict[str, Any] = {}
     for key, value in record.items():
         field_name = _KEYS.get(str(key).strip().lower())
@@ -165,7 +176,8 @@ def get_vehicle(name: str | Vehicle) -> Vehicle:
                 raise UnknownNameError("vehicle", wanted, sorted(found))
             return found[wanted]
         if len(found) != 1:
-            raise DataError(file_part, f"holds {len(found)} vehicles ({', '.join(sorted(found))}); "
-                            f"name one as {file_part}:NAME")
+            raise DataError(
+                file_part, f"holds {len(found)} vehicles ({', '.join(sorted(found))}); name one as {file_part}:NAME"
+            )
         return next(iter(found.values()))
     raise UnknownNameError("vehicle", text, sorted(VEHICLES))

@@ -70,8 +70,14 @@ STATE_FORMAT = "lzbench-cenet/1"
 class CENetNetwork(nn.Module):
     """CENet "ResNet_34" (module docstring). `width` scales every channel count (1.0 = reference)."""
 
-    def __init__(self, in_channels: int = IN_CHANNELS, num_classes: int = NUM_CLASSES, width: float = 1.0,
-                 aux_heads: bool = True, activation: str = "hardswish"):
+    def __init__(
+        self,
+        in_channels: int = IN_CHANNELS,
+        num_classes: int = NUM_CLASSES,
+        width: float = 1.0,
+        aux_heads: bool = True,
+        activation: str = "hardswish",
+    ):
         super().__init__()
         c64, c128, c256 = (scale_channels(c, width) for c in (64, 128, 256))
         self.width, self.num_classes = float(width), num_classes
@@ -85,8 +91,7 @@ class CENetNetwork(nn.Module):
         self.conv_1 = BasicConv2d(5 * c128, c256, 3, 1, activation)
         self.conv_2 = BasicConv2d(c256, c128, 3, 1, activation)
         self.semantic_output = nn.Conv2d(c128, num_classes, 1)
-        self.aux_heads = nn.ModuleList([nn.Conv2d(c128, num_classes, 1) for _ in range(3)]) if aux_heads \
-            else None
+        self.aux_heads = nn.ModuleList([nn.Conv2d(c128, num_classes, 1) for _ in range(3)]) if aux_heads else None
 
     def forward(self, x: torch.Tensor):
         """Logits (B, C, H, W); in training mode with auxiliary heads (main, aux2, aux3, aux4)."""
@@ -188,8 +193,7 @@ class _CENetMethod(Method):
         self.torch_device = resolve_device(device)
         with torch.random.fork_rng(devices=[]):  # the initial weights depend on the seed only
             torch.manual_seed(self.seed)
-            self.model = CENetNetwork(IN_CHANNELS, NUM_CLASSES, float(s.width), bool(s.aux_heads),
-                                      s.activation)
+            self.model = CENetNetwork(IN_CHANNELS, NUM_CLASSES, float(s.width), bool(s.aux_heads), s.activation)
         self.model.to(self.torch_device).eval()
         self.mean, self.std = self._fixed_stats()
         self.fitted = False
@@ -254,10 +258,14 @@ class _CENetMethod(Method):
 
     # ---- checkpoints ------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        return {"format": STATE_FORMAT, "config": self.config(), "fitted": self.fitted,
-                "mean": np.asarray(self.mean, np.float32).tolist(),
-                "std": np.asarray(self.std, np.float32).tolist(),
-                "model": {k: v.detach().cpu().clone() for k, v in self.model.state_dict().items()}}
+        return {
+            "format": STATE_FORMAT,
+            "config": self.config(),
+            "fitted": self.fitted,
+            "mean": np.asarray(self.mean, np.float32).tolist(),
+            "std": np.asarray(self.std, np.float32).tolist(),
+            "model": {k: v.detach().cpu().clone() for k, v in self.model.state_dict().items()},
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
@@ -267,8 +275,11 @@ class _CENetMethod(Method):
             self.model.load_state_dict(state["model"])
         except RuntimeError as exc:
             theirs = state.get("config", {}).get("width")
-            raise DataError(None, f"{self.name} state does not fit this network (state width {theirs}, "
-                                  f"this {self.settings.width}): {str(exc).splitlines()[0]}") from exc
+            raise DataError(
+                None,
+                f"{self.name} state does not fit this network (state width {theirs}, "
+                f"this {self.settings.width}): {str(exc).splitlines()[0]}",
+            ) from exc
         self.mean = np.asarray(state["mean"], np.float32)
         self.std = np.asarray(state["std"], np.float32)
         self.fitted = bool(state.get("fitted", True))
@@ -281,8 +292,9 @@ class _CENetMethod(Method):
         out[proj.mask] = labels[proj.idx[proj.mask]]
         return out
 
-    def _sample(self, cloud: PointCloud, rng: np.random.Generator | None, aug: AugmentConfig | None
-                ) -> tuple[np.ndarray, np.ndarray]:
+    def _sample(
+        self, cloud: PointCloud, rng: np.random.Generator | None, aug: AugmentConfig | None
+    ) -> tuple[np.ndarray, np.ndarray]:
         if rng is not None and aug is not None:
             cloud = augment_cloud(cloud, rng, aug)
         proj = self.project(cloud)
@@ -294,8 +306,14 @@ class _CENetMethod(Method):
             return None
         return AugmentConfig(**a) if isinstance(a, dict) else AugmentConfig()
 
-    def fit(self, train: Sequence[PointCloud], val: Sequence[PointCloud], *, progress: bool = True,
-            workdir: Path | None = None) -> dict[str, Any]:
+    def fit(
+        self,
+        train: Sequence[PointCloud],
+        val: Sequence[PointCloud],
+        *,
+        progress: bool = True,
+        workdir: Path | None = None,
+    ) -> dict[str, Any]:
         """Train on labelled clouds (map crops or raw scans), select on `val`; return a flat report.
 
         Normalisation statistics ("train") and class weights come from `train`. The trainer's
@@ -321,11 +339,13 @@ class _CENetMethod(Method):
         freq = class_frequencies(c.labels for c in train)
         weights = class_weights(freq)
         aug = self._augment_config()
-        fixed = None if aug is not None else [(self._normalised(p), self._label_image(p, c.labels))
-                                              for p, c in zip(train_proj, train)]
+        fixed = (
+            None
+            if aug is not None
+            else [(self._normalised(p), self._label_image(p, c.labels)) for p, c in zip(train_proj, train)]
+        )
         del train_proj
-        batches = _EpochBatches(self, train, fixed, aug, int(s.batch_size), bool(s.drop_last),
-                                int(s.workers))
+        batches = _EpochBatches(self, train, fixed, aug, int(s.batch_size), bool(s.drop_last), int(s.workers))
         val_inputs = [self.prepare(c) for c in val]
         val_pixel_labels = [self._label_image(inp["proj"], c.labels) for inp, c in zip(val_inputs, val)]
 
@@ -333,7 +353,7 @@ class _CENetMethod(Method):
             point, pixel = ConfusionMatrix("strict"), ConfusionMatrix("reference")
             bs = int(s.batch_size)
             for start in range(0, len(val), bs):
-                chunk = val_inputs[start:start + bs]
+                chunk = val_inputs[start : start + bs]
                 x = torch.from_numpy(np.stack([inp["image"] for inp in chunk])).to(self.torch_device)
                 logits = model(x).float().cpu().numpy()
                 for j, inp in enumerate(chunk):
@@ -342,16 +362,33 @@ class _CENetMethod(Method):
                     pixel.update(logits[j].argmax(axis=0), val_pixel_labels[k])
                     point.update(self.finish(logits[j], inp, val[k]), val[k].labels)
             p, q = point.compute(), pixel.compute()
-            return {"miou": p["miou"], "accuracy": p["accuracy"], "iou_lz": p["iou_lz"],
-                    "iou_non_lz": p["iou_non_lz"], "pixel_miou": q["miou"]}
+            return {
+                "miou": p["miou"],
+                "accuracy": p["accuracy"],
+                "iou_lz": p["iou_lz"],
+                "iou_non_lz": p["iou_non_lz"],
+                "pixel_miou": q["miou"],
+            }
 
         cfg = TrainConfig(
-            epochs=int(s.epochs), batch_size=int(s.batch_size), lr=float(s.lr),
-            optimizer=s.optimizer, momentum=float(s.momentum), weight_decay=float(s.weight_decay),
-            warmup_epochs=float(s.warmup_epochs), lovasz_weight=float(s.lovasz_weight),
-            boundary_weight=float(s.boundary_weight), aux_weights=tuple(s.aux_weights),
-            select_on=s.select_on, amp=bool(s.amp), seed=self.seed, device=str(self.torch_device),
-            min_lr=float(s.min_lr), cycle_epochs=s.cycle_epochs, prob_clamp=s.prob_clamp)
+            epochs=int(s.epochs),
+            batch_size=int(s.batch_size),
+            lr=float(s.lr),
+            optimizer=s.optimizer,
+            momentum=float(s.momentum),
+            weight_decay=float(s.weight_decay),
+            warmup_epochs=float(s.warmup_epochs),
+            lovasz_weight=float(s.lovasz_weight),
+            boundary_weight=float(s.boundary_weight),
+            aux_weights=tuple(s.aux_weights),
+            select_on=s.select_on,
+            amp=bool(s.amp),
+            seed=self.seed,
+            device=str(self.torch_device),
+            min_lr=float(s.min_lr),
+            cycle_epochs=s.cycle_epochs,
+            prob_clamp=s.prob_clamp,
+        )
         trainer = Trainer(self.model, cfg, weights, ignore_index=UNLABELED)
         checkpoint, temporary = None, False
         if workdir is not None:
@@ -367,18 +404,27 @@ class _CENetMethod(Method):
         self._deploy = None
         self.train_history = result["history"]  # per epoch: loss, lr, val metrics (not in the flat report)
         return {
-            "epochs": result["epochs"], "seconds": time.perf_counter() - t_start,
-            "train_seconds": result["seconds"], "best_val_miou": result["best_val_miou"],
-            "best_val_pixel_miou": result["best_val_pixel_miou"], "best_epoch": result["best_epoch"],
-            "select_on": result["select_on"], "final_loss": result["final_loss"],
+            "epochs": result["epochs"],
+            "seconds": time.perf_counter() - t_start,
+            "train_seconds": result["seconds"],
+            "best_val_miou": result["best_val_miou"],
+            "best_val_pixel_miou": result["best_val_pixel_miou"],
+            "best_epoch": result["best_epoch"],
+            "select_on": result["select_on"],
+            "final_loss": result["final_loss"],
             "first_loss": result["history"][0]["loss"] if result["history"] else None,
-            "train_samples": len(train), "val_samples": len(val), "width": float(s.width),
-            "params": self.num_params(), "steps": result["steps"], "device": result["device"],
-            "amp": result["amp"], "resumed_from": result["resumed_from"], "world_size": result["world_size"],
+            "train_samples": len(train),
+            "val_samples": len(val),
+            "width": float(s.width),
+            "params": self.num_params(),
+            "steps": result["steps"],
+            "device": result["device"],
+            "amp": result["amp"],
+            "resumed_from": result["resumed_from"],
+            "world_size": result["world_size"],
             "class_weights": [round(float(w), 4) for w in weights],
             "normalisation": s.normalisation,
         }
-
 
     def _resume_path(self, train: Sequence[PointCloud], val: Sequence[PointCloud]) -> Path:
         from lzbench.fsutil import cache_dir
@@ -401,9 +447,16 @@ class _EpochBatches:
     batch is built while the network trains on the current one.
     """
 
-    def __init__(self, method: _CENetMethod, clouds: list[PointCloud],
-                 fixed: list[tuple[np.ndarray, np.ndarray]] | None, aug: AugmentConfig | None,
-                 batch_size: int, drop_last: bool, workers: int = 0):
+    def __init__(
+        self,
+        method: _CENetMethod,
+        clouds: list[PointCloud],
+        fixed: list[tuple[np.ndarray, np.ndarray]] | None,
+        aug: AugmentConfig | None,
+        batch_size: int,
+        drop_last: bool,
+        workers: int = 0,
+    ):
         self.method, self.clouds, self.fixed, self.aug = method, clouds, fixed, aug
         self.batch_size, self.workers = batch_size, max(0, int(workers))
         n = len(clouds)
@@ -429,8 +482,10 @@ class _EpochBatches:
 
     @staticmethod
     def _stack(samples: list[tuple[np.ndarray, np.ndarray]]) -> tuple[torch.Tensor, torch.Tensor]:
-        return (torch.from_numpy(np.stack([s[0] for s in samples])),
-                torch.from_numpy(np.stack([s[1] for s in samples])))
+        return (
+            torch.from_numpy(np.stack([s[0] for s in samples])),
+            torch.from_numpy(np.stack([s[1] for s in samples])),
+        )
 
     def __iter__(self) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
         return self._batches(range(self.n_batches))
@@ -448,6 +503,7 @@ class _EpochBatches:
         from concurrent.futures import ThreadPoolExecutor
 
         with ThreadPoolExecutor(self.workers) as pool:
+
             def submit(b: int) -> list:
                 return [pool.submit(self._sample, order, p) for p in self._positions(b)]
 
@@ -480,8 +536,10 @@ class CENetOrtho(_CENetMethod):
     """CENet on the orthographic image of map crops: the paper's LZ detection module (LZDM)."""
 
     input: ClassVar[str] = "map-crop"
-    description: ClassVar[str] = ("CENet (ResNet-34, Hardswish, 3 aux heads) on the 300x300 orthographic "
-                                  "image of 100 m map crops; the paper's method")
+    description: ClassVar[str] = (
+        "CENet (ResNet-34, Hardswish, 3 aux heads) on the 300x300 orthographic "
+        "image of 100 m map crops; the paper's method"
+    )
     Options: ClassVar[type[MethodOptions]] = CENetOrthoOptions
     settings: CENetOrthoOptions
     SCALES: ClassVar[dict[str, dict[str, Any]]] = {
@@ -490,9 +548,18 @@ class CENetOrtho(_CENetMethod):
         # minutes on 2 CPU cores: a narrow net on a smaller image. AdamW and metric pixels (the
         # in-flight validation crops are partial, which min-max would stretch) won the quick sweeps:
         # docs/perf/scale-presets.md. Paper scale keeps min-max, as the paper and its code.
-        "quick": {"width": 0.125, "size": 128, "epochs": 12, "batch_size": 4, "cycle_epochs": None,
-                  "warmup_epochs": 1.0, "optimizer": "adamw", "lr": 0.003,
-                  "ortho_scale": "metric", "pixel_m": 100.0 / 128},
+        "quick": {
+            "width": 0.125,
+            "size": 128,
+            "epochs": 12,
+            "batch_size": 4,
+            "cycle_epochs": None,
+            "warmup_epochs": 1.0,
+            "optimizer": "adamw",
+            "lr": 0.003,
+            "ortho_scale": "metric",
+            "pixel_m": 100.0 / 128,
+        },
         # the defaults are the paper's (docs/reference.md §1.6: full width, 300 x 300, 100 epochs,
         # batch 6, two cosine cycles); a GPU run also builds its batches on 6 threads
         "paper": {"workers": 6},
@@ -502,8 +569,15 @@ class CENetOrtho(_CENetMethod):
         from lzbench.pipeline.ortho import project_ortho
 
         s = self.settings
-        return project_ortho(cloud.xyz, cloud.intensity, size=int(s.size), winner=s.winner,
-                             scale=s.ortho_scale, pixel_m=s.pixel_m, drop_index0=bool(s.drop_index0))
+        return project_ortho(
+            cloud.xyz,
+            cloud.intensity,
+            size=int(s.size),
+            winner=s.winner,
+            scale=s.ortho_scale,
+            pixel_m=s.pixel_m,
+            drop_index0=bool(s.drop_index0),
+        )
 
     def backproject(self, pixel_labels: np.ndarray, proj, cloud: PointCloud) -> np.ndarray:
         from lzbench.pipeline.ortho import backproject_ortho
@@ -512,8 +586,15 @@ class CENetOrtho(_CENetMethod):
         s = self.settings
         if s.backproject == "pixel":
             return backproject_ortho(pixel_labels, proj).astype(np.uint8)
-        return knn_backproject(pixel_labels, proj, knn=int(s.knn), search=int(s.search),
-                               sigma=float(s.sigma), cutoff=float(s.cutoff), fallback=s.fallback)
+        return knn_backproject(
+            pixel_labels,
+            proj,
+            knn=int(s.knn),
+            search=int(s.search),
+            sigma=float(s.sigma),
+            cutoff=float(s.cutoff),
+            fallback=s.fallback,
+        )
 
 
 @register_method("cenet-spherical")
@@ -521,8 +602,10 @@ class CENetSpherical(_CENetMethod):
     """CENet on the spherical range image of raw scans (the original CENet, as a baseline)."""
 
     input: ClassVar[str] = "raw-scan"
-    description: ClassVar[str] = ("CENet (ResNet-34, Hardswish, 3 aux heads) on the 16x2048 spherical "
-                                  "range image of raw scans, KNN back-projection")
+    description: ClassVar[str] = (
+        "CENet (ResNet-34, Hardswish, 3 aux heads) on the 16x2048 spherical "
+        "range image of raw scans, KNN back-projection"
+    )
     Options: ClassVar[type[MethodOptions]] = CENetSphericalOptions
     settings: CENetSphericalOptions
     # CPU presets narrow the image of a 360-degree sensor (W_div); a narrow-FOV sensor such as the
@@ -563,8 +646,15 @@ class CENetSpherical(_CENetMethod):
         s = self.settings
         if s.backproject == "pixel":
             return pixel_labels[proj.py, proj.px].astype(np.uint8)
-        return knn_backproject(pixel_labels, proj, knn=int(s.knn), search=int(s.search),
-                               sigma=float(s.sigma), cutoff=float(s.cutoff), fallback=s.fallback)
+        return knn_backproject(
+            pixel_labels,
+            proj,
+            knn=int(s.knn),
+            search=int(s.search),
+            sigma=float(s.sigma),
+            cutoff=float(s.cutoff),
+            fallback=s.fallback,
+        )
 
 
 __all__ = ["CENetNetwork", "CENetOrtho", "CENetSpherical", "LZ", "NON_LZ"]

@@ -107,8 +107,11 @@ class ConvPointOptions(MethodOptions):
         if problem:
             raise OptionError(method, "schedule", problem)
         if self.npoints < self.schedule[0]:
-            raise OptionError(method, "npoints", f"is {self.npoints}, below the first reduction "
-                                                 f"{self.schedule[0]} of the point schedule")
+            raise OptionError(
+                method,
+                "npoints",
+                f"is {self.npoints}, below the first reduction {self.schedule[0]} of the point schedule",
+            )
         return self
 
 
@@ -120,8 +123,9 @@ def schedule_problem(schedule: Sequence[int]) -> str | None:
 
 
 # ---- neighbours ------------------------------------------------------------------------------------
-def knn(query: torch.Tensor, ref: torch.Tensor, k: int, max_elements: int = 1 << 23,
-        backend: str = "auto") -> torch.Tensor:
+def knn(
+    query: torch.Tensor, ref: torch.Tensor, k: int, max_elements: int = 1 << 23, backend: str = "auto"
+) -> torch.Tensor:
     """Indices (B, M, k) of the k nearest `ref` points (B, N, 3) of every `query` point (B, M, 3).
 
     Nearest first. ``backend="torch"`` computes exact squared distances in query chunks of at most
@@ -156,7 +160,7 @@ def knn(query: torch.Tensor, ref: torch.Tensor, k: int, max_elements: int = 1 <<
         chunk = max(1, max_elements // max(1, b * n))
         parts = []
         for s in range(0, m, chunk):
-            qc = q[:, s:s + chunk]
+            qc = q[:, s : s + chunk]
             d = (qc * qc).sum(-1)[..., None] - 2 * qc @ r.transpose(1, 2) + r2
             parts.append(d.topk(k, dim=2, largest=False, sorted=True).indices)
         return torch.cat(parts, dim=1)
@@ -175,8 +179,7 @@ def _gather(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
 
 
 # ---- reduction samplers ----------------------------------------------------------------------------
-def least_used_sample(neighbours: torch.Tensor, m: int,
-                      generator: torch.Generator | None = None) -> torch.Tensor:
+def least_used_sample(neighbours: torch.Tensor, m: int, generator: torch.Generator | None = None) -> torch.Tensor:
     """The reference's spatially spread picker (module docstring), batched: (B, N, K) -> (B, m).
 
     Each pick is a point with the lowest use count (ties broken by a fixed random order per cloud);
@@ -199,8 +202,7 @@ def least_used_sample(neighbours: torch.Tensor, m: int,
     return picks
 
 
-def farthest_point_sample(pts: torch.Tensor, m: int,
-                          generator: torch.Generator | None = None) -> torch.Tensor:
+def farthest_point_sample(pts: torch.Tensor, m: int, generator: torch.Generator | None = None) -> torch.Tensor:
     """Farthest point sampling (B, N, 3) -> (B, m) indices, from a random first point per cloud."""
     b, n, _ = pts.shape
     if m > n:
@@ -243,12 +245,18 @@ class PtConv(nn.Module):
         bound = float(np.sqrt(3.0) * np.sqrt(2.0 / (in_channels + out_channels)))
         self.weight = nn.Parameter(torch.empty(in_channels, n_centers, out_channels).uniform_(-bound, bound))
         self.centers = nn.Parameter(_unit_ball(n_centers).T.contiguous())  # (dim, n_centers)
-        self.mlp = nn.Sequential(nn.Linear(dim * n_centers, 2 * n_centers), nn.ReLU(),
-                                 nn.Linear(2 * n_centers, n_centers), nn.ReLU(),
-                                 nn.Linear(n_centers, n_centers), nn.ReLU())
+        self.mlp = nn.Sequential(
+            nn.Linear(dim * n_centers, 2 * n_centers),
+            nn.ReLU(),
+            nn.Linear(2 * n_centers, n_centers),
+            nn.ReLU(),
+            nn.Linear(n_centers, n_centers),
+            nn.ReLU(),
+        )
 
-    def forward(self, x: torch.Tensor, pts: torch.Tensor, neighbours: torch.Tensor,
-                next_pts: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, x: torch.Tensor, pts: torch.Tensor, neighbours: torch.Tensor, next_pts: torch.Tensor
+    ) -> torch.Tensor:
         """x (B, N, Cin) features at pts (B, N, 3); neighbours (B, M, K) indices into pts of each of
         the M output points next_pts (B, M, 3). Returns (B, M, Cout)."""
         k = neighbours.shape[2]
@@ -286,14 +294,34 @@ class SegBig(nn.Module):
     """
 
     # (name, input multiple of pl, output multiple of pl, K, output level): levels 0..6 of the encoder.
-    ENCODER = (("cv0", None, 1, 16, 0), ("cv1", 1, 1, 16, 1), ("cv2", 1, 1, 16, 2), ("cv3", 1, 1, 16, 3),
-               ("cv4", 1, 2, 8, 4), ("cv5", 2, 2, 8, 5), ("cv6", 2, 2, 4, 6))
-    DECODER = (("cv5d", 2, 2, 4, 5), ("cv4d", 4, 2, 4, 4), ("cv3d", 4, 1, 4, 3), ("cv2d", 2, 1, 8, 2),
-               ("cv1d", 2, 1, 8, 1), ("cv0d", 2, 1, 8, 0))
+    ENCODER = (
+        ("cv0", None, 1, 16, 0),
+        ("cv1", 1, 1, 16, 1),
+        ("cv2", 1, 1, 16, 2),
+        ("cv3", 1, 1, 16, 3),
+        ("cv4", 1, 2, 8, 4),
+        ("cv5", 2, 2, 8, 5),
+        ("cv6", 2, 2, 4, 6),
+    )
+    DECODER = (
+        ("cv5d", 2, 2, 4, 5),
+        ("cv4d", 4, 2, 4, 4),
+        ("cv3d", 4, 1, 4, 3),
+        ("cv2d", 2, 1, 8, 2),
+        ("cv1d", 2, 1, 8, 1),
+        ("cv0d", 2, 1, 8, 0),
+    )
 
-    def __init__(self, in_channels: int = 1, n_classes: int = N_CLASSES, width: float = 1.0,
-                 dropout: float = 0.5, schedule: Sequence[int] = REFERENCE_SCHEDULE,
-                 sampler: str = "least-used", knn_backend: str = "auto"):
+    def __init__(
+        self,
+        in_channels: int = 1,
+        n_classes: int = N_CLASSES,
+        width: float = 1.0,
+        dropout: float = 0.5,
+        schedule: Sequence[int] = REFERENCE_SCHEDULE,
+        sampler: str = "least-used",
+        knn_backend: str = "auto",
+    ):
         super().__init__()
         if sampler not in SAMPLERS:
             raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
@@ -318,8 +346,9 @@ class SegBig(nn.Module):
         y = self.convs[name](x, pts, neighbours, next_pts)
         return F.relu(self.norms[name](y.transpose(1, 2)).transpose(1, 2))
 
-    def _reduce(self, pts: torch.Tensor, k: int, m: int | None,
-                generator: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:
+    def _reduce(
+        self, pts: torch.Tensor, k: int, m: int | None, generator: torch.Generator | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """(next points, their K neighbours among pts) for a reduction to m points (None: none)."""
         b, n, _ = pts.shape
         if m is None:
@@ -328,13 +357,15 @@ class SegBig(nn.Module):
             table = knn(pts, pts, k, backend=self.knn_backend)
             pick = least_used_sample(table, m, generator)
             return _gather(pts, pick), _gather(table, pick)
-        pick = (farthest_point_sample(pts, m, generator) if self.sampler == "fps"
-                else random_sample(b, n, m, generator).to(pts.device))
+        pick = (
+            farthest_point_sample(pts, m, generator)
+            if self.sampler == "fps"
+            else random_sample(b, n, m, generator).to(pts.device)
+        )
         nxt = _gather(pts, pick)
         return nxt, knn(nxt, pts, k, backend=self.knn_backend)
 
-    def forward(self, x: torch.Tensor, pts: torch.Tensor,
-                generator: torch.Generator | None = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, pts: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """x (B, N, Cin) features, pts (B, N, 3) -> logits (B, N, nc)."""
         if pts.shape[1] < self.schedule[0]:
             raise ValueError(f"SegBig needs at least {self.schedule[0]} points per block, got {pts.shape[1]}")
@@ -385,8 +416,9 @@ def block_centres(xy: np.ndarray, step: float, grid: str = "reference") -> np.nd
     raise ValueError(f"grid must be 'reference' or 'centred', got {grid!r}")
 
 
-def accumulate_block_scores(n_points: int, sample_idx: np.ndarray, logits: np.ndarray,
-                            mode: str = "logits") -> tuple[np.ndarray, np.ndarray]:
+def accumulate_block_scores(
+    n_points: int, sample_idx: np.ndarray, logits: np.ndarray, mode: str = "logits"
+) -> tuple[np.ndarray, np.ndarray]:
     """Per-point score sums (N, C) float64 and sample counts (N,) over every block sample.
 
     sample_idx (B, S) point indices (repeats allowed: each sample counts, which numpy's
@@ -402,8 +434,7 @@ def accumulate_block_scores(n_points: int, sample_idx: np.ndarray, logits: np.nd
         raise ValueError(f"accumulate must be 'logits' or 'softmax', got {mode!r}")
     if len(idx) and (idx.min() < 0 or idx.max() >= n_points):
         raise ValueError("sample index outside the cloud")
-    scores = np.stack([np.bincount(idx, weights=vals[:, c], minlength=n_points)
-                       for c in range(vals.shape[1])], axis=1)
+    scores = np.stack([np.bincount(idx, weights=vals[:, c], minlength=n_points) for c in range(vals.shape[1])], axis=1)
     return scores, np.bincount(idx, minlength=n_points)
 
 
@@ -427,8 +458,10 @@ class ConvPoint(Method):
     input: ClassVar[str] = "map-crop"
     reference_params: ClassVar[int] = 2_328_754
     learned: ClassVar[bool] = True
-    description: ClassVar[str] = ("ConvPoint SegBig (continuous point convolutions) on 16 m blocks of map "
-                                  "crops, sliding-block inference with nearest-neighbour fill")
+    description: ClassVar[str] = (
+        "ConvPoint SegBig (continuous point convolutions) on 16 m blocks of map "
+        "crops, sliding-block inference with nearest-neighbour fill"
+    )
 
     Options: ClassVar[type[MethodOptions]] = ConvPointOptions
     # `quick` quarters the width and uses batch 8 so training takes minutes on 2 CPU cores, and slides
@@ -437,13 +470,35 @@ class ConvPoint(Method):
     # toward zero) leaves the ring around 0 uncovered (a double-width cell there), so those scales use the
     # cells' centres.
     SCALES: ClassVar[dict[str, dict[str, Any]]] = {
-        "smoke": {"width": 0.25, "npoints": 512, "batch_size": 4, "epochs": 2, "iters_per_epoch": 4,
-                  "schedule": (256, 128, 64, 32, 16, 8), "sampler": "random", "val_every": 1,
-                  "max_val_crops": 2, "val_step": 16.0, "test_step": 16.0, "grid": "centred"},
+        "smoke": {
+            "width": 0.25,
+            "npoints": 512,
+            "batch_size": 4,
+            "epochs": 2,
+            "iters_per_epoch": 4,
+            "schedule": (256, 128, 64, 32, 16, 8),
+            "sampler": "random",
+            "val_every": 1,
+            "max_val_crops": 2,
+            "val_step": 16.0,
+            "test_step": 16.0,
+            "grid": "centred",
+        },
         # sized so that `make bench` (all methods x three presets) stays within 30 minutes on 2 cores
-        "quick": {"width": 0.25, "npoints": 3000, "batch_size": 8, "epochs": 4, "iters_per_epoch": 8,
-                  "schedule": REFERENCE_SCHEDULE, "sampler": "least-used", "val_every": 3, "max_val_crops": 2,
-                  "val_step": 16.0, "test_step": 16.0, "grid": "centred"},
+        "quick": {
+            "width": 0.25,
+            "npoints": 3000,
+            "batch_size": 8,
+            "epochs": 4,
+            "iters_per_epoch": 8,
+            "schedule": REFERENCE_SCHEDULE,
+            "sampler": "least-used",
+            "val_every": 3,
+            "max_val_crops": 2,
+            "val_step": 16.0,
+            "test_step": 16.0,
+            "grid": "centred",
+        },
         "paper": {},  # the defaults
     }
     settings: ConvPointOptions
@@ -454,8 +509,9 @@ class ConvPoint(Method):
         self.options = self.settings.as_dict()
         o = self.settings
         torch.manual_seed(self.seed)  # deterministic kernel centres and weights
-        self.model = SegBig(1, N_CLASSES, float(o.width), float(o.dropout), o.schedule, o.sampler,
-                            o.knn_backend).to(device)
+        self.model = SegBig(1, N_CLASSES, float(o.width), float(o.dropout), o.schedule, o.sampler, o.knn_backend).to(
+            device
+        )
         self.model.eval()
 
     # ---- description -------------------------------------------------------------------------
@@ -473,7 +529,7 @@ class ConvPoint(Method):
         tb = int(self.settings.test_batch)
         with torch.no_grad():
             for s in range(0, len(pts), tb):
-                p = torch.from_numpy(pts[s:s + tb]).to(self.device)
+                p = torch.from_numpy(pts[s : s + tb]).to(self.device)
                 ones = torch.ones((*p.shape[:2], 1), device=self.device)  # the constant feature
                 out.append(model(ones, p, generator).float().cpu())
         return torch.cat(out).numpy() if out else np.zeros((0, pts.shape[1], N_CLASSES), np.float32)
@@ -517,8 +573,9 @@ class ConvPoint(Method):
         return self._labels_from_logits(cloud, inputs["sample_idx"], np.asarray(outputs))
 
     # ---- training ----------------------------------------------------------------------------
-    def _training_batch(self, clouds: list[PointCloud], indexes: list[BlockIndex],
-                        rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    def _training_batch(
+        self, clouds: list[PointCloud], indexes: list[BlockIndex], rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(pts (B, S, 3) float32, targets (B, S) int64 with -100 = ignore) of random rotated blocks."""
         b, s = int(self.settings.batch_size), int(self.settings.npoints)
         half = float(self.settings.block_size) / 2
@@ -549,8 +606,14 @@ class ConvPoint(Method):
         r = cm.compute()
         return {"miou": r["miou"], "accuracy": r["accuracy"]}
 
-    def fit(self, train: Sequence[PointCloud], val: Sequence[PointCloud], *, progress: bool = True,
-            workdir: Path | None = None) -> dict[str, Any]:
+    def fit(
+        self,
+        train: Sequence[PointCloud],
+        val: Sequence[PointCloud],
+        *,
+        progress: bool = True,
+        workdir: Path | None = None,
+    ) -> dict[str, Any]:
         """Adam + unweighted cross-entropy on random blocks; best state by point-level val mIoU."""
         train = _labelled(train, "training")
         val = _limit(_labelled(val, "validation"), self.settings.max_val_crops)
@@ -580,8 +643,9 @@ class ConvPoint(Method):
                 pts, tgt = self._training_batch(train, indexes, rng)
                 p = torch.from_numpy(pts).to(self.device)
                 logits = model(torch.ones((*p.shape[:2], 1), device=self.device), p, gen)
-                loss = F.cross_entropy(logits.reshape(-1, N_CLASSES), torch.from_numpy(tgt).reshape(-1).to(
-                    self.device), ignore_index=-100)
+                loss = F.cross_entropy(
+                    logits.reshape(-1, N_CLASSES), torch.from_numpy(tgt).reshape(-1).to(self.device), ignore_index=-100
+                )
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
@@ -608,11 +672,18 @@ class ConvPoint(Method):
             with atomic_path(Path(workdir) / "convpoint.pt") as tmp:
                 torch.save(self.state_dict(), tmp)
         return {
-            "epochs": epochs, "seconds": float(time.perf_counter() - start), "best_val_miou": float(best),
-            "train_samples": len(train), "val_samples": len(val), "width": float(self.settings.width),
-            "params": self.num_params(), "first_loss": history[0]["loss"], "last_loss": history[-1]["loss"],
+            "epochs": epochs,
+            "seconds": float(time.perf_counter() - start),
+            "best_val_miou": float(best),
+            "train_samples": len(train),
+            "val_samples": len(val),
+            "width": float(self.settings.width),
+            "params": self.num_params(),
+            "first_loss": history[0]["loss"],
+            "last_loss": history[-1]["loss"],
             "iterations": epochs * int(self.settings.iters_per_epoch),
-            "npoints": int(self.settings.npoints), "batch_size": int(self.settings.batch_size),
+            "npoints": int(self.settings.npoints),
+            "batch_size": int(self.settings.batch_size),
         }
 
     # ---- checkpoints -------------------------------------------------------------------------

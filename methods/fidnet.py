@@ -57,8 +57,7 @@ from lzbench.types import NON_LZ, UNLABELED, PointCloud
 N_CLASSES = 3  # unlabeled (empty pixel), LZ, non-LZ: the reference keeps class 0 as an output
 
 # FiD `utils.py` get_lr_manually_1: one value per 2 epochs (26 epochs in all).
-FID_LR_TABLE = (0.0004, 0.0008, 0.0012, 0.0016, 0.002, 0.0016, 0.0012, 0.0008, 0.0012, 0.0006,
-                0.0008, 0.0004, 0.0002)
+FID_LR_TABLE = (0.0004, 0.0008, 0.0012, 0.0016, 0.002, 0.0016, 0.0012, 0.0008, 0.0012, 0.0006, 0.0008, 0.0004, 0.0002)
 
 
 @dataclass(frozen=True)
@@ -102,8 +101,14 @@ class FiDNetwork(nn.Module):
     ``in_channels=5``, ``n_classes=3``, ``aux=False`` it has exactly 6,050,627 parameters.
     """
 
-    def __init__(self, n_classes: int = N_CLASSES, in_channels: int = 5, width: float = 1.0,
-                 activation: str = "leakyrelu", aux: bool = False):
+    def __init__(
+        self,
+        n_classes: int = N_CLASSES,
+        in_channels: int = 5,
+        width: float = 1.0,
+        activation: str = "leakyrelu",
+        aux: bool = False,
+    ):
         super().__init__()
         c = [scale_channels(n, width) for n in (64, 128, 256, 512)]
         mid = scale_channels(128, width)
@@ -112,8 +117,9 @@ class FiDNetwork(nn.Module):
         def pointwise(i: int, o: int) -> BasicConv2d:
             return BasicConv2d(i, o, kernel_size=1, padding=0, activation=activation)
 
-        self.stem = nn.Sequential(pointwise(in_channels, c[0]), pointwise(c[0], c[1]),
-                                  pointwise(c[1], c[2]), pointwise(c[2], c[3]))
+        self.stem = nn.Sequential(
+            pointwise(in_channels, c[0]), pointwise(c[0], c[1]), pointwise(c[1], c[2]), pointwise(c[2], c[3])
+        )
         self.layer1 = make_res_layer(c[3], mid, 3, stride=1, activation=activation)
         self.layer2 = make_res_layer(mid, mid, 4, stride=2, activation=activation)
         self.layer3 = make_res_layer(mid, mid, 6, stride=2, activation=activation)
@@ -149,16 +155,16 @@ class FiDLoss(nn.Module):
         self.register_buffer("class_weights", torch.as_tensor(class_weights, dtype=torch.float32))
         self.lovasz_weight, self.top_fraction = float(lovasz_weight), float(top_fraction)
 
-    def forward(self, outputs, labels: torch.Tensor, pixel_weights: torch.Tensor
-                ) -> tuple[torch.Tensor, dict[str, float]]:
+    def forward(
+        self, outputs, labels: torch.Tensor, pixel_weights: torch.Tensor
+    ) -> tuple[torch.Tensor, dict[str, float]]:
         from lzbench.nn.losses import lovasz_softmax, topk_weighted_cross_entropy
 
         heads = [outputs] if isinstance(outputs, torch.Tensor) else list(outputs)
         total = heads[0].new_zeros((), dtype=torch.float32)
         parts = {"ce": 0.0, "lovasz": 0.0}
         for logits in heads:
-            ce = topk_weighted_cross_entropy(logits, labels, self.class_weights, pixel_weights,
-                                             self.top_fraction)
+            ce = topk_weighted_cross_entropy(logits, labels, self.class_weights, pixel_weights, self.top_fraction)
             lov = lovasz_softmax(torch.softmax(logits.float(), dim=1), labels, ignore=UNLABELED)
             total = total + ce + self.lovasz_weight * lov
             parts["ce"] += float(ce.detach())
@@ -187,8 +193,10 @@ class FiDNet(Method):
     reference_params: ClassVar[int] = 6_050_627
     learned: ClassVar[bool] = True
     distributed: ClassVar[bool] = True  # trains with lzbench.nn.Trainer
-    description: ClassVar[str] = ("FiDNet: ResNet-34 point encoder + fully-interpolation decoding on the "
-                                  "16 x 2048 spherical image, nearest label assignment back to points")
+    description: ClassVar[str] = (
+        "FiDNet: ResNet-34 point encoder + fully-interpolation decoding on the "
+        "16 x 2048 spherical image, nearest label assignment back to points"
+    )
 
     Options: ClassVar[type[MethodOptions]] = FiDNetOptions
     # `quick` and `smoke` reduce the width so a run fits 2 CPU cores (one batch-2 step at width 0.125
@@ -198,8 +206,14 @@ class FiDNet(Method):
         "smoke": {"width": 0.0625, "epochs": 2, "batch_size": 2, "max_train_scans": 4, "max_val_scans": 2},
         # CPU preset: every quick raw scan of the split (24), 12 epochs, statistics of the training
         # images (the code's KITTI values scale aerial ranges and heights badly; docs/perf/scale-presets.md)
-        "quick": {"width": 0.125, "epochs": 12, "batch_size": 2, "max_train_scans": 24, "max_val_scans": 4,
-                  "norm": "train"},
+        "quick": {
+            "width": 0.125,
+            "epochs": 12,
+            "batch_size": 2,
+            "max_train_scans": 24,
+            "max_val_scans": 4,
+            "norm": "train",
+        },
         "paper": {},  # the defaults
     }
     settings: FiDNetOptions
@@ -237,8 +251,15 @@ class FiDNet(Method):
     # ---- prediction --------------------------------------------------------------------------
     def _project(self, xyz: np.ndarray, intensity: np.ndarray | None):
         o = self.settings
-        return project_spherical(xyz, intensity, H=int(o.H), W=int(o.W), fov_up=float(o.fov_up),
-                                 fov_down=float(o.fov_down), fov_h=float(o.fov_h))
+        return project_spherical(
+            xyz,
+            intensity,
+            H=int(o.H),
+            W=int(o.W),
+            fov_up=float(o.fov_up),
+            fov_down=float(o.fov_down),
+            fov_h=float(o.fov_h),
+        )
 
     def prepare(self, cloud: PointCloud) -> dict[str, Any]:
         proj = self._project(cloud.xyz, cloud.intensity)
@@ -286,24 +307,38 @@ class FiDNet(Method):
             # AdamW (wd 0.005) with FiD's manual table (peak 0.002), stretched from its 26 epochs
             # over the run; the loss is `fid_loss` (handed to the trainer as loss_fn).
             return TrainConfig(
-                epochs=epochs, batch_size=int(o.batch_size),
-                lr=float(o.lr if o.lr is not None else max(FID_LR_TABLE)), optimizer="adamw",
+                epochs=epochs,
+                batch_size=int(o.batch_size),
+                lr=float(o.lr if o.lr is not None else max(FID_LR_TABLE)),
+                optimizer="adamw",
                 weight_decay=float(o.weight_decay if o.weight_decay is not None else 0.005),
-                schedule="fidnet-manual", cycle_epochs=float(epochs), lovasz_weight=3.0, boundary_weight=0.0,
-                select_on=o.select_on, seed=self.seed, device=self.device)
+                schedule="fidnet-manual",
+                cycle_epochs=float(epochs),
+                lovasz_weight=3.0,
+                boundary_weight=0.0,
+                select_on=o.select_on,
+                seed=self.seed,
+                device=self.device,
+            )
         # CENet's fid pipeline: SGD, warm-up 1 epoch 1e-4 -> 1e-2, cosine over half the run (LZ: 50 of
         # 100 epochs), CE + Lovasz (1.5 with aux heads) + boundary loss.
         return TrainConfig(
-            epochs=epochs, batch_size=int(o.batch_size),
-            lr=float(o.lr if o.lr is not None else 0.01), optimizer="sgd",
+            epochs=epochs,
+            batch_size=int(o.batch_size),
+            lr=float(o.lr if o.lr is not None else 0.01),
+            optimizer="sgd",
             weight_decay=float(o.weight_decay if o.weight_decay is not None else 1e-4),
-            schedule="warmup-cosine", cycle_epochs=max(1.0, epochs / 2),
+            schedule="warmup-cosine",
+            cycle_epochs=max(1.0, epochs / 2),
             warmup_epochs=1.0 if epochs > 1 else 0.0,
-            lovasz_weight=1.5 if o.aux else 1.0, boundary_weight=1.0,
-            select_on=o.select_on, seed=self.seed, device=self.device)
+            lovasz_weight=1.5 if o.aux else 1.0,
+            boundary_weight=1.0,
+            select_on=o.select_on,
+            seed=self.seed,
+            device=self.device,
+        )
 
-    def _training_image(self, cloud: PointCloud, rng: np.random.Generator
-                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _training_image(self, cloud: PointCloud, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One augmented, normalised (5, H, W) image, its (H, W) pixel labels and FiD's pixel
         weights mask * range / 100."""
         xyz = cloud.xyz.astype(np.float32, copy=True)
@@ -323,12 +358,21 @@ class FiDNet(Method):
         labels = pixel_labels(cloud.labels.astype(np.int64), proj.idx)
         weight = (proj.mask * np.maximum(proj.image[0], 0) / 100.0).astype(np.float32)
         if roll:
-            image, labels, weight = (np.roll(image, roll, axis=2), np.roll(labels, roll, axis=1),
-                                     np.roll(weight, roll, axis=1))
+            image, labels, weight = (
+                np.roll(image, roll, axis=2),
+                np.roll(labels, roll, axis=1),
+                np.roll(weight, roll, axis=1),
+            )
         return image, labels, weight
 
-    def fit(self, train: Sequence[PointCloud], val: Sequence[PointCloud], *, progress: bool = True,
-            workdir: Path | None = None) -> dict[str, Any]:
+    def fit(
+        self,
+        train: Sequence[PointCloud],
+        val: Sequence[PointCloud],
+        *,
+        progress: bool = True,
+        workdir: Path | None = None,
+    ) -> dict[str, Any]:
         from lzbench.nn.losses import class_frequencies, class_weights
         from lzbench.nn.trainer import Trainer
 
@@ -345,7 +389,7 @@ class FiDNet(Method):
             rng = np.random.default_rng([self.seed, epoch])
             order = rng.permutation(len(train))
             for b in range(n_batches):
-                items = [self._training_image(train[i], rng) for i in order[b * batch:(b + 1) * batch]]
+                items = [self._training_image(train[i], rng) for i in order[b * batch : (b + 1) * batch]]
                 yield tuple(torch.from_numpy(np.stack([it[j] for it in items])) for j in range(3))
 
         def validate(model: nn.Module) -> dict[str, float]:
@@ -370,8 +414,9 @@ class FiDNet(Method):
         else:
             from lzbench.nn.losses import SegmentationLoss
 
-            shared = SegmentationLoss(weights, UNLABELED, config.lovasz_weight, config.boundary_weight,
-                                      config.aux_weights)
+            shared = SegmentationLoss(
+                weights, UNLABELED, config.lovasz_weight, config.boundary_weight, config.aux_weights
+            )
 
             def loss_fn(outputs, labels, pixel_weights):  # the pixel weights are FiD's only
                 return shared(outputs, labels)
@@ -385,19 +430,29 @@ class FiDNet(Method):
             "epochs": int(report.get("epochs", config.epochs)),
             "first_loss": float(self.history[0]["loss"]) if self.history else float("nan"),
             "seconds": float(time.perf_counter() - start),
-            "best_val_miou": float(report["best_val_miou"]) if report.get("best_val_miou") is not None
+            "best_val_miou": float(report["best_val_miou"])
+            if report.get("best_val_miou") is not None
             else float("nan"),
-            "train_samples": len(train), "val_samples": len(val),
-            "width": float(self.settings.width), "params": self.num_params(),
+            "train_samples": len(train),
+            "val_samples": len(val),
+            "width": float(self.settings.width),
+            "params": self.num_params(),
             "recipe": self.settings.recipe,
-            **{k: v for k, v in report.items() if isinstance(v, int | float | str) and k not in
-               ("epochs", "seconds", "best_val_miou")},
+            **{
+                k: v
+                for k, v in report.items()
+                if isinstance(v, int | float | str) and k not in ("epochs", "seconds", "best_val_miou")
+            },
         }
 
     # ---- checkpoints -------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        return {"config": self.config(), "model": self.model.state_dict(),
-                "mean": self.mean.tolist(), "std": self.std.tolist()}
+        return {
+            "config": self.config(),
+            "model": self.model.state_dict(),
+            "mean": self.mean.tolist(),
+            "std": self.std.tolist(),
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.model.load_state_dict(state["model"])

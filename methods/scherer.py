@@ -62,8 +62,7 @@ class Thresholds:
     theta_max_deg: float  # rule 5: slope below this (degrees)
 
     def as_dict(self) -> dict[str, float]:
-        return {k: (int(v) if k == "n_min" and float(v).is_integer() else float(v))
-                for k, v in asdict(self).items()}
+        return {k: (int(v) if k == "n_min" and float(v).is_integer() else float(v)) for k, v in asdict(self).items()}
 
 
 PRESETS: dict[str, Thresholds] = {
@@ -77,8 +76,7 @@ PRESETS: dict[str, Thresholds] = {
 SEARCH_GRID: dict[str, tuple[float, ...]] = {
     "n_min": (3, 5, 8, 10, 12, 15, 20, 25, 30, 40, 50, 75, 100),
     "sigma_max": (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.25, 1.5, 2.0),
-    "rho_max_ssr": (0.05, 0.1, 0.2, 0.3, 0.5, 0.7, 0.9, 1.2, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 20.0, 35.0,
-                    60.0),
+    "rho_max_ssr": (0.05, 0.1, 0.2, 0.3, 0.5, 0.7, 0.9, 1.2, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 20.0, 35.0, 60.0),
     "rho_max_rms": (0.01, 0.02, 0.03, 0.05, 0.07, 0.1, 0.13, 0.16, 0.2, 0.25, 0.3, 0.4, 0.5, 0.75, 1.0),
     "theta_max_deg": (1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 12, 15, 20, 25, 30),
 }
@@ -113,8 +111,9 @@ class SchererOptions(MethodOptions):
         try:
             get_preset(self.preset)
         except UnknownNameError:
-            raise OptionError(method, "preset", f"cannot be {self.preset!r}",
-                              [*map(repr, sorted(PRESETS)), "any of these + '-sim'"]) from None
+            raise OptionError(
+                method, "preset", f"cannot be {self.preset!r}", [*map(repr, sorted(PRESETS)), "any of these + '-sim'"]
+            ) from None
         if not self.cell > 0:
             raise OptionError(method, "cell", f"must be positive, got {self.cell}")
         return self
@@ -136,8 +135,9 @@ class CellStats:
         return len(self.n)
 
 
-def cell_statistics(xyz: np.ndarray, cell: float = 3.0, residual: str = "ssr", fit_success: str = "lstsq",
-                    source: str | None = None) -> CellStats:
+def cell_statistics(
+    xyz: np.ndarray, cell: float = 3.0, residual: str = "ssr", fit_success: str = "lstsq", source: str | None = None
+) -> CellStats:
     """The five rules' statistics for every occupied cell (two passes: cell means, then central sums)."""
     if residual not in RESIDUALS:
         raise UnknownNameError("residual definition", residual, list(RESIDUALS))
@@ -173,19 +173,28 @@ def cell_statistics(xyz: np.ndarray, cell: float = 3.0, residual: str = "ssr", f
     b = np.where(full_rank, (sxx * syz - sxy * sxz) / safe_det, 0.0)
     ssr = np.maximum(szz - a * sxz - b * syz, 0.0)  # normal equations: sum r^2 = Szz - a Sxz - b Syz
     res = ssr if residual == "ssr" else np.sqrt(ssr / n)
-    return CellStats(cell_of_point=flat, n=n, std_z=np.sqrt(szz / n), fit_ok=fit_ok,
-                     residual=np.where(fit_ok, res, np.inf),
-                     slope_deg=np.where(fit_ok, np.degrees(np.arctan(np.hypot(a, b))), 90.0))
+    return CellStats(
+        cell_of_point=flat,
+        n=n,
+        std_z=np.sqrt(szz / n),
+        fit_ok=fit_ok,
+        residual=np.where(fit_ok, res, np.inf),
+        slope_deg=np.where(fit_ok, np.degrees(np.arctan(np.hypot(a, b))), 90.0),
+    )
 
 
 def evaluate_rules(stats: CellStats, t: Thresholds) -> np.ndarray:
     """(C,) bool: the cells that pass all five rules."""
-    return ((stats.n > t.n_min) & (stats.std_z < t.sigma_max) & stats.fit_ok
-            & (stats.residual < t.rho_max) & (stats.slope_deg < t.theta_max_deg))
+    return (
+        (stats.n > t.n_min)
+        & (stats.std_z < t.sigma_max)
+        & stats.fit_ok
+        & (stats.residual < t.rho_max)
+        & (stats.slope_deg < t.theta_max_deg)
+    )
 
 
-def _score(tp_lz: np.ndarray, fp_lz: np.ndarray, total_lz: float, total_non: float,
-           metric: str) -> np.ndarray:
+def _score(tp_lz: np.ndarray, fp_lz: np.ndarray, total_lz: float, total_non: float, metric: str) -> np.ndarray:
     """mIoU or accuracy from LZ true/false positives (every point is predicted LZ or non-LZ)."""
     tn = total_non - fp_lz
     if metric == "accuracy":
@@ -195,8 +204,9 @@ def _score(tp_lz: np.ndarray, fp_lz: np.ndarray, total_lz: float, total_non: flo
     return (iou_lz + iou_non) / 2
 
 
-def grid_search(stats: CellStats, n_lz: np.ndarray, n_non: np.ndarray, grid: dict[str, Sequence[float]],
-                metric: str = "miou") -> tuple[Thresholds, float]:
+def grid_search(
+    stats: CellStats, n_lz: np.ndarray, n_non: np.ndarray, grid: dict[str, Sequence[float]], metric: str = "miou"
+) -> tuple[Thresholds, float]:
     """Best thresholds on the grid and their score, from per-cell gt point counts.
 
     For each rule a cell gets the first grid index at which it passes (len(grid) if never); the
@@ -205,8 +215,7 @@ def grid_search(stats: CellStats, n_lz: np.ndarray, n_non: np.ndarray, grid: dic
     walked from the largest n_min down to keep "passes from this index on" on every axis.
     """
     n_grid = np.sort(np.asarray(grid["n_min"], np.float64))[::-1]  # descending
-    axes = [n_grid] + [np.sort(np.asarray(grid[k], np.float64))
-                       for k in ("sigma_max", "rho_max", "theta_max_deg")]
+    axes = [n_grid] + [np.sort(np.asarray(grid[k], np.float64)) for k in ("sigma_max", "rho_max", "theta_max_deg")]
     sizes = [len(a) for a in axes]
     # first passing index per rule: rule 1 (n > N[j], N descending) passes from the first j with N[j] < n
     first = [len(n_grid) - np.searchsorted(n_grid[::-1], stats.n, side="left")]
@@ -238,9 +247,13 @@ def _gt_counts(stats: CellStats, labels: np.ndarray) -> tuple[np.ndarray, np.nda
 
 def _concat(stats_list: list[CellStats]) -> CellStats:
     offsets = np.cumsum([0] + [len(s) for s in stats_list[:-1]])
-    return CellStats(cell_of_point=np.concatenate([s.cell_of_point + o for s, o in zip(stats_list, offsets)]),
-                     **{k: np.concatenate([getattr(s, k) for s in stats_list])
-                        for k in ("n", "std_z", "fit_ok", "residual", "slope_deg")})
+    return CellStats(
+        cell_of_point=np.concatenate([s.cell_of_point + o for s, o in zip(stats_list, offsets)]),
+        **{
+            k: np.concatenate([getattr(s, k) for s in stats_list])
+            for k in ("n", "std_z", "fit_ok", "residual", "slope_deg")
+        },
+    )
 
 
 def _as_cloud(item: Any) -> PointCloud:
@@ -291,15 +304,33 @@ class Scherer(Method):
 
     def _split_score(self, stats: CellStats, n_lz: np.ndarray, n_non: np.ndarray, t: Thresholds) -> float:
         passed = evaluate_rules(stats, t)
-        return float(_score(np.asarray(n_lz[passed].sum()), np.asarray(n_non[passed].sum()),
-                            float(n_lz.sum()), float(n_non.sum()), self.tune_metric))
+        return float(
+            _score(
+                np.asarray(n_lz[passed].sum()),
+                np.asarray(n_non[passed].sum()),
+                float(n_lz.sum()),
+                float(n_non.sum()),
+                self.tune_metric,
+            )
+        )
 
-    def fit(self, train: Sequence[PointCloud], val: Sequence[PointCloud], *, progress: bool = True,
-            workdir: Path | None = None) -> dict[str, Any]:
+    def fit(
+        self,
+        train: Sequence[PointCloud],
+        val: Sequence[PointCloud],
+        *,
+        progress: bool = True,
+        workdir: Path | None = None,
+    ) -> dict[str, Any]:
         start = time.perf_counter()
-        report: dict[str, Any] = {"train_crops": len(train), "val_crops": len(val), "tuned": False,
-                                  "tune_metric": self.tune_metric, "residual": self.residual,
-                                  "fit_success": self.fit_success}
+        report: dict[str, Any] = {
+            "train_crops": len(train),
+            "val_crops": len(val),
+            "tuned": False,
+            "tune_metric": self.tune_metric,
+            "residual": self.residual,
+            "fit_success": self.fit_success,
+        }
         preset = self.thresholds
         if train:
             stats, n_lz, n_non = self._labelled_stats(train, "train")
@@ -314,9 +345,15 @@ class Scherer(Method):
         if val:
             stats, n_lz, n_non = self._labelled_stats(val, "val")
             passed = evaluate_rules(stats, self.thresholds)
-            report["best_val_miou"] = float(_score(np.asarray(n_lz[passed].sum()),
-                                                   np.asarray(n_non[passed].sum()),
-                                                   float(n_lz.sum()), float(n_non.sum()), "miou"))
+            report["best_val_miou"] = float(
+                _score(
+                    np.asarray(n_lz[passed].sum()),
+                    np.asarray(n_non[passed].sum()),
+                    float(n_lz.sum()),
+                    float(n_non.sum()),
+                    "miou",
+                )
+            )
         report["thresholds"] = self.thresholds.as_dict()
         report["seconds"] = time.perf_counter() - start
         return report
@@ -334,8 +371,12 @@ class Scherer(Method):
 
     # ---- checkpoints --------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        return {"thresholds": self.thresholds.as_dict(), "residual": self.residual,
-                "fit_success": self.fit_success, "cell": self.cell}
+        return {
+            "thresholds": self.thresholds.as_dict(),
+            "residual": self.residual,
+            "fit_success": self.fit_success,
+            "cell": self.cell,
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         t = state.get("thresholds") if isinstance(state, dict) else None
@@ -343,6 +384,5 @@ class Scherer(Method):
             raise DataError(None, f"scherer state needs thresholds with {', '.join(THRESHOLD_KEYS)}")
         for key, mine in (("residual", self.residual), ("fit_success", self.fit_success)):
             if key in state and state[key] != mine:
-                raise DataError(None, f"scherer state was tuned with {key}={state[key]!r}, "
-                                f"this instance uses {mine!r}")
+                raise DataError(None, f"scherer state was tuned with {key}={state[key]!r}, this instance uses {mine!r}")
         self.thresholds = Thresholds(**{k: float(t[k]) for k in THRESHOLD_KEYS})

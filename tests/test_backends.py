@@ -43,9 +43,7 @@ class SmallSegNet(torch.nn.Module):
 
     def forward(self, x):
         a = self.stem(x)
-        b = torch.nn.functional.interpolate(
-            self.down(a), size=a.shape[2:], mode="bilinear", align_corners=True
-        )
+        b = torch.nn.functional.interpolate(self.down(a), size=a.shape[2:], mode="bilinear", align_corners=True)
         return self.head(torch.cat([a, b], 1))
 
 
@@ -106,8 +104,9 @@ class ToyBackend(Backend):
         return np.asarray(inputs[0], dtype=np.float32)
 
 
-@pytest.mark.parametrize("target", [lambda: ToyBackend, ToyBackend, f"{__name__}:ToyBackend"],
-                         ids=["factory", "class", "module-path"])
+@pytest.mark.parametrize(
+    "target", [lambda: ToyBackend, ToyBackend, f"{__name__}:ToyBackend"], ids=["factory", "class", "module-path"]
+)
 def test_register_and_unregister_a_toy_backend(target):
     register_backend("toy-identity", target)
     try:

@@ -48,8 +48,9 @@ def scan_scene(seed: int, rows: int = 16, cols: int = 256) -> PointCloud:
     r = np.where(down, 2.0 / np.sin(np.abs(pitch) + 1e-9), wall / np.cos(pitch))
     xyz = np.stack([r * np.cos(pitch) * np.cos(yaw), r * np.cos(pitch) * np.sin(yaw), r * np.sin(pitch)], -1)
     labels = np.where(down, LZ, NON_LZ).astype(np.uint8).ravel()
-    return PointCloud(xyz.reshape(-1, 3).astype(np.float32), intensity=np.full(rows * cols, 0.5, np.float32),
-                      labels=labels)
+    return PointCloud(
+        xyz.reshape(-1, 3).astype(np.float32), intensity=np.full(rows * cols, 0.5, np.float32), labels=labels
+    )
 
 
 def point_miou(method, clouds) -> float:
@@ -100,8 +101,15 @@ def test_network_is_eval_without_aux_and_exports_to_onnx(tmp_path):
         expected = net(torch.from_numpy(x)).numpy()
     np.testing.assert_allclose(expected[0], m.forward(inputs), rtol=1e-5, atol=1e-5)
     path = tmp_path / "cenet.onnx"
-    torch.onnx.export(net, (torch.from_numpy(x),), str(path), opset_version=17, dynamo=False,
-                      input_names=["image"], output_names=["logits"])
+    torch.onnx.export(
+        net,
+        (torch.from_numpy(x),),
+        str(path),
+        opset_version=17,
+        dynamo=False,
+        input_names=["image"],
+        output_names=["logits"],
+    )
     onnx.checker.check_model(onnx.load(str(path)), full_check=True)
     got = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"]).run(None, {"image": x})
     np.testing.assert_allclose(got[0], expected, rtol=1e-3, atol=1e-4)

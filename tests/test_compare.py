@@ -156,9 +156,7 @@ def test_changes_within_tolerance_pass(base, tmp_path, edit):
 
 def test_new_cell_is_listed(base, tmp_path):
     cmp = compare_results(base, changed(tmp_path, lambda runs: runs.append(record("convpoint"))))
-    assert [c.cell for c in cmp.cells if c.status == "new"] == [
-        ("convpoint", "holyrood-paradise-sim", "torch")
-    ]
+    assert [c.cell for c in cmp.cells if c.status == "new"] == [("convpoint", "holyrood-paradise-sim", "torch")]
     assert "new (not in baseline)" in format_comparison(cmp)
 
 

@@ -46,18 +46,14 @@ def ring_scan(seed: int, azimuths: int = 256) -> PointCloud:
     """
     rng = np.random.default_rng(seed)
     el = np.deg2rad(np.linspace(-15, 15, 16))[:, None].repeat(azimuths, 1)
-    az = np.linspace(-np.pi, np.pi, azimuths, endpoint=False)[None, :].repeat(16, 0) + rng.normal(
-        0, 1e-3, el.shape
-    )
+    az = np.linspace(-np.pi, np.pi, azimuths, endpoint=False)[None, :].repeat(16, 0) + rng.normal(0, 1e-3, el.shape)
     ring = np.arange(16)[:, None].repeat(azimuths, 1)
     down = el < -np.deg2rad(0.5)
     r = np.where(down, 2.0 / np.sin(np.maximum(-el, 1e-3)), 30.0 / np.cos(el))
     r = np.minimum(r, 60.0) + rng.normal(0, 0.01, el.shape)
     box = down & (np.abs(az - 0.8) < 0.3)
     r[box] = np.minimum(r[box], 6.0)
-    xyz = np.stack([r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el)], -1).reshape(
-        -1, 3
-    )
+    xyz = np.stack([r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el)], -1).reshape(-1, 3)
     labels = np.where((down & ~box).ravel(), LZ, NON_LZ).astype(np.uint8)
     t = ((az + np.pi) / (2 * np.pi) * 0.1).ravel()
     return PointCloud(
@@ -99,9 +95,7 @@ def test_method_contract(name: str):
     np.testing.assert_array_equal(staged, labels)
 
     again, _ = fitted(name, seed=0)
-    np.testing.assert_array_equal(
-        np.asarray(again.predict(test)), labels, err_msg="not deterministic under a seed"
-    )
+    np.testing.assert_array_equal(np.asarray(again.predict(test)), labels, err_msg="not deterministic under a seed")
 
     with pytest.raises(DataError):
         method.predict(PointCloud(np.zeros((0, 3), np.float32)))

@@ -110,8 +110,10 @@ def test_least_used_sampler_spreads_its_picks():
 
 def test_other_samplers_pick_distinct_points():
     pts = torch.rand(2, 50, 3)
-    for picks in (farthest_point_sample(pts, 20, torch.Generator().manual_seed(0)),
-                  random_sample(2, 50, 20, torch.Generator().manual_seed(0))):
+    for picks in (
+        farthest_point_sample(pts, 20, torch.Generator().manual_seed(0)),
+        random_sample(2, 50, 20, torch.Generator().manual_seed(0)),
+    ):
         assert picks.shape == (2, 20)
         assert all(len(set(row.tolist())) == 20 for row in picks)
 
@@ -130,8 +132,7 @@ def test_segbig_runs_every_sampler_on_a_reduced_schedule():
 def test_every_sample_counts_in_the_accumulated_scores():
     # two blocks; point 0 is sampled twice in block 0, point 2 twice in block 1, point 3 never
     idx = np.array([[0, 0, 1], [1, 2, 2]])
-    logits = np.array([[[1.0, 0.0], [2.0, 0.5], [0.0, 3.0]],
-                       [[0.0, 1.0], [4.0, 0.0], [1.0, 1.0]]])
+    logits = np.array([[[1.0, 0.0], [2.0, 0.5], [0.0, 3.0]], [[0.0, 1.0], [4.0, 0.0], [1.0, 1.0]]])
     scores, counts = accumulate_block_scores(4, idx, logits)
     assert counts.tolist() == [2, 2, 2, 0]
     np.testing.assert_allclose(scores, [[3.0, 0.5], [0.0, 4.0], [5.0, 1.0], [0.0, 0.0]])
@@ -148,8 +149,7 @@ def test_block_grid_and_box_queries():
     xy = np.array([[-0.5, 3.0], [7.9, -8.1], [8.1, 0.0], [15.0, 15.0]])
     # the code: unique(int(xy / step)) * step, truncating toward zero
     assert block_centres(xy, 8.0).tolist() == [[0.0, -8.0], [0.0, 0.0], [8.0, 0.0], [8.0, 8.0]]
-    assert block_centres(xy, 8.0, "centred").tolist() == [[-4.0, 4.0], [4.0, -12.0], [12.0, 4.0],
-                                                          [12.0, 12.0]]
+    assert block_centres(xy, 8.0, "centred").tolist() == [[-4.0, 4.0], [4.0, -12.0], [12.0, 4.0], [12.0, 12.0]]
     index = BlockIndex(xy)
     assert index.box(0.0, 0.0, 8.0).tolist() == [0]  # |y| = 8.1 and |x| = 8.1 fall outside
     assert index.box(8.0, 0.0, 8.0).tolist() == [2]

@@ -89,9 +89,14 @@ def test_label_schema_unknown_id(tmp_path):
 # ---- SemanticKITTI IO --------------------------------------------------------------------------
 def _cloud(n=100, seed=0):
     rng = np.random.default_rng(seed)
-    return PointCloud(xyz=rng.normal(size=(n, 3)).astype(np.float32), intensity=rng.random(n).astype(np.float32),
-                      labels=rng.integers(1, 3, n).astype(np.uint8), materials=rng.integers(0, 9, n).astype(np.uint8),
-                      time=np.linspace(0, 0.1, n), ring=(np.arange(n) % 16).astype(np.uint16))
+    return PointCloud(
+        xyz=rng.normal(size=(n, 3)).astype(np.float32),
+        intensity=rng.random(n).astype(np.float32),
+        labels=rng.integers(1, 3, n).astype(np.uint8),
+        materials=rng.integers(0, 9, n).astype(np.uint8),
+        time=np.linspace(0, 0.1, n),
+        ring=(np.arange(n) % 16).astype(np.uint16),
+    )
 
 
 def test_sequence_round_trip(tmp_path):

@@ -60,11 +60,23 @@ def test_shards_cover_every_full_round_once():
 def test_torchrun_ddp_equals_one_process_with_the_global_batch(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("RANK", "WORLD_SIZE", "LOCAL_RANK")}
     env["OMP_NUM_THREADS"] = "1"
-    run = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", str(WORKER),
-           str(tmp_path)]
+    run = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc_per_node=2",
+        str(WORKER),
+        str(tmp_path),
+    ]
     subprocess.run(run, check=True, env=env, timeout=300, capture_output=True)
-    subprocess.run([sys.executable, str(WORKER), str(tmp_path), "--reference"], check=True, env=env,
-                   timeout=300, capture_output=True)
+    subprocess.run(
+        [sys.executable, str(WORKER), str(tmp_path), "--reference"],
+        check=True,
+        env=env,
+        timeout=300,
+        capture_output=True,
+    )
     r0, r1, ref = (torch.load(tmp_path / f"{n}.pt", weights_only=False) for n in ("rank0", "rank1", "reference"))
     assert r0["report"]["world_size"] == 2 and ref["report"]["world_size"] == 1
     assert r0["report"]["steps"] == ref["report"]["steps"] == 9  # 3 epochs x 3 steps on each rank
@@ -75,6 +87,7 @@ def test_torchrun_ddp_equals_one_process_with_the_global_batch(tmp_path):
     for a, b in zip(r0["history"], ref["history"]):
         assert a["loss"] == pytest.approx(b["loss"], rel=1e-5)
         assert a["val_miou"] == b["val_miou"]
+
     def drop_seconds(history):
         return [{k: v for k, v in h.items() if k != "seconds"} for h in history]
 
@@ -91,23 +104,52 @@ def test_lzbench_train_under_torchrun_caches_what_run_evaluates(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("RANK", "WORLD_SIZE", "LOCAL_RANK")}
     env["OMP_NUM_THREADS"] = "1"
     common = ["--scale", "smoke", "--no-progress"]
-    train = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m",
-             "lzbench", "train", "cenet-ortho", "--dataset", "holyrood-paradise-sim", "--device", "cpu",
-             "--threads", "1", *common]
+    train = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc_per_node=2",
+        "-m",
+        "lzbench",
+        "train",
+        "cenet-ortho",
+        "--dataset",
+        "holyrood-paradise-sim",
+        "--device",
+        "cpu",
+        "--threads",
+        "1",
+        *common,
+    ]
     done = subprocess.run(train, env=env, timeout=600, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr[-3000:]
-    summary = json.loads(done.stdout[done.stdout.index("{"):])
+    summary = json.loads(done.stdout[done.stdout.index("{") :])
     assert summary["world_size"] == 2 and summary["cached"] is False and summary["data"] == "synthetic"
     assert Path(summary["checkpoint"]).exists()
     out = tmp_path / "run"
-    run = [sys.executable, "-m", "lzbench", "run", "--methods", "cenet-ortho", "--datasets",
-           "holyrood-paradise-sim", "--device", "cpu", "--threads", "1", "--out", str(out), *common]
+    run = [
+        sys.executable,
+        "-m",
+        "lzbench",
+        "run",
+        "--methods",
+        "cenet-ortho",
+        "--datasets",
+        "holyrood-paradise-sim",
+        "--device",
+        "cpu",
+        "--threads",
+        "1",
+        "--out",
+        str(out),
+        *common,
+    ]
     done = subprocess.run(run, env=env, timeout=600, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr[-3000:]
     rec = json.loads((out / "results.json").read_text())["runs"][0]
     assert rec["fit"]["cached"] is True and rec["fit"]["world_size"] == 2
     assert rec["fit"]["checkpoint"] == summary["checkpoint"]
     # `lzbench run` itself refuses to run under torchrun (each rank would write the whole matrix)
-    bad = subprocess.run(run, env={**env, "WORLD_SIZE": "2", "RANK": "1"}, timeout=120, capture_output=True,
-                         text=True)
+    bad = subprocess.run(run, env={**env, "WORLD_SIZE": "2", "RANK": "1"}, timeout=120, capture_output=True, text=True)
     assert bad.returncode == 2 and "lzbench train" in bad.stderr

@@ -77,8 +77,15 @@ def test_onnx_export_matches_torch(tmp_path):
     (image,) = method.network_inputs(method.prepare(cloud))
     assert image.shape == (1, 5, 16, 2048)
     path = tmp_path / "fidnet.onnx"
-    torch.onnx.export(net, (torch.from_numpy(image),), str(path), opset_version=17, dynamo=False,
-                      input_names=["image"], output_names=["logits"])
+    torch.onnx.export(
+        net,
+        (torch.from_numpy(image),),
+        str(path),
+        opset_version=17,
+        dynamo=False,
+        input_names=["image"],
+        output_names=["logits"],
+    )
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     got = sess.run(None, {"image": image})[0]
     want = method.forward(method.prepare(cloud))

@@ -28,8 +28,7 @@ try:
     HAVE_O3D = True
 except ImportError:  # open3d's wheel needs the system library libusb-1.0
     HAVE_O3D = False
-needs_o3d = pytest.mark.skipif(not HAVE_O3D,
-                               reason="open3d cannot be imported (apt-get install libusb-1.0-0)")
+needs_o3d = pytest.mark.skipif(not HAVE_O3D, reason="open3d cannot be imported (apt-get install libusb-1.0-0)")
 
 
 @pytest.fixture(scope="module")
@@ -89,8 +88,12 @@ def test_withheld_points_are_dropped(tmp_path):
 @pytest.mark.parametrize("damage", ["truncated", "garbage", "header-only", "zeroed"])
 def test_corrupt_laz_raises_data_error_naming_the_file(tmp_path, damage):
     data = LAZ.read_bytes()
-    bad = {"truncated": data[: len(data) // 2], "garbage": b"not a las file " * 40, "header-only": data[:200],
-           "zeroed": data[:5000] + bytes(1000) + data[6000:]}[damage]
+    bad = {
+        "truncated": data[: len(data) // 2],
+        "garbage": b"not a las file " * 40,
+        "header-only": data[:200],
+        "zeroed": data[:5000] + bytes(1000) + data[6000:],
+    }[damage]
     path = tmp_path / f"{damage}.laz"
     path.write_bytes(bad)
     with pytest.raises(DataError) as err:
@@ -186,9 +189,9 @@ def test_rule_with_the_real_prelabel_on_a_known_scene():
     n = 48 * 48  # points per 12 x 12 m region
     assert np.bincount(labels, minlength=3).tolist() == [10, n, 3 * n + 36 * 48 - n]
     np.testing.assert_array_equal(labels[:n], LZ)  # flat ground: LZ
-    np.testing.assert_array_equal(labels[n:n + 36 * 48], NON_LZ)  # flat roof: non-LZ even when flat
-    np.testing.assert_array_equal(labels[n + 36 * 48:2 * n + 36 * 48], NON_LZ)  # water
-    np.testing.assert_array_equal(labels[2 * n + 36 * 48:-10], NON_LZ)  # steep bank
+    np.testing.assert_array_equal(labels[n : n + 36 * 48], NON_LZ)  # flat roof: non-LZ even when flat
+    np.testing.assert_array_equal(labels[n + 36 * 48 : 2 * n + 36 * 48], NON_LZ)  # water
+    np.testing.assert_array_equal(labels[2 * n + 36 * 48 : -10], NON_LZ)  # steep bank
     np.testing.assert_array_equal(labels[-10:], UNLABELED)  # noise
 
 
@@ -227,9 +230,11 @@ def test_split_tiles_partitions_and_orders_boustrophedon(tile):
 # ---- PLY / PCD ---------------------------------------------------------------------------------------
 def _cloud(n: int = 40, seed: int = 0) -> PointCloud:
     rng = np.random.default_rng(seed)
-    return PointCloud(xyz=rng.uniform(-20, 20, (n, 3)).astype(np.float32),
-                      intensity=rng.uniform(0, 1, n).astype(np.float32),
-                      labels=rng.integers(0, 3, n).astype(np.uint8))
+    return PointCloud(
+        xyz=rng.uniform(-20, 20, (n, 3)).astype(np.float32),
+        intensity=rng.uniform(0, 1, n).astype(np.float32),
+        labels=rng.integers(0, 3, n).astype(np.uint8),
+    )
 
 
 @needs_o3d
@@ -354,41 +359,64 @@ def _header(s, t: float, ros2: bool, frame: str = "sensor"):
 
 def _pc2(s, t, ros2, xyz, intensity, ring, time, layout=PC2_LAYOUT, point_step=32, data_trim=0):
     pf, pc2 = s.types["sensor_msgs/msg/PointField"], s.types["sensor_msgs/msg/PointCloud2"]
-    dt = np.dtype({"names": ["x", "y", "z", "intensity", "ring", "time"],
-                   "formats": ["<f4", "<f4", "<f4", "<f4", "<u2", "<f4"],
-                   "offsets": [0, 4, 8, 16, 20, 24], "itemsize": 32})
+    dt = np.dtype(
+        {
+            "names": ["x", "y", "z", "intensity", "ring", "time"],
+            "formats": ["<f4", "<f4", "<f4", "<f4", "<u2", "<f4"],
+            "offsets": [0, 4, 8, 16, 20, 24],
+            "itemsize": 32,
+        }
+    )
     rec = np.zeros(len(xyz), dt)
     rec["x"], rec["y"], rec["z"] = np.asarray(xyz).T
     rec["intensity"], rec["ring"], rec["time"] = intensity, ring, time
     data = np.frombuffer(rec.tobytes(), np.uint8)
-    data = data[:len(data) - data_trim]
-    return pc2(header=_header(s, t, ros2), height=1, width=len(xyz),
-               fields=[pf(name=n, offset=o, datatype=d, count=1) for n, o, d in layout], is_bigendian=False,
-               point_step=point_step, row_step=point_step * len(xyz), data=data, is_dense=False)
+    data = data[: len(data) - data_trim]
+    return pc2(
+        header=_header(s, t, ros2),
+        height=1,
+        width=len(xyz),
+        fields=[pf(name=n, offset=o, datatype=d, count=1) for n, o, d in layout],
+        is_bigendian=False,
+        point_step=point_step,
+        row_step=point_step * len(xyz),
+        data=data,
+        is_dense=False,
+    )
 
 
 def _odom(s, t, ros2, pos, quat=(0.0, 0.0, 0.0, 1.0)):
     T = s.types
     vec = T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
-    pose = T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=pos[0], y=pos[1], z=pos[2]),
-                                       orientation=T["geometry_msgs/msg/Quaternion"](
-                                           x=quat[0], y=quat[1], z=quat[2], w=quat[3]))
+    pose = T["geometry_msgs/msg/Pose"](
+        position=T["geometry_msgs/msg/Point"](x=pos[0], y=pos[1], z=pos[2]),
+        orientation=T["geometry_msgs/msg/Quaternion"](x=quat[0], y=quat[1], z=quat[2], w=quat[3]),
+    )
     return T["nav_msgs/msg/Odometry"](
-        header=_header(s, t, ros2, "odom"), child_frame_id="base",
+        header=_header(s, t, ros2, "odom"),
+        child_frame_id="base",
         pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36)),
         twist=T["geometry_msgs/msg/TwistWithCovariance"](
-            twist=T["geometry_msgs/msg/Twist"](linear=vec, angular=vec), covariance=np.zeros(36)))
+            twist=T["geometry_msgs/msg/Twist"](linear=vec, angular=vec), covariance=np.zeros(36)
+        ),
+    )
 
 
 def _livox(s, t, ros2, xyz, refl, line, offset_ns, point_num=None):
     T = s.types
     cp = T["livox_ros_driver/msg/CustomPoint"]
-    pts = [cp(offset_time=int(o), x=float(a), y=float(b), z=float(c), reflectivity=int(r), tag=0,
-              line=int(ln)) for (a, b, c), r, ln, o in zip(xyz, refl, line, offset_ns)]
+    pts = [
+        cp(offset_time=int(o), x=float(a), y=float(b), z=float(c), reflectivity=int(r), tag=0, line=int(ln))
+        for (a, b, c), r, ln, o in zip(xyz, refl, line, offset_ns)
+    ]
     return T["livox_ros_driver/msg/CustomMsg"](
-        header=_header(s, t, ros2, "livox"), timebase=int(round(t * 1e9)),
-        point_num=len(pts) if point_num is None else point_num, lidar_id=0, rsvd=np.zeros(3, np.uint8),
-        points=pts)
+        header=_header(s, t, ros2, "livox"),
+        timebase=int(round(t * 1e9)),
+        point_num=len(pts) if point_num is None else point_num,
+        lidar_id=0,
+        rsvd=np.zeros(3, np.uint8),
+        points=pts,
+    )
 
 
 def _write_bag(path: Path, ros2: bool, msgs: list) -> Path:
@@ -424,12 +452,24 @@ def _scene_bag(tmp_path: Path, ros2: bool, nan_rows=(), extra_msgs=()) -> tuple[
         xyz = rng.uniform(-5, 5, (50, 3))
         xyz[list(nan_rows)] = np.nan
         clouds.append(xyz)
-        msgs.append(("/velodyne_points", "sensor_msgs/msg/PointCloud2", t,
-                     _pc2(s, t, ros2, xyz, np.arange(50) * 5.0, np.arange(50) % 16,
-                          np.linspace(0.0, 0.09, 50))))
-        msgs.append(("/livox/lidar", "livox_ros_driver/msg/CustomMsg", t,
-                     _livox(s, t, ros2, np.nan_to_num(xyz, nan=0.0), np.arange(50) * 5, np.arange(50) % 6,
-                            np.arange(50) * 1000)))
+        msgs.append(
+            (
+                "/velodyne_points",
+                "sensor_msgs/msg/PointCloud2",
+                t,
+                _pc2(s, t, ros2, xyz, np.arange(50) * 5.0, np.arange(50) % 16, np.linspace(0.0, 0.09, 50)),
+            )
+        )
+        msgs.append(
+            (
+                "/livox/lidar",
+                "livox_ros_driver/msg/CustomMsg",
+                t,
+                _livox(
+                    s, t, ros2, np.nan_to_num(xyz, nan=0.0), np.arange(50) * 5, np.arange(50) % 6, np.arange(50) * 1000
+                ),
+            )
+        )
     for k in range(5):
         t = 99.9 + 0.2 * k
         msgs.append(("/odom", "nav_msgs/msg/Odometry", t, _odom(s, t, ros2, (10.0 * (t - 100.0), 0.0, 50.0))))
@@ -522,13 +562,16 @@ def test_bag_mismatched_field_counts(tmp_path):
     s = _store(False)
     xyz = np.zeros((10, 3)) + 1.0
     short = _pc2(s, 1.0, False, xyz, np.ones(10), np.zeros(10), np.zeros(10), data_trim=32)
-    overrun = _pc2(s, 1.0, False, xyz, np.ones(10), np.zeros(10), np.zeros(10),
-                   layout=[*PC2_LAYOUT[:5], ("time", 30, 7)])
+    overrun = _pc2(
+        s, 1.0, False, xyz, np.ones(10), np.zeros(10), np.zeros(10), layout=[*PC2_LAYOUT[:5], ("time", 30, 7)]
+    )
     livox = _livox(s, 1.0, False, xyz, np.ones(10), np.zeros(10), np.zeros(10), point_num=12)
     pc2 = ("/velodyne_points", "sensor_msgs/msg/PointCloud2")
-    cases = {"short": (*pc2, short, "data has 288 bytes"),
-             "overrun": (*pc2, overrun, "overruns point_step 32"),
-             "livox": ("/livox/lidar", "livox_ros_driver/msg/CustomMsg", livox, "point_num 12 but 10 points")}
+    cases = {
+        "short": (*pc2, short, "data has 288 bytes"),
+        "overrun": (*pc2, overrun, "overruns point_step 32"),
+        "livox": ("/livox/lidar", "livox_ros_driver/msg/CustomMsg", livox, "point_num 12 but 10 points"),
+    }
     for name, (topic, typ, msg, problem) in cases.items():
         path = _write_bag(tmp_path / f"{name}.bag", False, [(topic, typ, 1.0, msg)])
         with pytest.raises(DataError, match=problem) as err:
@@ -558,9 +601,15 @@ def test_bag_scans_outside_the_pose_range_are_dropped_and_empty_result_is_an_err
 
     s = _store(False)
     xyz = np.ones((5, 3))
-    msgs = [("/velodyne_points", "sensor_msgs/msg/PointCloud2", t, _pc2(s, t, False, xyz, np.ones(5),
-                                                                        np.zeros(5), np.zeros(5)))
-            for t in (1.0, 2.0, 3.0)]
+    msgs = [
+        (
+            "/velodyne_points",
+            "sensor_msgs/msg/PointCloud2",
+            t,
+            _pc2(s, t, False, xyz, np.ones(5), np.zeros(5), np.zeros(5)),
+        )
+        for t in (1.0, 2.0, 3.0)
+    ]
     msgs += [("/odom", "nav_msgs/msg/Odometry", t, _odom(s, t, False, (t, 0.0, 0.0))) for t in (1.5, 2.5)]
     path = _write_bag(tmp_path / "gap.bag", False, msgs)
     scans = BagScans(path)
@@ -569,7 +618,8 @@ def test_bag_scans_outside_the_pose_range_are_dropped_and_empty_result_is_an_err
     np.testing.assert_allclose(frames[0].pose[:3, 3], [2.0, 0.0, 0.0])
     assert scans.stats["dropped_no_pose"] == 2
     late = [m for m in msgs if m[1] != "nav_msgs/msg/Odometry"] + [
-        ("/odom", "nav_msgs/msg/Odometry", 9.0, _odom(s, 9.0, False, (0.0, 0.0, 0.0)))]
+        ("/odom", "nav_msgs/msg/Odometry", 9.0, _odom(s, 9.0, False, (0.0, 0.0, 0.0)))
+    ]
     path = _write_bag(tmp_path / "late.bag", False, late)
     with pytest.raises(DataError, match="no usable scans.*3 outside the pose time range"):
         list(BagScans(path).frames())
@@ -586,11 +636,11 @@ def test_pose_interpolation_slerps_rotation():
     poses[1, :3, 3] = [4.0, 2.0, 0.0]
     interp = PoseInterpolator(np.array([0.0, 2.0]), poses)
     mid = interp.at(1.0)[0]
-    np.testing.assert_allclose(Rotation.from_matrix(mid[:3, :3]).as_euler("zyx", degrees=True), [45, 0, 0],
-                               atol=1e-9)
+    np.testing.assert_allclose(Rotation.from_matrix(mid[:3, :3]).as_euler("zyx", degrees=True), [45, 0, 0], atol=1e-9)
     np.testing.assert_allclose(mid[:3, 3], [2.0, 1.0, 0.0])
-    np.testing.assert_array_equal(interp.covers(np.array([-0.1, 0.0, 2.0, 2.04, 2.1]), 0.05),
-                                  [False, True, True, True, False])
+    np.testing.assert_array_equal(
+        interp.covers(np.array([-0.1, 0.0, 2.0, 2.04, 2.1]), 0.05), [False, True, True, True, False]
+    )
 
 
 def test_corrupt_bag_is_a_data_error(tmp_path):
@@ -619,8 +669,22 @@ def test_import_las_writes_a_semantickitti_tree_readable_as_a_dataset(tmp_path, 
     from lzbench.registry import create_dataset
 
     out = tmp_path / "suburb"
-    assert _cli("import", "laz", str(LAZ), "--out", str(out), "--tile-size", "25",
-                "--splits", "train=00", "--splits", "val=00") == 0
+    assert (
+        _cli(
+            "import",
+            "laz",
+            str(LAZ),
+            "--out",
+            str(out),
+            "--tile-size",
+            "25",
+            "--splits",
+            "train=00",
+            "--splits",
+            "val=00",
+        )
+        == 0
+    )
     # 2 x 2 tiles of 25 m, plus thin tiles for the points on the x = 50 m and y = 50 m edges
     assert "imported 84,524 points as 8 scans" in capsys.readouterr().out
     seq = out / "sequences" / "00"
@@ -659,8 +723,7 @@ def test_import_refuses_to_overwrite_and_force_replaces(tmp_path, capsys):
     assert _cli("import", "las", str(LAZ), "--out", str(out), "--no-labels", "--tile-size", "0") == 2
     assert "exists; use --force" in capsys.readouterr().err
     assert (out / "keep.txt").exists()
-    assert _cli("import", "las", str(LAZ), "--out", str(out), "--no-labels", "--tile-size", "0",
-                "--force") == 0
+    assert _cli("import", "las", str(LAZ), "--out", str(out), "--no-labels", "--tile-size", "0", "--force") == 0
     assert not (out / "keep.txt").exists()
     assert len(list((out / "sequences" / "00" / "velodyne").glob("*.bin"))) == 1
     assert not (out / "sequences" / "00" / "labels").exists()
@@ -690,8 +753,23 @@ def test_import_bag_and_append_a_second_sequence(tmp_path):
     bag, clouds = _scene_bag(tmp_path, False)
     out = tmp_path / "mun"
     assert _cli("import", "bag", str(bag), "--out", str(out), "--every", "2") == 0
-    assert _cli("import", "bag", str(bag), "--out", str(out), "--append", "--sequence", "01",
-                "--cloud-topic", "/livox/lidar", "--max-frames", "2") == 0
+    assert (
+        _cli(
+            "import",
+            "bag",
+            str(bag),
+            "--out",
+            str(out),
+            "--append",
+            "--sequence",
+            "01",
+            "--cloud-topic",
+            "/livox/lidar",
+            "--max-frames",
+            "2",
+        )
+        == 0
+    )
     assert _cli("import", "bag", str(bag), "--out", str(out), "--append", "--sequence", "01") == 2
     info = json.loads((out / "dataset.json").read_text())
     assert sorted(info["sequences"]) == ["00", "01"]
@@ -717,8 +795,7 @@ def test_import_pcd_with_labels(tmp_path):
     write_point_file(pcd, cloud, label_ids="semantickitti")
     out = tmp_path / "hp"
     assert _cli("import", "pcd", str(pcd), "--out", str(out), "--tile-size", "20") == 0
-    frames = list(create_dataset(f"holyrood-paradise:{out}", splits={"train": ["00"], "val": ["00"]})
-                  .frames("val"))
+    frames = list(create_dataset(f"holyrood-paradise:{out}", splits={"train": ["00"], "val": ["00"]}).frames("val"))
     assert len(frames) == 4 and sum(len(f.cloud) for f in frames) == 300
     got = np.concatenate([f.cloud.labels for f in frames])
     assert np.bincount(got, minlength=3).tolist() == np.bincount(cloud.labels, minlength=3).tolist()
@@ -769,8 +846,14 @@ def test_pointcloud2_decoder_handles_padding_endianness_and_counts():
     from lzbench.io.rosbag import decode_pointcloud2
 
     # 2 rows x 3 points, big-endian, point_step 20 with a 2-vector field, rows padded by 4 bytes
-    dt = np.dtype({"names": ["x", "y", "z", "v"], "formats": [">f4", ">f4", ">f4", (">u2", (2,))],
-                   "offsets": [0, 4, 8, 12], "itemsize": 20})
+    dt = np.dtype(
+        {
+            "names": ["x", "y", "z", "v"],
+            "formats": [">f4", ">f4", ">f4", (">u2", (2,))],
+            "offsets": [0, 4, 8, 12],
+            "itemsize": 20,
+        }
+    )
     rec = np.zeros(6, dt)
     rec["x"] = np.arange(6)
     rec["y"] = -np.arange(6)
@@ -778,10 +861,19 @@ def test_pointcloud2_decoder_handles_padding_endianness_and_counts():
     rec["v"] = np.arange(12).reshape(6, 2)
     rows = rec.tobytes()
     data = rows[:60] + b"\xff" * 4 + rows[60:] + b"\xff" * 4
-    fields = [types.SimpleNamespace(name=n, offset=o, datatype=d, count=c)
-              for n, o, d, c in [("x", 0, 7, 1), ("y", 4, 7, 1), ("z", 8, 7, 1), ("v", 12, 4, 2)]]
-    msg = types.SimpleNamespace(fields=fields, point_step=20, row_step=64, width=3, height=2,
-                                is_bigendian=True, data=np.frombuffer(data, np.uint8))
+    fields = [
+        types.SimpleNamespace(name=n, offset=o, datatype=d, count=c)
+        for n, o, d, c in [("x", 0, 7, 1), ("y", 4, 7, 1), ("z", 8, 7, 1), ("v", 12, 4, 2)]
+    ]
+    msg = types.SimpleNamespace(
+        fields=fields,
+        point_step=20,
+        row_step=64,
+        width=3,
+        height=2,
+        is_bigendian=True,
+        data=np.frombuffer(data, np.uint8),
+    )
     out = decode_pointcloud2(msg)
     np.testing.assert_array_equal(out["x"], np.arange(6))
     np.testing.assert_array_equal(out["y"], -np.arange(6))
@@ -813,8 +905,7 @@ def test_bag_extrinsic_and_every(tmp_path):
 
 def test_import_refuses_an_empty_result(tmp_path, capsys):
     out = tmp_path / "out"
-    assert _cli("import", "las", str(LAZ), "--out", str(out), "--no-labels", "--min-tile-points",
-                "100000") == 2
+    assert _cli("import", "las", str(LAZ), "--out", str(out), "--no-labels", "--min-tile-points", "100000") == 2
     assert "no tile has 100000 points or more" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == []
 

@@ -30,9 +30,12 @@ def random_frames(n_frames=6, n=3000, seed=0, extent=200.0):
     for i in range(n_frames):
         lo, hi = [-extent / 2, -extent / 2, -5], [extent / 2, extent / 2, 20]
         xyz = rng.uniform(lo, hi, (n, 3)).astype(np.float32)
-        cloud = PointCloud(xyz, intensity=rng.random(n).astype(np.float32),
-                           labels=rng.integers(0, 3, n).astype(np.uint8),
-                           materials=rng.integers(0, 9, n).astype(np.uint8))
+        cloud = PointCloud(
+            xyz,
+            intensity=rng.random(n).astype(np.float32),
+            labels=rng.integers(0, 3, n).astype(np.uint8),
+            materials=rng.integers(0, 9, n).astype(np.uint8),
+        )
         frames.append(Frame(cloud, pose((i * 7.0, -i * 3.0, 40.0), (0, 0, 0.1 * i)), index=i))
     return frames
 
@@ -40,14 +43,21 @@ def random_frames(n_frames=6, n=3000, seed=0, extent=200.0):
 def world_of(frames):
     xyz = np.concatenate([f.cloud.xyz.astype(np.float64) @ f.pose[:3, :3].T + f.pose[:3, 3] for f in frames])
     names = ("intensity", "labels", "materials")
-    cat = {k: np.concatenate([getattr(f.cloud, k) for f in frames]) for k in names
-           if getattr(frames[0].cloud, k) is not None}
+    cat = {
+        k: np.concatenate([getattr(f.cloud, k) for f in frames])
+        for k in names
+        if getattr(frames[0].cloud, k) is not None
+    }
     return xyz, cat
 
 
 def brute_crop(xyz, fields, centre, size):
-    m = ((xyz[:, 0] >= centre[0] - size[0] / 2) & (xyz[:, 0] < centre[0] + size[0] / 2)
-         & (xyz[:, 1] >= centre[1] - size[1] / 2) & (xyz[:, 1] < centre[1] + size[1] / 2))
+    m = (
+        (xyz[:, 0] >= centre[0] - size[0] / 2)
+        & (xyz[:, 0] < centre[0] + size[0] / 2)
+        & (xyz[:, 1] >= centre[1] - size[1] / 2)
+        & (xyz[:, 1] < centre[1] + size[1] / 2)
+    )
     return xyz[m], {k: v[m] for k, v in fields.items()}
 
 
@@ -88,8 +98,13 @@ def test_grid_crop_equals_brute_force(compact):
         assert pmap.n_chunks > 1  # the log-structured merge keeps several sorted chunks
     xyz, fields = world_of(frames)
     rng = np.random.default_rng(2)
-    boxes = [((20.0, -10.0), (100.0, 100.0)), ((0.0, 0.0), (3.0, 3.0)), ((2.5, 2.5), (5.0, 5.0)),
-             ((160.0, -100.0), (100.0, 60.0)), ((5000.0, 0.0), (100.0, 100.0))]
+    boxes = [
+        ((20.0, -10.0), (100.0, 100.0)),
+        ((0.0, 0.0), (3.0, 3.0)),
+        ((2.5, 2.5), (5.0, 5.0)),
+        ((160.0, -100.0), (100.0, 60.0)),
+        ((5000.0, 0.0), (100.0, 100.0)),
+    ]
     boxes += [(tuple(rng.uniform(-80, 120, 2)), tuple(rng.uniform(1, 150, 2))) for _ in range(20)]
     for centre, size in boxes:
         crop = pmap.crop_box(np.array(centre), size)
@@ -176,6 +191,7 @@ def test_bad_frame_raises():
 
 # ---- Algorithm 1 and training crops -------------------------------------------------------------
 
+
 def trajectory_frames(n_frames=16, step=4.0, seed=5):
     rng = np.random.default_rng(seed)
     frames = []
@@ -213,7 +229,7 @@ def test_stream_crops_see_only_the_map_so_far():
     assert len(crops) == 6
     for i, crop in enumerate(crops):
         k = i + 10
-        xyz, fields = world_of(frames[:k + 1])
+        xyz, fields = world_of(frames[: k + 1])
         ref, _ = brute_crop(xyz, fields, frames[i].pose[:3, 3], (30.0, 30.0))
         assert len(crop.cloud) == len(ref)
     full = build_map(frames).crop_box(frames[0].pose[:3, 3][:2], (30.0, 30.0))
@@ -239,6 +255,7 @@ def test_training_crops_reproducible_and_dense_enough():
 
 # ---- splits on a tiny SemanticKITTI tree -----------------------------------------------------------
 
+
 def write_tiny_tree(root, n_frames=14):
     rng = np.random.default_rng(7)
     for seq in ("00", "01"):
@@ -248,15 +265,28 @@ def write_tiny_tree(root, n_frames=14):
             p = pose((i * 3.0, 0.0, 30.0))
             xyz = rng.uniform([-12, -12, -31], [12, 12, -29], (600, 3)).astype(np.float32)
             labels = np.where(xyz[:, 0] > 0, 1, 2).astype(np.uint8)
-            cloud = PointCloud(xyz, intensity=rng.random(600).astype(np.float32), labels=labels,
-                               materials=labels.copy(), time=np.linspace(0, 0.1, 600))
+            cloud = PointCloud(
+                xyz,
+                intensity=rng.random(600).astype(np.float32),
+                labels=labels,
+                materials=labels.copy(),
+                time=np.linspace(0, 0.1, 600),
+            )
             write_frame(seq_dir, i, cloud)
             poses.append(p)
         write_poses(seq_dir / "poses.txt", np.array(poses))
 
 
-TINY = Scale("tiny", train_crops=4, val_crops=3, crop_size_m=20.0, min_crop_points=300, max_eval_frames=5,
-             timing_frames=1, warmup_frames=0)
+TINY = Scale(
+    "tiny",
+    train_crops=4,
+    val_crops=3,
+    crop_size_m=20.0,
+    min_crop_points=300,
+    max_eval_frames=5,
+    timing_frames=1,
+    warmup_frames=0,
+)
 
 
 def test_map_crops_and_raw_scans_from_a_semantickitti_tree(tmp_path, monkeypatch):
@@ -268,8 +298,7 @@ def test_map_crops_and_raw_scans_from_a_semantickitti_tree(tmp_path, monkeypatch
     ds = Dataset(root=tmp_path, splits={"train": ["00"], "val": ["01"]})
     train = splits.map_crops(ds, "train", TINY, seed=0)
     assert len(train) == 4 and all(len(c.cloud) >= 300 for c in train)
-    assert all(c.sequence == "00" and c.cloud.labels is not None and c.cloud.materials is not None
-               for c in train)
+    assert all(c.sequence == "00" and c.cloud.labels is not None and c.cloud.materials is not None for c in train)
     assert splits.map_crops(ds, "train", TINY, seed=0) is train  # cached
     again = splits.map_crops(ds, "train", TINY, seed=1)  # other seed: new crops from the same map
     assert [c.centre.tolist() for c in again] != [c.centre.tolist() for c in train]
@@ -287,6 +316,7 @@ def test_map_crops_and_raw_scans_from_a_semantickitti_tree(tmp_path, monkeypatch
 
 
 # ---- registration ---------------------------------------------------------------------------------
+
 
 def structured_world(rng):
     """Bumpy terrain plus two boxes: enough shape to pin all six degrees of freedom."""

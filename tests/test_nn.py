@@ -128,8 +128,7 @@ def test_segmentation_loss_combines_heads():
     single, parts = loss(logits, labels)
     logp = torch.log_softmax(logits, 1)
     probs = logp.exp()
-    by_hand = (weighted_nll(logp, labels, w) + 1.5 * lovasz_softmax(probs, labels)
-               + BoundaryLoss()(probs, labels))
+    by_hand = weighted_nll(logp, labels, w) + 1.5 * lovasz_softmax(probs, labels) + BoundaryLoss()(probs, labels)
     assert single.item() == pytest.approx(by_hand.item(), rel=1e-6)
     assert parts["nll"] == pytest.approx(weighted_nll(logp, labels, w).item(), rel=1e-6)
     # aux heads: weight 1 each -> 4 x; weights (0.5, 0, 0) -> 1.5 x
@@ -179,8 +178,7 @@ def test_fidnet_manual_schedule():
 def _cloud(n: int = 500, seed: int = 0) -> PointCloud:
     rng = np.random.default_rng(seed)
     xyz = rng.uniform(-20, 20, (n, 3)).astype(np.float32)
-    return PointCloud(xyz, intensity=(np.arange(n) / n).astype(np.float32),
-                      labels=(np.arange(n) % 3).astype(np.uint8))
+    return PointCloud(xyz, intensity=(np.arange(n) / n).astype(np.float32), labels=(np.arange(n) % 3).astype(np.uint8))
 
 
 def test_augment_single_operations():
@@ -268,7 +266,7 @@ def _problem(n: int = 8, seed: int = 0):
 def _make_batches(x, labels, bs=4):
     def make(epoch: int):
         order = torch.randperm(len(x), generator=torch.Generator().manual_seed(epoch))
-        return [(x[order[i:i + bs]], labels[order[i:i + bs]]) for i in range(0, len(x), bs)]
+        return [(x[order[i : i + bs]], labels[order[i : i + bs]]) for i in range(0, len(x), bs)]
 
     return make
 
@@ -277,8 +275,9 @@ def _validate(x, labels):
     def validate(model):
         pred = model(x)[:, 1:].argmax(1) + 1
         keep = labels > 0
-        ious = [((pred == c) & (labels == c) & keep).sum() / (((pred == c) | (labels == c)) & keep).sum()
-                for c in (1, 2)]
+        ious = [
+            ((pred == c) & (labels == c) & keep).sum() / (((pred == c) | (labels == c)) & keep).sum() for c in (1, 2)
+        ]
         miou = float(sum(ious) / 2)
         return {"miou": miou, "pixel_miou": miou}
 

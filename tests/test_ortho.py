@@ -117,8 +117,7 @@ def test_nearest_is_highest_only_when_the_origin_is_above():
     high = project_ortho(above, None, size=100, winner="highest", scale="metric", pixel_m=1.0, centre=(0, 0))
     np.testing.assert_array_equal(near.idx, high.idx)
     below = xyz - np.array([50, 50, -60], np.float32)  # origin under the scene: nearest picks the ground
-    near_b = project_ortho(below, None, size=100, winner="nearest", scale="metric", pixel_m=1.0,
-                           centre=(0, 0))
+    near_b = project_ortho(below, None, size=100, winner="nearest", scale="metric", pixel_m=1.0, centre=(0, 0))
     assert np.all(near_b.image[3][60:75, 60:75] == 60.0)
 
 

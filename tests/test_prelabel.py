@@ -27,11 +27,11 @@ def known_scene(rng):
         "rough": patch_points(2, 0, 40, lambda x, y: rng.uniform(-1.5, 1.5, len(x)), rng),
         "sparse": patch_points(3, 0, 15, lambda x, y: np.zeros(len(x)), rng),  # 15 is not "more than 15"
         "gentle": patch_points(4, 0, 40, lambda x, y: np.tan(np.radians(3)) * x, rng),
-        "pole": np.vstack([patch_points(5, 0, 39, lambda x, y: np.zeros(len(x)), rng),
-                           [[16.5, 1.5, 30.0]]]),  # one 30 m spike: dev > 6 m (std 4.7 m > 0.5 too)
+        "pole": np.vstack(
+            [patch_points(5, 0, 39, lambda x, y: np.zeros(len(x)), rng), [[16.5, 1.5, 30.0]]]
+        ),  # one 30 m spike: dev > 6 m (std 4.7 m > 0.5 too)
     }
-    expected = {"flat": LZ, "steep": NON_LZ, "rough": NON_LZ, "sparse": UNLABELED, "gentle": LZ,
-                "pole": NON_LZ}
+    expected = {"flat": LZ, "steep": NON_LZ, "rough": NON_LZ, "sparse": UNLABELED, "gentle": LZ, "pole": NON_LZ}
     xyz = np.vstack(list(parts.values()))
     labels = np.concatenate([np.full(len(p), expected[k]) for k, p in parts.items()])
     return xyz, labels, parts
@@ -99,6 +99,7 @@ def test_default_origin_is_the_cloud_minimum():
 
 
 # ---- the command ----------------------------------------------------------------------------------
+
 
 def test_prelabel_command_on_a_bin(tmp_path):
     rng = np.random.default_rng(4)

@@ -72,9 +72,7 @@ def test_table_iii_numbers_equal_results(run_dir):
     assert len(t.df) == len(benchmark) == 10  # 5 methods x 2 datasets, one backend each
     for row in t.df.to_dict("records"):
         rec = find(runs, method=row["Method"], dataset=row["Dataset"], backend=row["Backend"])
-        assert (
-            row["Backend"] == "torch" or rec["method"] == "scherer"
-        )  # the reference backend, not onnxruntime
+        assert row["Backend"] == "torch" or rec["method"] == "scherer"  # the reference backend, not onnxruntime
         assert row["Correct (TP+TN)"] == rec["metrics"]["correct"]
         assert row["Points"] == rec["metrics"]["points"]
         assert row["mIoU"] == rec["metrics"]["miou"]
@@ -257,9 +255,7 @@ def test_report_writes_tables_figures_and_pages(run_dir, timing_file, tmp_path):
     # rounded numbers in the text formats come from the same records
     runs = raw_runs(run_dir)
     rec = find(runs, method="cenet-ortho", dataset="hkairport-amtown-sim", backend="torch")
-    row = next(
-        line for line in md.splitlines() if line.startswith("| Projection-Based | cenet-ortho | hkairport")
-    )
+    row = next(line for line in md.splitlines() if line.startswith("| Projection-Based | cenet-ortho | hkairport"))
     assert f"| {rec['metrics']['miou']:.3f} | {rec['metrics']['accuracy']:.3f} |" in row
     tex = (out / "tables" / "table3_comparison.tex").read_text()
     assert f"{rec['metrics']['miou']:.3f}" in tex and r"\toprule" in tex
@@ -353,9 +349,7 @@ def test_bad_results_raise_data_error_naming_the_file(tmp_path, content, problem
 
 
 def test_cli_report(tmp_path, capsys):
-    run = write_example_run(
-        tmp_path / "run", datasets=("holyrood-paradise-sim",), crops=1, points=1500
-    ).parent
+    run = write_example_run(tmp_path / "run", datasets=("holyrood-paradise-sim",), crops=1, points=1500).parent
     assert main(["report", str(run), "--format", "md,html", "--no-figures"]) == 0
     assert (run / "report.md").exists() and (run / "report.html").exists()
     assert re.search(r"data synthetic; scale smoke", capsys.readouterr().out)

@@ -92,7 +92,7 @@ def test_sparse_cells_are_non_lz():
     sparse = grid_points(3, 6, 0, 3, spacing=1.0)  # 9 points: fails n > 15
     xyz = np.r_[dense, sparse]
     labels = Scherer().predict(cloud(xyz))
-    assert (labels[: len(dense)] == LZ).all() and (labels[len(dense):] == NON_LZ).all()
+    assert (labels[: len(dense)] == LZ).all() and (labels[len(dense) :] == NON_LZ).all()
     # with n_min lowered the sparse (flat) cell passes
     assert (Scherer(n_min=5).predict(cloud(xyz)) == LZ).all()
 
@@ -146,10 +146,15 @@ def test_grid_search_equals_brute_force():
     stats = cell_statistics(xyz)
     n_lz = np.bincount(stats.cell_of_point[lab == LZ], minlength=len(stats)).astype(float)
     n_non = np.bincount(stats.cell_of_point[lab == NON_LZ], minlength=len(stats)).astype(float)
-    grid = {"n_min": (5, 15, 40, 90), "sigma_max": (0.05, 0.2, 0.5), "rho_max": (0.5, 4, 20),
-            "theta_max_deg": (2, 5, 9)}
+    grid = {
+        "n_min": (5, 15, 40, 90),
+        "sigma_max": (0.05, 0.2, 0.5),
+        "rho_max": (0.5, 4, 20),
+        "theta_max_deg": (2, 5, 9),
+    }
     for metric in ("miou", "accuracy"):
         best, score = grid_search(stats, n_lz, n_non, grid, metric)
+
         def score_of(t: Thresholds, metric: str = metric) -> float:
             passed = evaluate_rules(stats, t)
             return float(_score(n_lz[passed].sum(), n_non[passed].sum(), n_lz.sum(), n_non.sum(), metric))

@@ -97,9 +97,7 @@ def test_vlp16_revolution_firings_and_elevations():
     # cast from a drone over flat ground: the points in the sensor frame lie on the 16 elevations
     s = sc.Scene.flat(260, 260, 0.5)
     traj = fly(line_path((130.0, 130.0), 0.0, 30.0), 30.0, 5.0, 2)
-    scans = list(
-        simulate(make_world(s, traj, VLP16(mount_rpy_deg=(0.0, 90.0, 0.0), return_mode="strongest")), (0, 0))
-    )
+    scans = list(simulate(make_world(s, traj, VLP16(mount_rpy_deg=(0.0, 90.0, 0.0), return_mode="strongest")), (0, 0)))
     cloud = scans[0].cloud
     assert 5_000 < len(cloud) <= 28_935
     ring = cloud.ring.astype(np.int64)
@@ -224,9 +222,7 @@ def test_generate_layout_determinism_and_dataset(tmp_path, monkeypatch):
     a = generate("hkairport-amtown-sim", "smoke", 3, tmp_path / "a", progress=False, scans=2)
     b = generate("hkairport-amtown-sim", "smoke", 3, tmp_path / "b", progress=False, scans=2)
     files = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file() and p.name != "generation.json")
-    assert files == sorted(
-        p.relative_to(b) for p in b.rglob("*") if p.is_file() and p.name != "generation.json"
-    )
+    assert files == sorted(p.relative_to(b) for p in b.rglob("*") if p.is_file() and p.name != "generation.json")
     for rel in files:
         assert (a / rel).read_bytes() == (b / rel).read_bytes(), rel
     info = json.loads((a / "dataset.json").read_text())

@@ -192,7 +192,7 @@ def test_sites_are_distinct_ranked_and_follow_the_position():
         cells = [math.floor(s.clearance_m / CELL + 1e-9) for s in sites]
         assert cells == sorted(cells, reverse=True)
         for i, a in enumerate(sites):
-            for b in sites[i + 1:]:
+            for b in sites[i + 1 :]:
                 assert math.hypot(a.centre[0] - b.centre[0], a.centre[1] - b.centre[1]) >= 2 * a.radius - 1e-9
     assert select_sites(xyz, labels, "m600", cell=CELL, k=0) == []
 
@@ -286,8 +286,22 @@ def test_sites_command_prints_json_and_draws(tmp_path, capsys):
     seq = tmp_path / "sequences" / "00"
     write_bin(seq / "velodyne" / "000000.bin", xyz)
     write_label(seq / "predictions" / "000000.label", labels)
-    assert main(["sites", str(seq / "velodyne" / "000000.bin"), "--vehicle", "m600", "--k", "2", "--json",
-                 "--out", str(tmp_path / "s.png")]) == 0
+    assert (
+        main(
+            [
+                "sites",
+                str(seq / "velodyne" / "000000.bin"),
+                "--vehicle",
+                "m600",
+                "--k",
+                "2",
+                "--json",
+                "--out",
+                str(tmp_path / "s.png"),
+            ]
+        )
+        == 0
+    )
     rec = json.loads(capsys.readouterr().out)
     assert len(rec["sites"]) == 2 and rec["vehicle"]["name"] == "m600"
     assert (tmp_path / "s.png").stat().st_size > 1000

@@ -26,8 +26,11 @@ def at_angles(azimuth_deg, pitch_deg, rng_m) -> np.ndarray:
 
 
 def test_vlp16_pixels_of_known_directions():
-    xyz = at_angles([0.1, 90.1, -45.05, 0.1, 0.1, 0.1, 0.1], [0.9, -0.9, 14.0, -14.0, 40.0, -40.0, 0.9],
-                    [10, 10, 10, 10, 10, 10, 10])
+    xyz = at_angles(
+        [0.1, 90.1, -45.05, 0.1, 0.1, 0.1, 0.1],
+        [0.9, -0.9, 14.0, -14.0, 40.0, -40.0, 0.9],
+        [10, 10, 10, 10, 10, 10, 10],
+    )
     proj = project_spherical(xyz, None, **sensor_settings("vlp16"))
     assert SENSOR_FOV["vlp16"] == (16, 2048, 15.0, -15.0)
     np.testing.assert_array_equal(proj.px, [1023, 511, 1280, 1023, 1023, 1023, 1023])
@@ -79,6 +82,7 @@ def test_zero_range_point_and_bad_input():
 
 # ---- KNN ----------------------------------------------------------------------------------------
 
+
 def knn_reference(pred, range_image, px, py, point_range, knn=7, search=7, sigma=1.0, cutoff=2.0, nclasses=3):
     """RangeNet++ KNN as docs/reference.md §1.7 describes it, one point at a time (the code's fallback: LZ)."""
     h, w = pred.shape
@@ -88,11 +92,11 @@ def knn_reference(pred, range_image, px, py, point_range, knn=7, search=7, sigma
     inv_g = 1 - gaussian_window(search, sigma)
     out = []
     for i in range(len(px)):
-        win = rimg[py[i]:py[i] + search, px[i]:px[i] + search].copy()
+        win = rimg[py[i] : py[i] + search, px[i] : px[i] + search].copy()
         win[win < 0] = np.inf
         win[pad, pad] = point_range[i]
         d = (np.abs(win - point_range[i]) * inv_g).ravel()
-        cls = pimg[py[i]:py[i] + search, px[i]:px[i] + search].ravel()
+        cls = pimg[py[i] : py[i] + search, px[i] : px[i] + search].ravel()
         pick = np.argsort(d, kind="stable")[:knn]
         votes = np.where(d[pick] > cutoff, nclasses, cls[pick])
         onehot = np.bincount(votes, minlength=nclasses + 1)
@@ -166,6 +170,7 @@ def test_knn_on_an_orthographic_projection():
 
 # ---- NLA ----------------------------------------------------------------------------------------
 
+
 def nla_reference(pred, range_image, px, py, point_range, size=5):
     pad = size // 2
     rimg, pimg = np.pad(range_image, pad), np.pad(pred, pad)
@@ -174,8 +179,8 @@ def nla_reference(pred, range_image, px, py, point_range, size=5):
         if point_range[i] == range_image[py[i], px[i]]:
             out.append(pred[py[i], px[i]])
         else:
-            win = rimg[py[i]:py[i] + size, px[i]:px[i] + size].ravel()
-            cls = pimg[py[i]:py[i] + size, px[i]:px[i] + size].ravel()
+            win = rimg[py[i] : py[i] + size, px[i] : px[i] + size].ravel()
+            cls = pimg[py[i] : py[i] + size, px[i] : px[i] + size].ravel()
             out.append(cls[np.argmin(np.abs(win - point_range[i]))])
     return np.array(out)
 

@@ -55,8 +55,12 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--frames", type=int, default=3, help="validation crops timed and compared")
     ap.add_argument("--calib", type=int, default=3, help="training crops for BN / int8 calibration")
-    ap.add_argument("--checkpoint", default=None, help="a cenet-ortho state_dict at width 1.0, or the "
-                    "checkpoint `lzbench train cenet-ortho --set width=1.0 --set size=300` cached")
+    ap.add_argument(
+        "--checkpoint",
+        default=None,
+        help="a cenet-ortho state_dict at width 1.0, or the "
+        "checkpoint `lzbench train cenet-ortho --set width=1.0 --set size=300` cached",
+    )
     ap.add_argument("--backends", default="torch,onnxruntime,cpu-bf16,ort-int8")
     args = ap.parse_args()
 
@@ -90,16 +94,22 @@ def main() -> None:
     val_inputs = [method.prepare(c) for c in val]
     feeds = [method.network_inputs(i) for i in val_inputs]
     calib = [method.network_inputs(method.prepare(c)) for c in train]
-    print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs visible, "
-          f"torch {torch.__version__}, threads {args.threads}, load average {os.getloadavg()}")
+    print(
+        f"# {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs visible, "
+        f"torch {torch.__version__}, threads {args.threads}, load average {os.getloadavg()}"
+    )
     n_params = sum(p.numel() for p in method.model.parameters())
-    print(f"# weights: {weights}; params (with aux heads) {n_params:,}; "
-          f"{len(val)} validation crops of {args.dataset} ({', '.join(str(len(c)) for c in val)} points)")
+    print(
+        f"# weights: {weights}; params (with aux heads) {n_params:,}; "
+        f"{len(val)} validation crops of {args.dataset} ({', '.join(str(len(c)) for c in val)} points)"
+    )
 
     flops = conv_flops(net, torch.from_numpy(feeds[0][0]))
     rates = {"fp32": gemm_rate(torch.float32), "bf16": gemm_rate(torch.bfloat16)}
-    print(f"# network: {flops / 1e9:.1f} GFLOP per frame (convolutions); GEMM rate (CPU time, 2048^3): "
-          f"fp32 {rates['fp32']:.0f}, bf16 {rates['bf16']:.0f} GFLOP/s")
+    print(
+        f"# network: {flops / 1e9:.1f} GFLOP per frame (convolutions); GEMM rate (CPU time, 2048^3): "
+        f"fp32 {rates['fp32']:.0f}, bf16 {rates['bf16']:.0f} GFLOP/s"
+    )
 
     backends: dict[str, Any] = {}
     for name in args.backends.split(","):
@@ -109,9 +119,12 @@ def main() -> None:
         # all --calib crops, not the runner's calibration_frames: the published table used 3
         b.load(net, feeds[0], calib if b.calibration_frames else ())
         b.predict(feeds[0])  # warm-up, excluded
-        print(f"# {name}: load + warm-up {time.perf_counter() - w:.1f} s wall, "
-              f"{time.process_time() - c:.1f} s CPU; "
-              f"{b.describe().get('mode') or b.describe().get('quantisation') or ''}", flush=True)
+        print(
+            f"# {name}: load + warm-up {time.perf_counter() - w:.1f} s wall, "
+            f"{time.process_time() - c:.1f} s CPU; "
+            f"{b.describe().get('mode') or b.describe().get('quantisation') or ''}",
+            flush=True,
+        )
         backends[name] = b
     wall: dict[str, list[float]] = {n: [] for n in backends}
     cpu: dict[str, list[float]] = {n: [] for n in backends}
@@ -147,8 +160,10 @@ def main() -> None:
 
     ref_miou = miou(ref_labels)
     print()
-    print("| backend | precision | wall min / median (s) | CPU min / median (s) "
-          "| speed-up (wall min, CPU min) | GFLOP/s (CPU) | of GEMM rate | same label | mIoU delta |")
+    print(
+        "| backend | precision | wall min / median (s) | CPU min / median (s) "
+        "| speed-up (wall min, CPU min) | GFLOP/s (CPU) | of GEMM rate | same label | mIoU delta |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     for name, b in backends.items():
         labels = [method.finish(o, inp, cl) for o, inp, cl in zip(outs[name], val_inputs, val)]
@@ -156,16 +171,22 @@ def main() -> None:
         prec = str(b.describe()["precision"])
         rate = flops / min(cpu[name]) / 1e9
         frac = f"{rate / rates[prec]:.0%} of {prec}" if prec in rates else "-"
-        print(f"| {name} | {prec} | {min(wall[name]):.2f} / {statistics.median(wall[name]):.2f} "
-              f"| {min(cpu[name]):.2f} / {statistics.median(cpu[name]):.2f} "
-              f"| {min(wall[ref_name]) / min(wall[name]):.2f}x, {min(cpu[ref_name]) / min(cpu[name]):.2f}x "
-              f"| {rate:.0f} | {frac} | {same:.4%} | {miou(labels) - ref_miou:+.4f} |")
-    print(f"\n# pipeline per frame (median, wall): crop {statistics.median(crop_ms):.1f} ms, projection + "
-          f"normalisation {statistics.median(prep_ms):.1f} ms, back-projection {statistics.median(fin_ms):.1f} ms;"
-          " share of the runtime (pipeline / (pipeline + network min wall)): "
-          + ", ".join(f"{n} {pipeline_ms / (pipeline_ms + 1e3 * min(wall[n])):.1%}" for n in backends))
-    print(f"\n# reference ({ref_name}) mIoU {ref_miou:.4f} on {sum(len(c) for c in val):,} points; "
-          f"load average now {os.getloadavg()}")
+        print(
+            f"| {name} | {prec} | {min(wall[name]):.2f} / {statistics.median(wall[name]):.2f} "
+            f"| {min(cpu[name]):.2f} / {statistics.median(cpu[name]):.2f} "
+            f"| {min(wall[ref_name]) / min(wall[name]):.2f}x, {min(cpu[ref_name]) / min(cpu[name]):.2f}x "
+            f"| {rate:.0f} | {frac} | {same:.4%} | {miou(labels) - ref_miou:+.4f} |"
+        )
+    print(
+        f"\n# pipeline per frame (median, wall): crop {statistics.median(crop_ms):.1f} ms, projection + "
+        f"normalisation {statistics.median(prep_ms):.1f} ms, back-projection {statistics.median(fin_ms):.1f} ms;"
+        " share of the runtime (pipeline / (pipeline + network min wall)): "
+        + ", ".join(f"{n} {pipeline_ms / (pipeline_ms + 1e3 * min(wall[n])):.1%}" for n in backends)
+    )
+    print(
+        f"\n# reference ({ref_name}) mIoU {ref_miou:.4f} on {sum(len(c) for c in val):,} points; "
+        f"load average now {os.getloadavg()}"
+    )
 
 
 if __name__ == "__main__":

@@ -56,9 +56,20 @@ def main() -> None:
         c0, w0 = cpu_seconds(), time.perf_counter()
         rep = method.fit(train, val, progress=False)
         history = [round(h.get("val_miou", float("nan")), 3) for h in getattr(method, "train_history", [])]
-        print(json.dumps({"preset": name, "set": overrides, "best_val_miou": round(rep["best_val_miou"], 4),
-                          "best_epoch": rep["best_epoch"], "cpu_s": round(cpu_seconds() - c0, 1),
-                          "wall_s": round(time.perf_counter() - w0, 1), "history": history}), flush=True)
+        print(
+            json.dumps(
+                {
+                    "preset": name,
+                    "set": overrides,
+                    "best_val_miou": round(rep["best_val_miou"], 4),
+                    "best_epoch": rep["best_epoch"],
+                    "cpu_s": round(cpu_seconds() - c0, 1),
+                    "wall_s": round(time.perf_counter() - w0, 1),
+                    "history": history,
+                }
+            ),
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

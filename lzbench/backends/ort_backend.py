@@ -224,8 +224,9 @@ class OrtInt8Backend(OrtBackend):
     precision = "int8"
     calibration_frames = 8  # training frames the static quantiser's MinMax ranges are taken over
 
-    def __init__(self, threads: int | None = None, device: str = "cpu", mode: str = "auto",
-                 fp32_ends: bool = True, **kw: Any):
+    def __init__(
+        self, threads: int | None = None, device: str = "cpu", mode: str = "auto", fp32_ends: bool = True, **kw: Any
+    ):
         super().__init__(threads, device, **kw)
         if mode not in ("auto", "static", "dynamic"):
             raise ValueError(f"unknown int8 mode {mode!r}")
@@ -267,8 +268,9 @@ class OrtInt8Backend(OrtBackend):
             if self.kept_fp32:
                 self.quant_mode += f", first and last convolution in fp32 ({len(self.kept_fp32)} nodes)"
         else:
-            q.quantize_dynamic(str(prep), str(out), per_channel=True, weight_type=q.QuantType.QInt8,
-                               nodes_to_exclude=self.kept_fp32)
+            q.quantize_dynamic(
+                str(prep), str(out), per_channel=True, weight_type=q.QuantType.QInt8, nodes_to_exclude=self.kept_fp32
+            )
             self.quant_mode = "dynamic"
         self.open(out)
 

@@ -62,9 +62,13 @@ def _fuse_conv_bn(conv: Any, bn: Any) -> None:
 def _foldable(conv: Any, bn: Any) -> bool:
     import torch
 
-    return (isinstance(conv, torch.nn.Conv2d) and isinstance(bn, torch.nn.BatchNorm2d)
-            and bn.track_running_stats and bn.running_mean is not None
-            and conv.out_channels == bn.num_features)
+    return (
+        isinstance(conv, torch.nn.Conv2d)
+        and isinstance(bn, torch.nn.BatchNorm2d)
+        and bn.track_running_stats
+        and bn.running_mean is not None
+        and conv.out_channels == bn.num_features
+    )
 
 
 def _bn_partner_names(name: str) -> list[str]:
@@ -154,8 +158,9 @@ class TorchBf16Backend(TorchBackend):
     FOLD_RTOL = 1e-3
     FOLD_CHECK_PX = 96  # edge of the corner of the example frame the fold is checked on
 
-    def __init__(self, threads: int | None = None, device: str = "cpu", mode: str = "frozen",
-                 onednn_graph: bool = True):
+    def __init__(
+        self, threads: int | None = None, device: str = "cpu", mode: str = "frozen", onednn_graph: bool = True
+    ):
         super().__init__(threads, device)
         if mode not in ("frozen", "eager", "autocast", "compile"):
             raise ValueError(f"unknown cpu-bf16 mode {mode!r}; known: frozen, eager, autocast, compile")
@@ -203,8 +208,11 @@ class TorchBf16Backend(TorchBackend):
             with torch.no_grad():
                 compiled(*args)
         except Exception as exc:  # noqa: BLE001 - no compiler, unsupported op: the frozen path still works
-            warnings.warn(f"cpu-bf16: torch.compile failed ({type(exc).__name__}); using TorchScript",
-                          RuntimeWarning, stacklevel=3)
+            warnings.warn(
+                f"cpu-bf16: torch.compile failed ({type(exc).__name__}); using TorchScript",
+                RuntimeWarning,
+                stacklevel=3,
+            )
             return net
         self.compiled = True
         return compiled
@@ -228,8 +236,11 @@ class TorchBf16Backend(TorchBackend):
         if err <= self.FOLD_RTOL:
             self.folded, self.fold_error = folded, err
             return candidate
-        warnings.warn(f"cpu-bf16: BatchNorm folding changed the output (rel. error {err:.2e}); "
-                      "running the unfolded network", RuntimeWarning, stacklevel=3)
+        warnings.warn(
+            f"cpu-bf16: BatchNorm folding changed the output (rel. error {err:.2e}); running the unfolded network",
+            RuntimeWarning,
+            stacklevel=3,
+        )
         return net
 
     def _freeze(self, net: Any, example_inputs: tuple[np.ndarray, ...]) -> Any:
@@ -248,8 +259,11 @@ class TorchBf16Backend(TorchBackend):
             graph = torch.jit.last_executed_optimized_graph()
             self.fusion_groups = str(graph).count("prim::oneDNNFusionGroup") if graph is not None else 0
         except Exception as exc:  # noqa: BLE001 - TorchScript cannot trace everything; eager still works
-            warnings.warn(f"cpu-bf16: TorchScript freeze failed ({type(exc).__name__}); running eagerly",
-                          RuntimeWarning, stacklevel=3)
+            warnings.warn(
+                f"cpu-bf16: TorchScript freeze failed ({type(exc).__name__}); running eagerly",
+                RuntimeWarning,
+                stacklevel=3,
+            )
             return net
         finally:
             torch.jit.enable_onednn_fusion(fuser_was)  # global switch: leave it as we found it
@@ -282,10 +296,15 @@ class TorchBf16Backend(TorchBackend):
         if self.mode == "autocast":
             d["mode"] = "autocast bf16, channels_last, inference_mode"
         else:
-            how = ("torch.compile (Inductor, freezing)" if self.compiled
-                   else f"TorchScript trace + freeze, oneDNN Graph fusion ({self.fusion_groups} groups)"
-                   if self.scripted and self.fusion_groups
-                   else "TorchScript trace + freeze" if self.scripted else "eager")
+            how = (
+                "torch.compile (Inductor, freezing)"
+                if self.compiled
+                else f"TorchScript trace + freeze, oneDNN Graph fusion ({self.fusion_groups} groups)"
+                if self.scripted and self.fusion_groups
+                else "TorchScript trace + freeze"
+                if self.scripted
+                else "eager"
+            )
             d["mode"] = f"BatchNorm folded, bf16 weights, channels_last, {how}, inference_mode"
             d["batchnorm_folded"] = len(self.folded)
             d["fold_rel_error_fp32"] = self.fold_error

@@ -17,12 +17,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("baseline", metavar="BASELINE.json", help="the baseline results.json (or its run folder)")
     p.add_argument("new", metavar="NEW.json", help="the new results.json (or its run folder)")
     p.add_argument("--tol-miou", type=float, default=0.01, help="largest allowed mIoU drop (default 0.01)")
-    p.add_argument(
-        "--tol-accuracy", type=float, default=0.01, help="largest allowed accuracy drop (default 0.01)"
-    )
-    p.add_argument(
-        "--tol-unsafe", type=float, default=0.01, help="largest allowed unsafe-LZ rate rise (default 0.01)"
-    )
+    p.add_argument("--tol-accuracy", type=float, default=0.01, help="largest allowed accuracy drop (default 0.01)")
+    p.add_argument("--tol-unsafe", type=float, default=0.01, help="largest allowed unsafe-LZ rate rise (default 0.01)")
     p.add_argument(
         "--tol-unsafe-site",
         type=float,
@@ -35,9 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="fail when a runtime grows beyond this factor (default: report ratios, do not gate)",
     )
-    p.add_argument(
-        "--markdown", default=None, metavar="FILE", help="also write the table as Markdown to FILE"
-    )
+    p.add_argument("--markdown", default=None, metavar="FILE", help="also write the table as Markdown to FILE")
 
 
 def run(args: argparse.Namespace) -> int:

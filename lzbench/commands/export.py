@@ -74,9 +74,7 @@ def run(args: argparse.Namespace) -> int:
         dataset.ensure_ready()
         items = PipelineSource().items(dataset, method.input, "val", scale, args.seed)[: args.frames]
         frames = [tuple(method.network_inputs(method.prepare(i.cloud))) for i in items]
-    example = (
-        frames[0] if frames else tuple(method.network_inputs(method.prepare(example_cloud(method.input))))
-    )
+    example = frames[0] if frames else tuple(method.network_inputs(method.prepare(example_cloud(method.input))))
     info = export_onnx(network, example, args.out)
     sidecar = {
         "method": method.name,

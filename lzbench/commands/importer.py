@@ -54,57 +54,99 @@ def _splits(text: str) -> tuple[str, list[str]]:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("format", choices=FORMATS, help="input format (laz = las)")
-    p.add_argument("inputs", nargs="+", metavar="INPUT",
-                   help="input file(s): several LAS/LAZ tiles make one map; one PLY/PCD file; one ROS1 .bag "
-                        "or ROS2 bag folder")
+    p.add_argument(
+        "inputs",
+        nargs="+",
+        metavar="INPUT",
+        help="input file(s): several LAS/LAZ tiles make one map; one PLY/PCD file; one ROS1 .bag or ROS2 bag folder",
+    )
     p.add_argument("--out", required=True, type=Path, help="dataset folder to create")
     p.add_argument("--force", action="store_true", help="replace DIR (or, with --append, the sequence)")
     p.add_argument("--append", action="store_true", help="add a sequence to an existing dataset DIR")
     p.add_argument("--sequence", default="00", help="sequence name (default 00)")
-    p.add_argument("--splits", type=_splits, action="append", default=[], metavar="SPLIT=SEQS",
-                   help="record a split in dataset.json, e.g. --splits train=00 --splits val=01 "
-                        "(readers default to train 00 / val 01)")
+    p.add_argument(
+        "--splits",
+        type=_splits,
+        action="append",
+        default=[],
+        metavar="SPLIT=SEQS",
+        help="record a split in dataset.json, e.g. --splits train=00 --splits val=01 "
+        "(readers default to train 00 / val 01)",
+    )
     g = p.add_argument_group("maps (las, ply, pcd)")
     g.add_argument("--tile-size", type=float, default=100.0, help="tile edge in metres; 0 = one scan (100)")
     g.add_argument("--min-tile-points", type=int, default=1, help="skip tiles with fewer points (1)")
-    g.add_argument("--origin", type=float, nargs=3, metavar=("X", "Y", "Z"),
-                   help="local origin (float64 world coordinates); default floor(min x), floor(min y), 0 "
-                        "(PLY/PCD: 0, 0, 0 when coordinates are under 1e4 m)")
-    g.add_argument("--intensity-max", type=float, default=None,
-                   help="intensity divisor (LAS 65535; PLY/PCD auto: 1, 255 or 65535; bags 255)")
+    g.add_argument(
+        "--origin",
+        type=float,
+        nargs=3,
+        metavar=("X", "Y", "Z"),
+        help="local origin (float64 world coordinates); default floor(min x), floor(min y), 0 "
+        "(PLY/PCD: 0, 0, 0 when coordinates are under 1e4 m)",
+    )
+    g.add_argument(
+        "--intensity-max",
+        type=float,
+        default=None,
+        help="intensity divisor (LAS 65535; PLY/PCD auto: 1, 255 or 65535; bags 255)",
+    )
     g = p.add_argument_group("LAS/LAZ ASPRS label rule")
     g.add_argument("--landable-classes", type=_ints, default=(2, 11), help="LZ candidates (2,11)")
     g.add_argument("--vegetation-classes", type=_ints, default=(3, 4, 5), help="vegetation (3,4,5)")
-    g.add_argument("--low-vegetation", type=float, default=0.3,
-                   help="vegetation lower than this above ground counts as a candidate (0.3 m; 0 = never)")
-    g.add_argument("--ignore-classes", type=_ints, default=(7, 18),
-                   help="ignored, label 0 (7,18 noise; IGN LiDAR HD: add 65,66)")
-    g.add_argument("--unknown", choices=("non-lz", "ignore"), default="non-lz",
-                   help="candidate points in empty/sparse patches (non-lz)")
+    g.add_argument(
+        "--low-vegetation",
+        type=float,
+        default=0.3,
+        help="vegetation lower than this above ground counts as a candidate (0.3 m; 0 = never)",
+    )
+    g.add_argument(
+        "--ignore-classes", type=_ints, default=(7, 18), help="ignored, label 0 (7,18 noise; IGN LiDAR HD: add 65,66)"
+    )
+    g.add_argument(
+        "--unknown",
+        choices=("non-lz", "ignore"),
+        default="non-lz",
+        help="candidate points in empty/sparse patches (non-lz)",
+    )
     g.add_argument("--no-labels", action="store_true", help="write no labels (LAS: skip the rule)")
     g.add_argument("--chunk-size", type=int, default=2_000_000, help="points per LAZ read chunk")
     g.add_argument("--keep-withheld", action="store_true", help="keep points flagged withheld")
     g = p.add_argument_group("PLY/PCD")
     g.add_argument("--intensity-field", help="intensity attribute (default: intensity, reflectivity, ...)")
     g.add_argument("--label-field", help="label attribute (default: label, labels, class, ...)")
-    g.add_argument("--label-ids", choices=("auto", "internal", "semantickitti", "binary", "asprs"),
-                   default="auto", help="how labels are coded: 0/1/2, 0/44/70, 0 unlandable / 1 landable, "
-                                        "or ASPRS classes (then the LAS label rule applies) (auto)")
+    g.add_argument(
+        "--label-ids",
+        choices=("auto", "internal", "semantickitti", "binary", "asprs"),
+        default="auto",
+        help="how labels are coded: 0/1/2, 0/44/70, 0 unlandable / 1 landable, "
+        "or ASPRS classes (then the LAS label rule applies) (auto)",
+    )
     g.add_argument("--labels-txt", type=Path, help="labels from a text file, one per line (ConvPoint-ROS)")
-    g.add_argument("--nan", choices=("error", "drop"), default=None,
-                   help="NaN points: error (PLY/PCD default) or drop (bag default)")
+    g.add_argument(
+        "--nan",
+        choices=("error", "drop"),
+        default=None,
+        help="NaN points: error (PLY/PCD default) or drop (bag default)",
+    )
     g = p.add_argument_group("ROS bags")
-    g.add_argument("--cloud-topic", help="PointCloud2 or Livox CustomMsg topic (default: /velodyne_points, "
-                                         "/livox/lidar, or the only cloud topic)")
-    g.add_argument("--pose-topic", help="Odometry / PoseStamped topic (default: the only one; 'none' = "
-                                        "identity poses)")
+    g.add_argument(
+        "--cloud-topic",
+        help="PointCloud2 or Livox CustomMsg topic (default: /velodyne_points, /livox/lidar, or the only cloud topic)",
+    )
+    g.add_argument("--pose-topic", help="Odometry / PoseStamped topic (default: the only one; 'none' = identity poses)")
     g.add_argument("--every", type=int, default=1, help="keep every N-th scan (1)")
     g.add_argument("--max-frames", type=int, help="stop after this many scans")
     g.add_argument("--min-range", type=float, default=0.0, help="drop points this close to the sensor (0)")
-    g.add_argument("--pose-tolerance", type=float, default=0.05,
-                   help="seconds a scan may lie outside the pose time range (0.05)")
-    g.add_argument("--extrinsic", type=float, nargs=6, metavar=("X", "Y", "Z", "ROLL", "PITCH", "YAW"),
-                   help="LiDAR pose in the odometry body frame (metres, degrees)")
+    g.add_argument(
+        "--pose-tolerance", type=float, default=0.05, help="seconds a scan may lie outside the pose time range (0.05)"
+    )
+    g.add_argument(
+        "--extrinsic",
+        type=float,
+        nargs=6,
+        metavar=("X", "Y", "Z", "ROLL", "PITCH", "YAW"),
+        help="LiDAR pose in the odometry body frame (metres, degrees)",
+    )
 
 
 def extrinsic_matrix(values: list[float] | None) -> np.ndarray | None:
@@ -123,8 +165,10 @@ def _label_counts(labels: np.ndarray | None) -> dict[str, Any]:
         return {}
     counts = np.bincount(labels, minlength=3)
     known = int(counts[LZ] + counts[NON_LZ])
-    return {"labels": {"unlabeled": int(counts[0]), "lz": int(counts[LZ]), "non_lz": int(counts[NON_LZ])},
-            "lz_share": (float(counts[LZ]) / known) if known else None}
+    return {
+        "labels": {"unlabeled": int(counts[0]), "lz": int(counts[LZ]), "non_lz": int(counts[NON_LZ])},
+        "lz_share": (float(counts[LZ]) / known) if known else None,
+    }
 
 
 def _write_tiles(seq_dir: Path, tiles: list, schema) -> np.ndarray:
@@ -140,9 +184,13 @@ def _write_tiles(seq_dir: Path, tiles: list, schema) -> np.ndarray:
 def _asprs_rule(args: argparse.Namespace):
     from lzbench.io.las import AsprsLabelRule
 
-    return AsprsLabelRule(landable_classes=args.landable_classes, vegetation_classes=args.vegetation_classes,
-                          low_vegetation_m=args.low_vegetation, ignore_classes=args.ignore_classes,
-                          unknown=args.unknown)
+    return AsprsLabelRule(
+        landable_classes=args.landable_classes,
+        vegetation_classes=args.vegetation_classes,
+        low_vegetation_m=args.low_vegetation,
+        ignore_classes=args.ignore_classes,
+        unknown=args.unknown,
+    )
 
 
 def _materials(classes: np.ndarray | None, rule, source: Path) -> tuple[dict[str, dict], dict[str, int]]:
@@ -152,8 +200,7 @@ def _materials(classes: np.ndarray | None, rule, source: Path) -> tuple[dict[str
         raise DataError(source, "no ASPRS classification to build the material legend from")
 
     codes, counts = np.unique(classes, return_counts=True)
-    legend = {str(int(c)): {"name": asprs_name(int(c)), "landable": int(c) in rule.landable_classes}
-              for c in codes}
+    legend = {str(int(c)): {"name": asprs_name(int(c)), "landable": int(c) in rule.landable_classes} for c in codes}
     return legend, {str(int(c)): int(n) for c, n in zip(codes, counts)}
 
 
@@ -161,9 +208,13 @@ def import_las(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any
     from lzbench.io.las import LAS_INTENSITY_MAX, read_las, split_tiles
 
     rule = _asprs_rule(args)
-    cloud = read_las(args.inputs, chunk_size=args.chunk_size, origin=args.origin,
-                     intensity_max=args.intensity_max or LAS_INTENSITY_MAX,
-                     drop_withheld=not args.keep_withheld)
+    cloud = read_las(
+        args.inputs,
+        chunk_size=args.chunk_size,
+        origin=args.origin,
+        intensity_max=args.intensity_max or LAS_INTENSITY_MAX,
+        drop_withheld=not args.keep_withheld,
+    )
     if not args.no_labels:
         cloud.labels = rule.apply(cloud.xyz, cloud.materials, source=args.inputs[0])
     tiles = split_tiles(cloud, args.tile_size, args.min_tile_points)
@@ -171,20 +222,33 @@ def import_las(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any
         raise DataError(args.inputs[0], f"no tile has {args.min_tile_points} points or more")
     _write_tiles(seq_dir, tiles, schema)
     materials, classes = _materials(cloud.materials, rule, args.inputs[0])
-    return {"origin": cloud.origin, "frames": len(tiles), "points": len(cloud),
-            "tile_size": args.tile_size, "poses": "tile centres", "classes": classes,
-            "label_rule": {"rule": "none"} if args.no_labels else rule.to_dict(),
-            "materials": materials, **_label_counts(cloud.labels)}
+    return {
+        "origin": cloud.origin,
+        "frames": len(tiles),
+        "points": len(cloud),
+        "tile_size": args.tile_size,
+        "poses": "tile centres",
+        "classes": classes,
+        "label_rule": {"rule": "none"} if args.no_labels else rule.to_dict(),
+        "materials": materials,
+        **_label_counts(cloud.labels),
+    }
 
 
 def import_pointfile(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any]:
     from lzbench.io.las import split_tiles
     from lzbench.io.pointfiles import read_point_file
 
-    cloud = read_point_file(args.inputs[0], intensity_field=args.intensity_field,
-                            label_field=args.label_field, label_ids=args.label_ids,
-                            labels_txt=args.labels_txt, intensity_max=args.intensity_max,
-                            nan=args.nan or "error", origin=args.origin)
+    cloud = read_point_file(
+        args.inputs[0],
+        intensity_field=args.intensity_field,
+        label_field=args.label_field,
+        label_ids=args.label_ids,
+        labels_txt=args.labels_txt,
+        intensity_max=args.intensity_max,
+        nan=args.nan or "error",
+        origin=args.origin,
+    )
     extra: dict[str, Any] = {}
     if args.label_ids == "asprs":  # ASPRS classes in the file: the LAS rule makes the labels
         asprs = _asprs_rule(args)
@@ -193,26 +257,46 @@ def import_pointfile(args: argparse.Namespace, seq_dir: Path, schema) -> dict[st
         extra["materials"], extra["classes"] = _materials(cloud.materials, asprs, args.inputs[0])
         rule = asprs.to_dict() if not args.no_labels else {"rule": "none"}
     elif cloud.labels is not None and not args.no_labels:
-        rule = {"rule": "file-labels", "label_ids": args.label_ids,
-                "source": str(args.labels_txt) if args.labels_txt else "point attribute"}
+        rule = {
+            "rule": "file-labels",
+            "label_ids": args.label_ids,
+            "source": str(args.labels_txt) if args.labels_txt else "point attribute",
+        }
     else:
         cloud.labels, rule = None, {"rule": "none"}
     tiles = split_tiles(cloud, args.tile_size, args.min_tile_points)
     if not tiles:
         raise DataError(args.inputs[0], f"no tile has {args.min_tile_points} points or more")
     _write_tiles(seq_dir, tiles, schema)
-    return {"origin": cloud.origin, "frames": len(tiles), "points": len(cloud), "tile_size": args.tile_size,
-            "poses": "tile centres", "label_rule": rule, **extra, **_label_counts(cloud.labels)}
+    return {
+        "origin": cloud.origin,
+        "frames": len(tiles),
+        "points": len(cloud),
+        "tile_size": args.tile_size,
+        "poses": "tile centres",
+        "label_rule": rule,
+        **extra,
+        **_label_counts(cloud.labels),
+    }
 
 
 def import_bag(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any]:
     from lzbench.io.rosbag import BagScans
     from lzbench.io.semantickitti import write_frame, write_poses
 
-    scans = BagScans(Path(args.inputs[0]), cloud_topic=args.cloud_topic, pose_topic=args.pose_topic,
-                     every=args.every, max_frames=args.max_frames, intensity_max=args.intensity_max or 255.0,
-                     min_range=args.min_range, nan=args.nan or "drop", pose_tolerance_s=args.pose_tolerance,
-                     extrinsic=extrinsic_matrix(args.extrinsic), sequence=args.sequence)
+    scans = BagScans(
+        Path(args.inputs[0]),
+        cloud_topic=args.cloud_topic,
+        pose_topic=args.pose_topic,
+        every=args.every,
+        max_frames=args.max_frames,
+        intensity_max=args.intensity_max or 255.0,
+        min_range=args.min_range,
+        nan=args.nan or "drop",
+        pose_tolerance_s=args.pose_tolerance,
+        extrinsic=extrinsic_matrix(args.extrinsic),
+        sequence=args.sequence,
+    )
     poses, stamps = [], []
     for frame in scans.frames():
         write_frame(seq_dir, frame.index, frame.cloud, schema)
@@ -223,12 +307,22 @@ def import_bag(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any
 
     write_text(seq_dir / "times.txt", "".join(f"{t:.9f}\n" for t in stamps))
     if scans.stats["poses"] == "identity":
-        print(f"lzbench import: warning: {args.inputs[0]} has no pose topic; poses are identity "
-              "(estimate them by registration before mapping)", file=sys.stderr)
+        print(
+            f"lzbench import: warning: {args.inputs[0]} has no pose topic; poses are identity "
+            "(estimate them by registration before mapping)",
+            file=sys.stderr,
+        )
     sensor = "livox-avia" if "CustomMsg" in scans.cloud_type else "velodyne"
-    return {"origin": np.zeros(3), "frames": scans.stats["frames"], "points": scans.stats["points"],
-            "poses": scans.stats["poses"], "stats": scans.stats, "sensor": sensor,
-            "topics": scans.topics, "label_rule": {"rule": "none"}}
+    return {
+        "origin": np.zeros(3),
+        "frames": scans.stats["frames"],
+        "points": scans.stats["points"],
+        "poses": scans.stats["poses"],
+        "stats": scans.stats,
+        "sensor": sensor,
+        "topics": scans.topics,
+        "label_rule": {"rule": "none"},
+    }
 
 
 def _dataset_json(args: argparse.Namespace, seq_info: dict[str, Any], existing: dict[str, Any] | None):
@@ -236,12 +330,23 @@ def _dataset_json(args: argparse.Namespace, seq_info: dict[str, Any], existing: 
 
     info = dict(existing or {})
     seqs = dict(info.get("sequences", {}))
-    seqs[args.sequence] = {"format": args.format, "source": [str(Path(p).resolve()) for p in args.inputs],
-                           **{k: v for k, v in seq_info.items() if k not in ("materials",)}}
-    info.update({"kind": "real", "created_by": "lzbench import",
-                 "lzbench": getattr(lzbench, "__version__", "0"), "format": args.format,
-                 "source": seqs[args.sequence]["source"], "origin": seq_info["origin"],
-                 "label_rule": seq_info["label_rule"], "sequences": seqs})
+    seqs[args.sequence] = {
+        "format": args.format,
+        "source": [str(Path(p).resolve()) for p in args.inputs],
+        **{k: v for k, v in seq_info.items() if k not in ("materials",)},
+    }
+    info.update(
+        {
+            "kind": "real",
+            "created_by": "lzbench import",
+            "lzbench": getattr(lzbench, "__version__", "0"),
+            "format": args.format,
+            "source": seqs[args.sequence]["source"],
+            "origin": seq_info["origin"],
+            "label_rule": seq_info["label_rule"],
+            "sequences": seqs,
+        }
+    )
     if "sensor" in seq_info:
         info["sensor"] = seq_info["sensor"]
     if seq_info.get("materials"):
@@ -292,6 +397,8 @@ def run(args: argparse.Namespace) -> int:
             write_text(tmp / "labels.yaml", schema.to_yaml())
     share = info.get("lz_share")
     scans = f"{info['frames']} scan" + ("" if info["frames"] == 1 else "s")
-    print(f"imported {info['points']:,} points as {scans} into {out}/sequences/{seq}"
-          + (f" (LZ share {share:.3f})" if share is not None else ""))
+    print(
+        f"imported {info['points']:,} points as {scans} into {out}/sequences/{seq}"
+        + (f" (LZ share {share:.3f})" if share is not None else "")
+    )
     return 0

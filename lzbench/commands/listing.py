@@ -7,9 +7,11 @@ import fnmatch
 import inspect
 import json
 
-SUMMARY = {"methods": "list registered methods (name, input, parameter count)",
-           "datasets": "list registered datasets (name, kind)",
-           "backends": "list inference backends in run order (name, available here or why not)"}
+SUMMARY = {
+    "methods": "list registered methods (name, input, parameter count)",
+    "datasets": "list registered datasets (name, kind)",
+    "backends": "list inference backends in run order (name, available here or why not)",
+}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -23,8 +25,15 @@ def method_records(patterns: list[str]) -> list[dict]:
     out = []
     for name in list_methods(patterns):
         cls = get_method_class(name)
-        out.append({"name": name, "input": cls.input, "params": int(cls.reference_params),
-                    "learned": bool(cls.learned), "description": cls.description})
+        out.append(
+            {
+                "name": name,
+                "input": cls.input,
+                "params": int(cls.reference_params),
+                "learned": bool(cls.learned),
+                "description": cls.description,
+            }
+        )
     return out
 
 
@@ -53,8 +62,14 @@ def backend_records(patterns: list[str]) -> list[dict]:
             continue
         reason = cls.unavailable_reason()
         doc = inspect.getdoc(cls) or ""
-        out.append({"name": name, "available": reason is None, "reason": reason,
-                    "description": doc.splitlines()[0] if doc else ""})
+        out.append(
+            {
+                "name": name,
+                "available": reason is None,
+                "reason": reason,
+                "description": doc.splitlines()[0] if doc else "",
+            }
+        )
     return out
 
 
@@ -62,8 +77,13 @@ def _print(records: list[dict], as_json: bool, cols: list[str]) -> int:
     if as_json:
         print(json.dumps(records, indent=2))
         return 0
-    widths = [max([len(c)] + [len(f"{r[c]:,}" if isinstance(r[c], int) and not isinstance(r[c], bool)
-                                  else str(r[c])) for r in records]) for c in cols]
+    widths = [
+        max(
+            [len(c)]
+            + [len(f"{r[c]:,}" if isinstance(r[c], int) and not isinstance(r[c], bool) else str(r[c])) for r in records]
+        )
+        for c in cols
+    ]
     print("  ".join(c.ljust(w) for c, w in zip(cols, widths)))
     for r in records:
         cells = [f"{r[c]:,}" if isinstance(r[c], int) and not isinstance(r[c], bool) else str(r[c]) for c in cols]
@@ -83,8 +103,14 @@ def run_backends(args: argparse.Namespace) -> int:
     records = backend_records(args.pattern)
     if args.json:
         return _print(records, True, [])
-    rows = [{"name": r["name"], "available": "yes" if r["available"] else f"no: {r['reason']}",
-             "description": r["description"]} for r in records]
+    rows = [
+        {
+            "name": r["name"],
+            "available": "yes" if r["available"] else f"no: {r['reason']}",
+            "description": r["description"],
+        }
+        for r in records
+    ]
     # the reason a backend is unavailable can be long: last, so it does not widen the other columns
     return _print(rows, False, ["name", "description", "available"])
 

@@ -33,10 +33,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-dev", type=float, default=6.0, help="max z deviation below this, m (6)")
     p.add_argument("--min-points", type=int, default=15, help="a patch needs more points than this (15)")
     p.add_argument("--max-slope", type=float, default=5.0, help="plane slope below this, degrees (5)")
-    p.add_argument("--deviation", choices=("from-mean", "range"), default="from-mean",
-                   help="max deviation as max |z - mean| (default) or max - min")
-    p.add_argument("--origin", type=float, nargs=2, metavar=("X", "Y"), default=None,
-                   help="patch grid origin in the labelling frame (default: the cloud's minimum x, y)")
+    p.add_argument(
+        "--deviation",
+        choices=("from-mean", "range"),
+        default="from-mean",
+        help="max deviation as max |z - mean| (default) or max - min",
+    )
+    p.add_argument(
+        "--origin",
+        type=float,
+        nargs=2,
+        metavar=("X", "Y"),
+        default=None,
+        help="patch grid origin in the labelling frame (default: the cloud's minimum x, y)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -64,8 +74,11 @@ def run(args: argparse.Namespace) -> int:
         elif args.per_scan:
             poses = np.tile(np.eye(4), (len(scans), 1, 1))
         else:
-            raise DataError(src / "poses.txt", "missing; poses are needed to label the sequence as a map "
-                            "(use --per-scan to label each scan in its own frame)")
+            raise DataError(
+                src / "poses.txt",
+                "missing; poses are needed to label the sequence as a map "
+                "(use --per-scan to label each scan in its own frame)",
+            )
     else:
         raise DataError(src, "no such file or folder")
 
@@ -75,14 +88,20 @@ def run(args: argparse.Namespace) -> int:
     if out.resolve() == (src if src.is_dir() else src.parent).resolve():
         raise DataError(out, "--out must differ from the input folder")
 
-    params = dict(patch=args.patch, max_std=args.max_std, max_dev=args.max_dev, min_points=args.min_points,
-                  max_slope_deg=args.max_slope, deviation=args.deviation, origin=args.origin)
+    params = dict(
+        patch=args.patch,
+        max_std=args.max_std,
+        max_dev=args.max_dev,
+        min_points=args.min_points,
+        max_slope_deg=args.max_slope,
+        deviation=args.deviation,
+        origin=args.origin,
+    )
     clouds = [read_bin(p, mmap=False)[:, :3] for p in scans]
     if args.per_scan or len(clouds) == 1 and src.is_file():
         per_scan = [prelabel(c.astype(np.float64), **params) for c in clouds]
     else:
-        world = np.concatenate([c.astype(np.float64) @ pose[:3, :3].T + pose[:3, 3]
-                                for c, pose in zip(clouds, poses)])
+        world = np.concatenate([c.astype(np.float64) @ pose[:3, :3].T + pose[:3, 3] for c, pose in zip(clouds, poses)])
         labels = prelabel(world, **params)
         per_scan = np.split(labels, np.cumsum([len(c) for c in clouds])[:-1])
 
@@ -99,6 +118,8 @@ def run(args: argparse.Namespace) -> int:
     write_text(out / "labels.yaml", schema.to_yaml())
     total = np.concatenate(per_scan) if per_scan else np.zeros(0, np.uint8)
     counts = np.bincount(total, minlength=3)
-    print(f"{len(scans)} scan(s), {len(total):,} points: {counts[1]:,} LZ, {counts[2]:,} non-LZ, "
-          f"{counts[0]:,} unknown -> {out}")
+    print(
+        f"{len(scans)} scan(s), {len(total):,} points: {counts[1]:,} LZ, {counts[2]:,} non-LZ, "
+        f"{counts[0]:,} unknown -> {out}"
+    )
     return 0

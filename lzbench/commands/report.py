@@ -17,9 +17,7 @@ import argparse
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run folders or results.json files (merged)")
-    p.add_argument(
-        "--format", default="md,csv,tex,html", help="comma-separated: md, csv, tex, html (default: all)"
-    )
+    p.add_argument("--format", default="md,csv,tex,html", help="comma-separated: md, csv, tex, html (default: all)")
     p.add_argument("--out", default=None, help="folder for the report (default: the first RUN_DIR)")
     p.add_argument(
         "--crops",

@@ -87,15 +87,13 @@ def run(args: argparse.Namespace) -> int:
     from lzbench.scales import get_scale
 
     if DistContext.from_env().distributed:  # every rank would run (and write) the whole matrix
-        raise LzbenchError("`lzbench run` runs in one process; under torchrun use `lzbench train` to train, "
-                           "then `lzbench run` alone to evaluate (docs/running.md)")
+        raise LzbenchError(
+            "`lzbench run` runs in one process; under torchrun use `lzbench train` to train, "
+            "then `lzbench run` alone to evaluate (docs/running.md)"
+        )
     get_scale(args.scale)
-    methods = resolve_names(
-        "method", [args.methods] if args.methods else None, list_methods(), list_methods()
-    )
-    datasets = resolve_names(
-        "dataset", [args.datasets] if args.datasets else None, list_datasets(), DEFAULT_DATASETS
-    )
+    methods = resolve_names("method", [args.methods] if args.methods else None, list_methods(), list_methods())
+    datasets = resolve_names("dataset", [args.datasets] if args.datasets else None, list_datasets(), DEFAULT_DATASETS)
     backends = [b.strip() for b in args.backends.split(",") if b.strip()]
     device = args.device
     if device == "auto":

@@ -24,17 +24,22 @@ from typing import Any
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("input", type=Path, help="a .bin scan or a SemanticKITTI sequence folder")
-    p.add_argument("--vehicle", required=True,
-                   help="m600 | m300 | bell412 | name=..,length=..,slope=.. | FILE.yaml")
-    p.add_argument("--labels", type=Path, default=None,
-                   help="a .label file (scan) or a folder of them (sequence)")
+    p.add_argument("--vehicle", required=True, help="m600 | m300 | bell412 | name=..,length=..,slope=.. | FILE.yaml")
+    p.add_argument("--labels", type=Path, default=None, help="a .label file (scan) or a folder of them (sequence)")
     p.add_argument("--k", type=int, default=5, help="how many distinct sites (default 5)")
     p.add_argument("--cell", type=float, default=0.5, help="grid cell size in metres (default 0.5)")
-    p.add_argument("--position", default=None,
-                   help="'X,Y' of the vehicle, to prefer nearer sites (default: the centre of the data)")
+    p.add_argument(
+        "--position",
+        default=None,
+        help="'X,Y' of the vehicle, to prefer nearer sites (default: the centre of the data)",
+    )
     p.add_argument("--scan", type=int, default=None, help="for a folder: only this scan index")
-    p.add_argument("--out", type=Path, default=None,
-                   help="PNG of the top-down view with the sites (a folder: one per scan, OUT-NNNNNN.png)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="PNG of the top-down view with the sites (a folder: one per scan, OUT-NNNNNN.png)",
+    )
     p.add_argument("--json", action="store_true", help="print JSON records instead of a table")
 
 
@@ -86,8 +91,7 @@ def _draw(path: Path, xyz: Any, labels: Any, sites: list, lg: Any, title: str) -
     fig, ax = plt.subplots(figsize=(6.5, 6.5), dpi=120)
     colours = np.array([[0.6, 0.6, 0.6], [0.25, 0.65, 0.3], [0.8, 0.3, 0.25]])
     step = max(1, len(xyz) // 200_000)  # a figure needs no more points than pixels
-    ax.scatter(xyz[::step, 0], xyz[::step, 1], c=colours[labels[::step]], s=0.3, linewidths=0,
-               rasterized=True)
+    ax.scatter(xyz[::step, 0], xyz[::step, 1], c=colours[labels[::step]], s=0.3, linewidths=0, rasterized=True)
     draw_sites(ax, sites, lg)
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
@@ -128,27 +132,43 @@ def run(args: argparse.Namespace) -> int:
         labels = read_label(label_path, len(xyz))
         lg = label_grid(xyz, labels, cell=args.cell, source=str(label_path))
         sites = sites_from_grid(lg, vehicle, k=args.k, position=position)
-        records.append({"scan": str(scan), "labels": str(label_path), "vehicle": vehicle.as_dict(),
-                        "sites": [s.as_dict() for s in sites]})
+        records.append(
+            {
+                "scan": str(scan),
+                "labels": str(label_path),
+                "vehicle": vehicle.as_dict(),
+                "sites": [s.as_dict() for s in sites],
+            }
+        )
         if args.out is not None:
             out = args.out if len(inputs) == 1 else args.out.with_name(f"{args.out.stem}-{name}.png")
-            _draw(out, xyz, labels, sites, None,
-                  f"{scan.name}: {len(sites)} site(s) for {vehicle.name} (clear {vehicle.clear_m:.1f} m)")
+            _draw(
+                out,
+                xyz,
+                labels,
+                sites,
+                None,
+                f"{scan.name}: {len(sites)} site(s) for {vehicle.name} (clear {vehicle.clear_m:.1f} m)",
+            )
             records[-1]["figure"] = str(out)
     if args.json:
         json.dump(records if len(records) > 1 else records[0], sys.stdout, indent=2)
         print()
         return 0
-    print(f"vehicle {vehicle.name}: length {vehicle.length_m:g} m, clear area {vehicle.clear_m:.2f} m "
-          f"(radius {vehicle.clear_radius_m:.2f} m), max slope {vehicle.max_slope_deg:g} deg")
+    print(
+        f"vehicle {vehicle.name}: length {vehicle.length_m:g} m, clear area {vehicle.clear_m:.2f} m "
+        f"(radius {vehicle.clear_radius_m:.2f} m), max slope {vehicle.max_slope_deg:g} deg"
+    )
     for rec in records:
         print(f"{rec['scan']}  ({len(rec['sites'])} site(s))")
         if not rec["sites"]:
             print("  no site: no disc of the clear area is all landing zone and flat enough")
         for s in rec["sites"]:
-            print(f"  #{s['rank']}  x {s['centre'][0]:9.2f}  y {s['centre'][1]:9.2f}"
-                  f"  clearance {s['clearance_m']:6.2f} m  slope {s['slope_deg']:5.2f} deg"
-                  f"  distance {s['distance_m']:7.2f} m  area {s['area_m2']:8.1f} m2")
+            print(
+                f"  #{s['rank']}  x {s['centre'][0]:9.2f}  y {s['centre'][1]:9.2f}"
+                f"  clearance {s['clearance_m']:6.2f} m  slope {s['slope_deg']:5.2f} deg"
+                f"  distance {s['distance_m']:7.2f} m  area {s['area_m2']:8.1f} m2"
+            )
         if "figure" in rec:
             print(f"  figure: {rec['figure']}")
     return 0

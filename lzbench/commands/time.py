@@ -36,12 +36,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--frames", type=int, default=50, help="timed frames (default 50)")
     p.add_argument("--warmup", type=int, default=10, help="untimed warm-up frames first (default 10)")
-    p.add_argument(
-        "--threads", type=int, default=None, help="intra-op threads (default: onnxruntime's choice)"
-    )
-    p.add_argument(
-        "--inputs", type=Path, default=None, help="frames file (default: MODEL.inputs.npz if present)"
-    )
+    p.add_argument("--threads", type=int, default=None, help="intra-op threads (default: onnxruntime's choice)")
+    p.add_argument("--inputs", type=Path, default=None, help="frames file (default: MODEL.inputs.npz if present)")
     p.add_argument("--hardware", default=None, help="what this is, e.g. 'Jetson AGX Xavier, MAXN' (recorded)")
     p.add_argument("--out", type=Path, default=None, help="record file to write (default: MODEL.timing.json)")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out")
@@ -117,9 +113,7 @@ def time_onnx_model(
         "measured_steps": ["network"],
         "inputs": source,
         "hardware": hardware
-        or (
-            cpu_model() if prov == "CPUExecutionProvider" else f"unnamed device via {prov} (pass --hardware)"
-        ),
+        or (cpu_model() if prov == "CPUExecutionProvider" else f"unnamed device via {prov} (pass --hardware)"),
     }
     return {
         "kind": "timing-only",

@@ -27,12 +27,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dataset", required=True, help="dataset name; real data as semantickitti:PATH")
     p.add_argument("--scale", default="quick", help="smoke | quick | paper (default: quick)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--device", default="auto", help="cpu, cuda or auto (default); under torchrun each "
-                   "process takes the GPU of its LOCAL_RANK")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="options",
-                   help="a method option over the scale's settings, e.g. --set width=1.0 --set epochs=2 "
-                   "(repeatable; values are Python literals). The options are part of the checkpoint key, "
-                   "so `lzbench run` does not pick such a checkpoint up; `lzbench export` takes it")
+    p.add_argument(
+        "--device",
+        default="auto",
+        help="cpu, cuda or auto (default); under torchrun each process takes the GPU of its LOCAL_RANK",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        dest="options",
+        help="a method option over the scale's settings, e.g. --set width=1.0 --set epochs=2 "
+        "(repeatable; values are Python literals). The options are part of the checkpoint key, "
+        "so `lzbench run` does not pick such a checkpoint up; `lzbench export` takes it",
+    )
     p.add_argument("--retrain", action="store_true", help="train even if a cached checkpoint exists")
     p.add_argument("--threads", type=int, default=None, help="intra-op threads per process")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -69,8 +78,10 @@ def run(args: argparse.Namespace) -> int:
     ctx = DistContext.from_env()
     method_cls = get_method_class(args.method)
     if ctx.distributed and not method_cls.distributed:
-        raise LzbenchError(f"{args.method} does not train with lzbench's Trainer, so it cannot train under "
-                           f"torchrun ({ctx.world_size} processes); run `lzbench train {args.method}` alone")
+        raise LzbenchError(
+            f"{args.method} does not train with lzbench's Trainer, so it cannot train under "
+            f"torchrun ({ctx.world_size} processes); run `lzbench train {args.method}` alone"
+        )
     scale = get_scale(args.scale)
     fix_threads(args.threads)
     device = ctx.device_for(resolve_device(args.device))
@@ -85,13 +96,20 @@ def run(args: argparse.Namespace) -> int:
     source = PipelineSource()
     train = [i.cloud for i in source.items(dataset, built.method.input, "train", scale, args.seed)]
     val = [i.cloud for i in source.items(dataset, built.method.input, "val", scale, args.seed)]
-    fitter = FitRunner(cache_dir() / "checkpoints", args.retrain, not args.no_progress and ctx.is_main,
-                       save=ctx.is_main)
+    fitter = FitRunner(
+        cache_dir() / "checkpoints", args.retrain, not args.no_progress and ctx.is_main, save=ctx.is_main
+    )
     fit = fitter.run(built, train, val)
     ctx.barrier()  # the checkpoint is on disk before any rank exits
     if ctx.is_main:
-        summary = {k: fit.get(k) for k in ("checkpoint", "cached", "best_val_miou", "best_epoch", "epochs",
-                                            "seconds", "world_size")}
-        print(json.dumps({"method": args.method, "dataset": args.dataset, "scale": args.scale,
-                          "data": dataset.kind, **summary}, indent=1))
+        summary = {
+            k: fit.get(k)
+            for k in ("checkpoint", "cached", "best_val_miou", "best_epoch", "epochs", "seconds", "world_size")
+        }
+        print(
+            json.dumps(
+                {"method": args.method, "dataset": args.dataset, "scale": args.scale, "data": dataset.kind, **summary},
+                indent=1,
+            )
+        )
     return 0

@@ -43,10 +43,25 @@ from lzbench.types import LZ, NON_LZ, UNLABELED, PointCloud
 
 # ASPRS LAS 1.4 R15 standard classes (codes 19-63 reserved, 64-255 user definable).
 ASPRS_CLASSES: dict[int, str] = {
-    0: "never classified", 1: "unassigned", 2: "ground", 3: "low vegetation", 4: "medium vegetation",
-    5: "high vegetation", 6: "building", 7: "low point (noise)", 8: "reserved (model key)", 9: "water",
-    10: "rail", 11: "road surface", 12: "reserved (overlap)", 13: "wire, guard", 14: "wire, conductor",
-    15: "transmission tower", 16: "wire-structure connector", 17: "bridge deck", 18: "high noise",
+    0: "never classified",
+    1: "unassigned",
+    2: "ground",
+    3: "low vegetation",
+    4: "medium vegetation",
+    5: "high vegetation",
+    6: "building",
+    7: "low point (noise)",
+    8: "reserved (model key)",
+    9: "water",
+    10: "rail",
+    11: "road surface",
+    12: "reserved (overlap)",
+    13: "wire, guard",
+    14: "wire, conductor",
+    15: "transmission tower",
+    16: "wire-structure connector",
+    17: "bridge deck",
+    18: "high noise",
 }
 
 # LAS intensity is "normalised to a 16-bit unsigned value" (LAS 1.4 spec), so 65535 maps it to [0, 1].
@@ -88,15 +103,24 @@ class AsprsLabelRule:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["rule"] = "asprs"
-        d["description"] = ("LZ = class in landable_classes (or vegetation under low_vegetation_m above "
-                            "ground) AND prelabel() calls its 3 x 3 m patch LZ; ignore_classes -> 0; "
-                            "every other class (water, buildings, structures, unclassified) -> non-LZ")
+        d["description"] = (
+            "LZ = class in landable_classes (or vegetation under low_vegetation_m above "
+            "ground) AND prelabel() calls its 3 x 3 m patch LZ; ignore_classes -> 0; "
+            "every other class (water, buildings, structures, unclassified) -> non-LZ"
+        )
         return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> AsprsLabelRule:
-        keys = {"landable_classes", "vegetation_classes", "low_vegetation_m", "ignore_classes", "unknown",
-                "ground_cell_m", "prelabel"}
+        keys = {
+            "landable_classes",
+            "vegetation_classes",
+            "low_vegetation_m",
+            "ignore_classes",
+            "unknown",
+            "ground_cell_m",
+            "prelabel",
+        }
         return cls(**{k: v for k, v in d.items() if k in keys})
 
     def candidates(self, xyz: np.ndarray, classes: np.ndarray) -> np.ndarray:
@@ -179,10 +203,17 @@ def las_info(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     with _open(path) as f:
         h = f.header
-        return {"file": str(path), "version": str(h.version), "point_format": int(h.point_format.id),
-                "point_count": int(h.point_count), "scales": np.asarray(h.scales, float).tolist(),
-                "offsets": np.asarray(h.offsets, float).tolist(), "mins": np.asarray(h.mins, float).tolist(),
-                "maxs": np.asarray(h.maxs, float).tolist(), "compressed": path.suffix.lower() == ".laz"}
+        return {
+            "file": str(path),
+            "version": str(h.version),
+            "point_format": int(h.point_format.id),
+            "point_count": int(h.point_count),
+            "scales": np.asarray(h.scales, float).tolist(),
+            "offsets": np.asarray(h.offsets, float).tolist(),
+            "mins": np.asarray(h.mins, float).tolist(),
+            "maxs": np.asarray(h.maxs, float).tolist(),
+            "compressed": path.suffix.lower() == ".laz",
+        }
 
 
 def default_origin(paths: Sequence[str | Path]) -> np.ndarray:
@@ -192,9 +223,13 @@ def default_origin(paths: Sequence[str | Path]) -> np.ndarray:
     return np.array([np.floor(mins[0]), np.floor(mins[1]), 0.0])
 
 
-def read_las(paths: str | Path | Sequence[str | Path], chunk_size: int = 2_000_000,
-             origin: np.ndarray | Sequence[float] | None = None, intensity_max: float = LAS_INTENSITY_MAX,
-             drop_withheld: bool = True) -> PointCloud:
+def read_las(
+    paths: str | Path | Sequence[str | Path],
+    chunk_size: int = 2_000_000,
+    origin: np.ndarray | Sequence[float] | None = None,
+    intensity_max: float = LAS_INTENSITY_MAX,
+    drop_withheld: bool = True,
+) -> PointCloud:
     """Read one or more LAS/LAZ files into one float32 cloud in a shared local frame.
 
     Returns a PointCloud with xyz (float32, world = xyz + origin), intensity (float32, `intensity /
@@ -256,8 +291,14 @@ def read_las(paths: str | Path | Sequence[str | Path], chunk_size: int = 2_000_0
     return cloud.validate(str(files[0]) if len(files) == 1 else None)
 
 
-def write_las(path: str | Path, xyz_world: np.ndarray, classification: np.ndarray | None = None,
-              intensity: np.ndarray | None = None, scale: float = 0.01, point_format: int = 3) -> None:
+def write_las(
+    path: str | Path,
+    xyz_world: np.ndarray,
+    classification: np.ndarray | None = None,
+    intensity: np.ndarray | None = None,
+    scale: float = 0.01,
+    point_format: int = 3,
+) -> None:
     """Write a LAS/LAZ file (LAZ when the suffix is .laz), atomically; for tests and fixtures."""
     import laspy
 
@@ -322,7 +363,7 @@ def split_tiles(cloud: PointCloud, tile_size: float = 100.0, min_points: int = 1
             continue
         i, j = k % ni + i_lo, k // ni + j_lo
         centre = np.array([(i + 0.5) * tile_size, (j + 0.5) * tile_size, 0.0])
-        tiles.append(_make_tile((int(i), int(j)), cloud, order[s:s + c], centre))
+        tiles.append(_make_tile((int(i), int(j)), cloud, order[s : s + c], centre))
     # boustrophedon: even rows left to right, odd rows right to left
     tiles.sort(key=lambda t: (t.ij[1], t.ij[0] if (t.ij[1] - j_lo) % 2 == 0 else -t.ij[0]))
     return tiles

@@ -59,9 +59,24 @@ def _format(path: Path) -> str:
 def _ply_expected(path: Path) -> tuple[int, int | None]:
     """(vertex count, expected file size or None) from a PLY header: the size is known only for
     binary files whose vertex element is the last element and has no list properties."""
-    sizes = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2,
-             "uint16": 2, "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4,
-             "double": 8, "float64": 8}
+    sizes = {
+        "char": 1,
+        "uchar": 1,
+        "int8": 1,
+        "uint8": 1,
+        "short": 2,
+        "ushort": 2,
+        "int16": 2,
+        "uint16": 2,
+        "int": 4,
+        "uint": 4,
+        "int32": 4,
+        "uint32": 4,
+        "float": 4,
+        "float32": 4,
+        "double": 8,
+        "float64": 8,
+    }
     with open(path, "rb") as f:
         head = f.read(65536)
     end = head.find(b"end_header")
@@ -103,8 +118,7 @@ def _pcd_points(path: Path) -> int:
     return int(m.group(1))
 
 
-def _pick(names: Sequence[str], wanted: str | None, candidates: Sequence[str], what: str,
-          path: Path) -> str | None:
+def _pick(names: Sequence[str], wanted: str | None, candidates: Sequence[str], what: str, path: Path) -> str | None:
     lower = {n.lower(): n for n in names}
     if wanted:
         if wanted.lower() not in lower:
@@ -113,8 +127,9 @@ def _pick(names: Sequence[str], wanted: str | None, candidates: Sequence[str], w
     return next((lower[c] for c in candidates if c in lower), None)
 
 
-def convert_label_ids(raw: np.ndarray, label_ids: str = "auto", source: str | Path | None = None,
-                      schema: LabelSchema | None = None) -> np.ndarray:
+def convert_label_ids(
+    raw: np.ndarray, label_ids: str = "auto", source: str | Path | None = None, schema: LabelSchema | None = None
+) -> np.ndarray:
     """Label values as stored in a file -> internal uint8 0/1/2 (see the module doc)."""
     if label_ids not in LABEL_IDS:
         raise DataError(source, f"label_ids {label_ids!r}: expected one of {', '.join(LABEL_IDS)}")
@@ -132,8 +147,11 @@ def convert_label_ids(raw: np.ndarray, label_ids: str = "auto", source: str | Pa
         elif values <= {0, 1, 2}:
             label_ids = "internal"
         else:
-            raise DataError(source, f"label values {sorted(values)[:8]} are neither internal (0/1/2) nor "
-                                    "SemanticKITTI (0/44/70); say which with label_ids ('binary' for 0/1)")
+            raise DataError(
+                source,
+                f"label values {sorted(values)[:8]} are neither internal (0/1/2) nor "
+                "SemanticKITTI (0/44/70); say which with label_ids ('binary' for 0/1)",
+            )
     if label_ids == "asprs":
         if (raw > 255).any():
             raise DataError(source, f"ASPRS class codes are 0..255, got {int(raw.max())}")
@@ -161,10 +179,16 @@ def read_labels_txt(path: str | Path, n_points: int) -> np.ndarray:
     return values
 
 
-def read_point_file(path: str | Path, intensity_field: str | None = None, label_field: str | None = None,
-                    label_ids: str = "auto", labels_txt: str | Path | None = None,
-                    intensity_max: float | None = None, nan: str = "error",
-                    origin: np.ndarray | Sequence[float] | None = None) -> PointCloud:
+def read_point_file(
+    path: str | Path,
+    intensity_field: str | None = None,
+    label_field: str | None = None,
+    label_ids: str = "auto",
+    labels_txt: str | Path | None = None,
+    intensity_max: float | None = None,
+    nan: str = "error",
+    origin: np.ndarray | Sequence[float] | None = None,
+) -> PointCloud:
     """Read a PLY or PCD file into a float32 PointCloud in a local frame (world = xyz + origin).
 
     intensity_max: divide intensity by this; None picks 1 for values already in [0, 1], 255 for
@@ -182,8 +206,7 @@ def read_point_file(path: str | Path, intensity_field: str | None = None, label_
     if path.suffix.lower() == ".ply":
         expected, size = _ply_expected(path)
         if size is not None and path.stat().st_size < size:
-            raise DataError(path, f"truncated: {path.stat().st_size} bytes, the header's {expected} points "
-                                  f"need {size}")
+            raise DataError(path, f"truncated: {path.stat().st_size} bytes, the header's {expected} points need {size}")
     else:
         expected = _pcd_points(path)
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
@@ -217,8 +240,11 @@ def read_point_file(path: str | Path, intensity_field: str | None = None, label_
     bad = ~np.isfinite(xyz).all(axis=1)
     if bad.any():
         if nan == "error":
-            raise DataError(path, f"{int(bad.sum())} points have NaN/inf coordinates (first at index "
-                                  f"{int(np.flatnonzero(bad)[0])}); use nan='drop' to skip them")
+            raise DataError(
+                path,
+                f"{int(bad.sum())} points have NaN/inf coordinates (first at index "
+                f"{int(np.flatnonzero(bad)[0])}); use nan='drop' to skip them",
+            )
         keep = ~bad
         xyz = xyz[keep]
         kw = {k: v[keep] for k, v in kw.items()}
@@ -232,8 +258,9 @@ def read_point_file(path: str | Path, intensity_field: str | None = None, label_
     return PointCloud(xyz=(xyz - org).astype(np.float32), origin=org, **kw)
 
 
-def write_point_file(path: str | Path, cloud: PointCloud, world: bool = False, ascii: bool = False,
-                     label_ids: str = "internal") -> None:
+def write_point_file(
+    path: str | Path, cloud: PointCloud, world: bool = False, ascii: bool = False, label_ids: str = "internal"
+) -> None:
     """Write xyz (plus intensity and labels, as `label` int32) to a PLY or PCD file, atomically.
 
     world=True writes xyz + origin in float64; otherwise the local float32 coordinates.

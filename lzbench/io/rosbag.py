@@ -69,17 +69,30 @@ uint8 line
 
 # sensor_msgs/PointField datatypes
 POINTFIELD_DTYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
-_BASE_DTYPES = {"bool": "u1", "byte": "u1", "char": "u1", "int8": "i1", "uint8": "u1", "int16": "i2",
-                "uint16": "u2", "int32": "i4", "uint32": "u4", "int64": "i8", "uint64": "u8",
-                "float32": "f4", "float64": "f8"}
+_BASE_DTYPES = {
+    "bool": "u1",
+    "byte": "u1",
+    "char": "u1",
+    "int8": "i1",
+    "uint8": "u1",
+    "int16": "i2",
+    "uint16": "u2",
+    "int32": "i4",
+    "uint32": "u4",
+    "int64": "i8",
+    "uint64": "u8",
+    "float32": "f4",
+    "float64": "f8",
+}
 
 
 def livox_types(package: str = "livox_ros_driver") -> dict:
     """rosbags type definitions of `<package>/msg/CustomMsg` and its CustomPoint."""
     from rosbags.typesys import get_types_from_msg
 
-    types = dict(get_types_from_msg(LIVOX_MSG.replace("CustomPoint[]", f"{package}/CustomPoint[]"),
-                                    f"{package}/msg/CustomMsg"))
+    types = dict(
+        get_types_from_msg(LIVOX_MSG.replace("CustomPoint[]", f"{package}/CustomPoint[]"), f"{package}/msg/CustomMsg")
+    )
     types.update(get_types_from_msg(LIVOX_POINT_MSG, f"{package}/msg/CustomPoint"))
     return types
 
@@ -136,8 +149,9 @@ def _stamp(header: Any) -> float:
 
 
 # ---- PointCloud2 ---------------------------------------------------------------------------------
-def pointcloud2_dtype(fields: Sequence[Any], point_step: int, bigendian: bool,
-                      source: str | Path | None = None) -> np.dtype:
+def pointcloud2_dtype(
+    fields: Sequence[Any], point_step: int, bigendian: bool, source: str | Path | None = None
+) -> np.dtype:
     """numpy structured dtype from PointField records (name, offset, datatype, count)."""
     names, formats, offsets = [], [], []
     order = ">" if bigendian else "<"
@@ -147,8 +161,11 @@ def pointcloud2_dtype(fields: Sequence[Any], point_step: int, bigendian: bool,
         base = np.dtype(order + POINTFIELD_DTYPES[f.datatype])
         count = max(int(f.count), 1)
         if int(f.offset) + base.itemsize * count > point_step:
-            raise DataError(source, f"field {f.name!r} (offset {f.offset}, {count} x {base.itemsize} bytes) "
-                                    f"overruns point_step {point_step}")
+            raise DataError(
+                source,
+                f"field {f.name!r} (offset {f.offset}, {count} x {base.itemsize} bytes) "
+                f"overruns point_step {point_step}",
+            )
         if f.name in names:
             raise DataError(source, f"field {f.name!r} appears twice")
         names.append(f.name)
@@ -166,11 +183,14 @@ def decode_pointcloud2(msg: Any, source: str | Path | None = None) -> np.ndarray
     if row_step < width * point_step:
         raise DataError(source, f"row_step {row_step} < width {width} x point_step {point_step}")
     if len(data) != row_step * height:
-        raise DataError(source, f"data has {len(data)} bytes, height {height} x row_step {row_step} = "
-                                f"{row_step * height}: field counts and data do not match")
+        raise DataError(
+            source,
+            f"data has {len(data)} bytes, height {height} x row_step {row_step} = "
+            f"{row_step * height}: field counts and data do not match",
+        )
     if row_step == width * point_step:
         return np.frombuffer(data.tobytes(), dtype=dt, count=width * height)
-    rows = data.reshape(height, row_step)[:, :width * point_step]
+    rows = data.reshape(height, row_step)[:, : width * point_step]
     return np.frombuffer(np.ascontiguousarray(rows).tobytes(), dtype=dt, count=width * height)
 
 
@@ -252,8 +272,9 @@ def _skip(cur: _Cursor, fields: Sequence, store: Any, stop: str | None = None) -
     return None
 
 
-def decode_livox_raw(raw: bytes, msgtype: str, store: Any, cdr: bool,
-                     source: str | Path | None = None) -> tuple[dict[str, int], np.ndarray]:
+def decode_livox_raw(
+    raw: bytes, msgtype: str, store: Any, cdr: bool, source: str | Path | None = None
+) -> tuple[dict[str, int], np.ndarray]:
     """Serialized CustomMsg -> ({"timebase", "point_num", "stamp_ns"}, points structured array)."""
     from rosbags.typesys.base import Nodetype
 
@@ -273,7 +294,7 @@ def decode_livox_raw(raw: bytes, msgtype: str, store: Any, cdr: bool,
     head = np.frombuffer(raw, np.dtype(order + "u4"), 3 if not cdr else 2, start)
     stamp_ns = int(head[1 if not cdr else 0]) * 1_000_000_000 + int(head[2 if not cdr else 1])
     meta: dict[str, int] = {"stamp_ns": stamp_ns}
-    for fname in names[:names.index("points")]:
+    for fname in names[: names.index("points")]:
         if fname in ("timebase", "point_num"):
             typ = dict(fields)[fname][1][0]
             size = np.dtype(_BASE_DTYPES[typ]).itemsize
@@ -305,27 +326,32 @@ def decode_livox_raw(raw: bytes, msgtype: str, store: Any, cdr: bool,
     if len(raw) < need:
         raise DataError(source, f"CustomMsg says {n} points, its {len(raw)} bytes hold fewer ({need} needed)")
     dt = np.dtype({"names": names_p, "formats": formats, "offsets": offsets, "itemsize": size})
-    pts = np.ndarray((n,), dtype=dt, buffer=raw, offset=cur.pos, strides=(stride,)).copy() if n else \
-        np.zeros(0, dt)
+    pts = np.ndarray((n,), dtype=dt, buffer=raw, offset=cur.pos, strides=(stride,)).copy() if n else np.zeros(0, dt)
     return meta, pts
 
 
 def _livox_slow(msg: Any) -> tuple[dict[str, int], np.ndarray]:
     """Fallback: the deserialized message's Python point objects (only for unexpected layouts)."""
-    names = [n for n in ("offset_time", "x", "y", "z", "reflectivity", "tag", "line")
-             if msg.points and hasattr(msg.points[0], n)]
+    names = [
+        n
+        for n in ("offset_time", "x", "y", "z", "reflectivity", "tag", "line")
+        if msg.points and hasattr(msg.points[0], n)
+    ]
     dt = np.dtype([(n, "f8") for n in names])
     pts = np.array([tuple(getattr(p, n) for n in names) for p in msg.points], dtype=dt)
-    meta = {"timebase": int(getattr(msg, "timebase", 0)),
-            "point_num": int(getattr(msg, "point_num", len(pts))),
-            "stamp_ns": int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)}
+    meta = {
+        "timebase": int(getattr(msg, "timebase", 0)),
+        "point_num": int(getattr(msg, "point_num", len(pts))),
+        "stamp_ns": int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec),
+    }
     return meta, pts
 
 
 def _livox_fields(meta: dict[str, int], pts: np.ndarray, source: str | Path | None) -> dict[str, np.ndarray]:
     if "point_num" in meta and meta["point_num"] != len(pts):
-        raise DataError(source, f"CustomMsg point_num {meta['point_num']} but {len(pts)} points: "
-                                "field counts do not match")
+        raise DataError(
+            source, f"CustomMsg point_num {meta['point_num']} but {len(pts)} points: field counts do not match"
+        )
     names = pts.dtype.names or ()
     out = {"xyz": np.stack([pts[c].astype(np.float64) for c in "xyz"], axis=1)}
     if "reflectivity" in names:
@@ -421,26 +447,36 @@ class BagScans:
             if preferred or len(clouds) == 1:
                 self.cloud_topic = (preferred or clouds)[0]
             else:
-                raise DataError(self.path, f"{'several' if clouds else 'no'} point-cloud topics; name one "
-                                           f"with cloud_topic. The bag has: {listing}")
+                raise DataError(
+                    self.path,
+                    f"{'several' if clouds else 'no'} point-cloud topics; name one "
+                    f"with cloud_topic. The bag has: {listing}",
+                )
         if self.cloud_topic not in self.topics:
             raise DataError(self.path, f"no topic {self.cloud_topic!r}; the bag has: {listing}")
         self.cloud_type = self.topics[self.cloud_topic]
         if self.cloud_type != POINTCLOUD2 and self.cloud_type not in LIVOX_TYPES:
-            raise DataError(self.path, f"topic {self.cloud_topic!r} is {self.cloud_type}, not a "
-                                       f"PointCloud2 or Livox CustomMsg; the bag has: {listing}")
+            raise DataError(
+                self.path,
+                f"topic {self.cloud_topic!r} is {self.cloud_type}, not a "
+                f"PointCloud2 or Livox CustomMsg; the bag has: {listing}",
+            )
         poses = [t for t, m in self.topics.items() if m in POSE_TYPES]
         if self.pose_topic is None:
             if len(poses) > 1:
-                raise DataError(self.path, f"several pose topics ({', '.join(sorted(poses))}); name one "
-                                           "with pose_topic, or 'none'")
+                raise DataError(
+                    self.path, f"several pose topics ({', '.join(sorted(poses))}); name one with pose_topic, or 'none'"
+                )
             self.pose_topic = poses[0] if poses else "none"
         if self.pose_topic != "none":
             if self.pose_topic not in self.topics:
                 raise DataError(self.path, f"no topic {self.pose_topic!r}; the bag has: {listing}")
             if self.topics[self.pose_topic] not in POSE_TYPES:
-                raise DataError(self.path, f"topic {self.pose_topic!r} is {self.topics[self.pose_topic]}, "
-                                           f"not one of {', '.join(POSE_TYPES)}; the bag has: {listing}")
+                raise DataError(
+                    self.path,
+                    f"topic {self.pose_topic!r} is {self.topics[self.pose_topic]}, "
+                    f"not one of {', '.join(POSE_TYPES)}; the bag has: {listing}",
+                )
         if self.extrinsic is not None:
             self.extrinsic = np.asarray(self.extrinsic, np.float64).reshape(4, 4)
 
@@ -496,10 +532,19 @@ class BagScans:
 
     def _frames(self, reader: Any) -> Iterator[Frame]:
         poses = self.read_poses(reader)
-        self.stats = {"messages": 0, "frames": 0, "points": 0, "dropped_nan": 0, "dropped_origin": 0,
-                      "dropped_no_pose": 0, "empty": 0, "cloud_topic": self.cloud_topic,
-                      "cloud_type": self.cloud_type, "pose_topic": self.pose_topic,
-                      "poses": "identity" if poses is None else "interpolated"}
+        self.stats = {
+            "messages": 0,
+            "frames": 0,
+            "points": 0,
+            "dropped_nan": 0,
+            "dropped_origin": 0,
+            "dropped_no_pose": 0,
+            "empty": 0,
+            "cloud_topic": self.cloud_topic,
+            "cloud_type": self.cloud_type,
+            "pose_topic": self.pose_topic,
+            "poses": "identity" if poses is None else "interpolated",
+        }
         ext = np.eye(4) if self.extrinsic is None else self.extrinsic
         conns = [c for c in reader.connections if c.topic == self.cloud_topic]
         for index, (conn, bag_ns, raw) in enumerate(_messages(reader, conns, self.path)):
@@ -515,7 +560,7 @@ class BagScans:
             if not finite.all() and self.nan == "error":
                 raise DataError(where, f"{int((~finite).sum())} points have NaN/inf coordinates")
             xyz0 = np.where(finite[:, None], xyz, 0.0)
-            keep = finite & (np.einsum("ij,ij->i", xyz0, xyz0) > self.min_range ** 2)
+            keep = finite & (np.einsum("ij,ij->i", xyz0, xyz0) > self.min_range**2)
             self.stats["dropped_nan"] += int((~finite).sum())
             self.stats["dropped_origin"] += int((finite & ~keep).sum())
             if not keep.any():
@@ -536,19 +581,30 @@ class BagScans:
             if inten is not None:
                 inten = np.clip(inten / self.intensity_max, 0, 1).astype(np.float32)
             cloud = PointCloud(
-                xyz=f["xyz"].astype(np.float32), intensity=inten,
+                xyz=f["xyz"].astype(np.float32),
+                intensity=inten,
                 time=None if abs_t is None else (abs_t - start),
-                ring=f.get("ring"))
-            frame = Frame(cloud=cloud, pose=pose, stamp=start, index=self.stats["frames"],
-                          sequence=self.sequence, end_pose=end_pose)
+                ring=f.get("ring"),
+            )
+            frame = Frame(
+                cloud=cloud,
+                pose=pose,
+                stamp=start,
+                index=self.stats["frames"],
+                sequence=self.sequence,
+                end_pose=end_pose,
+            )
             self.stats["frames"] += 1
             self.stats["points"] += len(cloud)
             yield frame
         if self.stats["frames"] == 0:
             st = self.stats
-            raise DataError(self.path, f"no usable scans on {self.cloud_topic!r}: {st['messages']} messages, "
-                                       f"{st['empty']} empty, {st['dropped_no_pose']} outside the pose "
-                                       "time range")
+            raise DataError(
+                self.path,
+                f"no usable scans on {self.cloud_topic!r}: {st['messages']} messages, "
+                f"{st['empty']} empty, {st['dropped_no_pose']} outside the pose "
+                "time range",
+            )
 
 
 def bag_topics(path: str | Path) -> dict[str, str]:

@@ -29,8 +29,11 @@ def read_bin(path: str | Path, mmap: bool = True, validate: bool = True) -> np.n
         raise DataError(path, f"size {size} bytes is not a multiple of 16 (float32 x, y, z, intensity): truncated?")
     if size == 0:
         return np.zeros((0, 4), np.float32)
-    data = np.memmap(path, dtype=np.float32, mode="r").reshape(-1, 4) if mmap else np.fromfile(
-        path, dtype=np.float32).reshape(-1, 4)
+    data = (
+        np.memmap(path, dtype=np.float32, mode="r").reshape(-1, 4)
+        if mmap
+        else np.fromfile(path, dtype=np.float32).reshape(-1, 4)
+    )
     if validate and not np.isfinite(data[:, :3]).all():
         bad = int((~np.isfinite(data[:, :3]).all(axis=1)).sum())
         raise DataError(path, f"{bad} points have NaN/inf coordinates")
@@ -139,12 +142,18 @@ class SequenceDir:
     def frames(self, labels: bool = True, need_poses: bool = True):
         poses = self.poses() if need_poses else np.tile(np.eye(4), (len(self.scans), 1, 1))
         for i in range(len(self.scans)):
-            yield Frame(cloud=self.cloud(i, labels), pose=poses[i], index=i, sequence=self.name,
-                        end_pose=poses[i + 1] if i + 1 < len(poses) else None)
+            yield Frame(
+                cloud=self.cloud(i, labels),
+                pose=poses[i],
+                index=i,
+                sequence=self.name,
+                end_pose=poses[i + 1] if i + 1 < len(poses) else None,
+            )
 
 
-def write_frame(seq_dir: str | Path, index: int, cloud: PointCloud, schema: LabelSchema | None = None,
-                labels_folder: str = "labels") -> None:
+def write_frame(
+    seq_dir: str | Path, index: int, cloud: PointCloud, schema: LabelSchema | None = None, labels_folder: str = "labels"
+) -> None:
     """Write one scan (and whichever per-point fields it has) under `seq_dir`."""
     seq_dir = Path(seq_dir)
     stem = f"{index:06d}"

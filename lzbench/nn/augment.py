@@ -50,8 +50,7 @@ class AugmentConfig:
 NO_AUGMENT = AugmentConfig(p_augment=0.0)
 
 
-def drop_points_index(n: int, fraction: float, rng: np.random.Generator,
-                      with_replacement: bool = True) -> np.ndarray:
+def drop_points_index(n: int, fraction: float, rng: np.random.Generator, with_replacement: bool = True) -> np.ndarray:
     """Indices of the points kept after dropping `fraction` of `n` points."""
     count = int(n * fraction)
     keep = np.ones(n, dtype=bool)
@@ -69,8 +68,7 @@ def rotation_z(angle_deg: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def partial_crop_index(xyz: np.ndarray, rng: np.random.Generator, keep_range: tuple[float, float]
-                       ) -> np.ndarray:
+def partial_crop_index(xyz: np.ndarray, rng: np.random.Generator, keep_range: tuple[float, float]) -> np.ndarray:
     """Indices of the points within a kept fraction of the extent along x or y, from one side."""
     axis, from_low = int(rng.integers(0, 2)), bool(rng.integers(0, 2))
     v = xyz[:, axis]
@@ -80,8 +78,9 @@ def partial_crop_index(xyz: np.ndarray, rng: np.random.Generator, keep_range: tu
     return np.flatnonzero(keep)
 
 
-def augment_xyz(xyz: np.ndarray, rng: np.random.Generator, config: AugmentConfig = AugmentConfig()
-                ) -> tuple[np.ndarray, np.ndarray]:
+def augment_xyz(
+    xyz: np.ndarray, rng: np.random.Generator, config: AugmentConfig = AugmentConfig()
+) -> tuple[np.ndarray, np.ndarray]:
     """(augmented xyz, index of the kept input points). xyz keeps its dtype."""
     n = len(xyz)
     base = np.arange(n)
@@ -99,15 +98,15 @@ def augment_xyz(xyz: np.ndarray, rng: np.random.Generator, config: AugmentConfig
     if do_flip:
         out[:, 1] = -out[:, 1]
     if do_translate:
-        out += np.array([rng.uniform(*config.translate_x), rng.uniform(*config.translate_y),
-                         rng.uniform(*config.translate_z)])
+        out += np.array(
+            [rng.uniform(*config.translate_x), rng.uniform(*config.translate_y), rng.uniform(*config.translate_z)]
+        )
     if do_rotate:
         out = out @ rotation_z(rng.normal(0.0, config.rotate_std_deg)).T
     return out.astype(xyz.dtype), keep
 
 
-def augment_cloud(cloud: PointCloud, rng: np.random.Generator, config: AugmentConfig = AugmentConfig()
-                  ) -> PointCloud:
+def augment_cloud(cloud: PointCloud, rng: np.random.Generator, config: AugmentConfig = AugmentConfig()) -> PointCloud:
     """The cloud with augmented xyz; dropped points leave every per-point field (labels included)."""
     xyz, keep = augment_xyz(cloud.xyz, rng, config)
     if len(keep) == len(cloud) and xyz is cloud.xyz:

@@ -42,8 +42,9 @@ def scale_channels(channels: int, width: float, minimum: int = 4) -> int:
 class BasicConv2d(nn.Module):
     """Conv2d without bias, BatchNorm2d (eps 1e-5, momentum 0.1), activation."""
 
-    def __init__(self, in_channels: int, out_channels: int, kernel_size: int = 3, padding: int = 1,
-                 activation: str = "hardswish"):
+    def __init__(
+        self, in_channels: int, out_channels: int, kernel_size: int = 3, padding: int = 1, activation: str = "hardswish"
+    ):
         super().__init__()
         self.conv = nn.Conv2d(in_channels, out_channels, kernel_size, padding=padding, bias=False)
         self.bn = nn.BatchNorm2d(out_channels)
@@ -81,8 +82,9 @@ class BasicBlock(nn.Module):
         return self.act2(out + identity)
 
 
-def make_res_layer(in_channels: int, out_channels: int, blocks: int, stride: int = 1,
-                   activation: str = "hardswish") -> nn.Sequential:
+def make_res_layer(
+    in_channels: int, out_channels: int, blocks: int, stride: int = 1, activation: str = "hardswish"
+) -> nn.Sequential:
     """`blocks` BasicBlocks; only the first one strides (and projects the identity if needed)."""
     layers = [BasicBlock(in_channels, out_channels, stride, activation)]
     layers += [BasicBlock(out_channels, out_channels, 1, activation) for _ in range(blocks - 1)]

@@ -71,8 +71,7 @@ class DistContext:
                 torch.cuda.set_device(device)
             dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
         if dist.get_world_size() != self.world_size:
-            raise RuntimeError(f"process group has {dist.get_world_size()} ranks, environment says "
-                               f"{self.world_size}")
+            raise RuntimeError(f"process group has {dist.get_world_size()} ranks, environment says {self.world_size}")
 
     def wrap(self, model: nn.Module, device: torch.device) -> nn.Module:
         """The model DDP trains (the module itself for one process)."""
@@ -113,8 +112,10 @@ class DistContext:
 def steps_per_rank(n_batches: int, world_size: int) -> int:
     """Steps of one epoch on each rank: the batches that fill a whole round of all ranks."""
     if n_batches < world_size:
-        raise ValueError(f"an epoch has {n_batches} batches, fewer than the {world_size} processes: "
-                         "use fewer processes, a smaller batch_size or more training data")
+        raise ValueError(
+            f"an epoch has {n_batches} batches, fewer than the {world_size} processes: "
+            "use fewer processes, a smaller batch_size or more training data"
+        )
     return n_batches // world_size
 
 

@@ -67,8 +67,9 @@ def weighted_nll(log_probs: Tensor, labels: Tensor, weights: Tensor) -> Tensor:
     return -(w * picked).sum() / w.sum().clamp_min(1e-12)
 
 
-def topk_weighted_cross_entropy(logits: Tensor, labels: Tensor, weights: Tensor,
-                                pixel_weights: Tensor | None = None, top_fraction: float = 0.15) -> Tensor:
+def topk_weighted_cross_entropy(
+    logits: Tensor, labels: Tensor, weights: Tensor, pixel_weights: Tensor | None = None, top_fraction: float = 0.15
+) -> Tensor:
     """FiDNet's loss term (docs/reference.md §3a): per-pixel weighted CE times `pixel_weights`
     (FiD: proj_mask * range / 100), then the mean of the largest `top_fraction` of all pixel losses
     (zeros included, as in the reference)."""
@@ -100,16 +101,18 @@ def _flatten(probs: Tensor, labels: Tensor) -> tuple[Tensor, Tensor]:
     return probs.movedim(1, -1).reshape(-1, c), labels.reshape(-1)
 
 
-def lovasz_softmax(probs: Tensor, labels: Tensor, ignore: int | None = 0, classes: str = "present",
-                   per_image: bool = False) -> Tensor:
+def lovasz_softmax(
+    probs: Tensor, labels: Tensor, ignore: int | None = 0, classes: str = "present", per_image: bool = False
+) -> Tensor:
     """Berman et al.'s Lovasz-softmax loss on probabilities (B, C, *S) and labels (B, *S).
 
     classes="present" averages over the classes present in the (non-ignored) labels, "all" over
     every class; per_image averages the loss of each image. The reference uses the defaults.
     """
     if per_image:
-        return torch.stack([lovasz_softmax(p[None], lab[None], ignore, classes)
-                            for p, lab in zip(probs, labels)]).mean()
+        return torch.stack(
+            [lovasz_softmax(p[None], lab[None], ignore, classes) for p, lab in zip(probs, labels)]
+        ).mean()
     p, lab = _flatten(probs.float(), labels)
     if ignore is not None:
         keep = lab != ignore
@@ -174,9 +177,15 @@ class SegmentationLoss(nn.Module):
 
     class_weights: Tensor  # a registered buffer; declared so the checker does not see Tensor | Module
 
-    def __init__(self, class_weights: Tensor, ignore_index: int = 0, lovasz_weight: float = 1.0,
-                 boundary_weight: float = 1.0, aux_weights: Sequence[float] = (1.0, 1.0, 1.0),
-                 prob_clamp: float | None = None):
+    def __init__(
+        self,
+        class_weights: Tensor,
+        ignore_index: int = 0,
+        lovasz_weight: float = 1.0,
+        boundary_weight: float = 1.0,
+        aux_weights: Sequence[float] = (1.0, 1.0, 1.0),
+        prob_clamp: float | None = None,
+    ):
         super().__init__()
         self.register_buffer("class_weights", torch.as_tensor(class_weights, dtype=torch.float32))
         self.ignore_index = ignore_index

@@ -19,8 +19,9 @@ from torch.optim import Optimizer
 
 
 class WarmupCosineRestarts:
-    def __init__(self, base_lr: float, max_lr: float, warmup_steps: int, cycle_steps: int,
-                 t_mult: int = 1, gamma: float = 1.0):
+    def __init__(
+        self, base_lr: float, max_lr: float, warmup_steps: int, cycle_steps: int, t_mult: int = 1, gamma: float = 1.0
+    ):
         if cycle_steps < 1 or warmup_steps < 0 or warmup_steps >= cycle_steps:
             raise ValueError(f"need 0 <= warmup_steps ({warmup_steps}) < cycle_steps ({cycle_steps})")
         if t_mult < 1:
@@ -50,8 +51,7 @@ class WarmupCosineRestarts:
 
 
 class FidnetManualSchedule:
-    TABLE = (0.0004, 0.0008, 0.0012, 0.0016, 0.002, 0.0016, 0.0012, 0.0008, 0.0012, 0.0006, 0.0008,
-             0.0004, 0.0002)
+    TABLE = (0.0004, 0.0008, 0.0012, 0.0016, 0.002, 0.0016, 0.0012, 0.0008, 0.0012, 0.0006, 0.0008, 0.0004, 0.0002)
     EPOCHS_PER_VALUE = 2
 
     def __init__(self, steps_per_epoch: int, stretch_to_epochs: int | None = None):

@@ -92,7 +92,7 @@ class TrainConfig:
 
 
 def resolve_device(name: str) -> torch.device:
-    """"auto" -> CUDA when present, else CPU; anything else as torch.device understands it."""
+    """ "auto" -> CUDA when present, else CPU; anything else as torch.device understands it."""
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     return torch.device(name)
@@ -102,8 +102,16 @@ LossFn = Callable[..., Tensor | tuple[Tensor, dict[str, float]]]
 
 
 class Trainer:
-    def __init__(self, model: nn.Module, config: TrainConfig, class_weights: Tensor, ignore_index: int = 0,
-                 *, loss_fn: LossFn | None = None, dist: DistContext | None = None):
+    def __init__(
+        self,
+        model: nn.Module,
+        config: TrainConfig,
+        class_weights: Tensor,
+        ignore_index: int = 0,
+        *,
+        loss_fn: LossFn | None = None,
+        dist: DistContext | None = None,
+    ):
         self.config = config
         self.dist = dist if dist is not None else DistContext.from_env()
         self.device = self.dist.device_for(resolve_device(config.device))
@@ -113,8 +121,13 @@ class Trainer:
         self.ignore_index = ignore_index
         self.class_weights = torch.as_tensor(class_weights, dtype=torch.float32)
         self.loss_fn: LossFn = loss_fn or SegmentationLoss(
-            self.class_weights, ignore_index, config.lovasz_weight, config.boundary_weight,
-            config.aux_weights, config.prob_clamp).to(self.device)
+            self.class_weights,
+            ignore_index,
+            config.lovasz_weight,
+            config.boundary_weight,
+            config.aux_weights,
+            config.prob_clamp,
+        ).to(self.device)
         self.use_amp = bool(config.amp and self.device.type == "cuda")
         self.optimizer = self._make_optimizer()
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.use_amp)
@@ -125,8 +138,7 @@ class Trainer:
         cfg = self.config
         params = [p for p in self.model.parameters() if p.requires_grad]
         if cfg.optimizer == "sgd":
-            return torch.optim.SGD(params, lr=cfg.min_lr, momentum=cfg.momentum,
-                                   weight_decay=cfg.weight_decay)
+            return torch.optim.SGD(params, lr=cfg.min_lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
         return torch.optim.AdamW(params, lr=cfg.lr, betas=cfg.betas, weight_decay=cfg.weight_decay)
 
     def make_schedule(self, steps_per_epoch: int):
@@ -194,17 +206,26 @@ class Trainer:
         ours = _jsonable(self._comparable_config())
         if _jsonable(theirs) != ours:
             diff = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
-            raise DataError(path, f"checkpoint was written with other training settings ({', '.join(diff)});"
-                                  " delete it to start afresh")
+            raise DataError(
+                path,
+                f"checkpoint was written with other training settings ({', '.join(diff)}); delete it to start afresh",
+            )
         if int(state.get("world_size", 1)) != self.dist.world_size:
-            raise DataError(path, f"checkpoint was written by {state.get('world_size', 1)} processes, this run "
-                                  f"has {self.dist.world_size}: resume with the same number")
+            raise DataError(
+                path,
+                f"checkpoint was written by {state.get('world_size', 1)} processes, this run "
+                f"has {self.dist.world_size}: resume with the same number",
+            )
         return state
 
     # ---- the loop -------------------------------------------------------------------------------
-    def fit(self, make_batches: Callable[[int], Iterable[tuple[Tensor, ...]]],
-            validate: Callable[[nn.Module], dict] | None, checkpoint: Path | None = None,
-            progress: bool = True) -> dict[str, Any]:
+    def fit(
+        self,
+        make_batches: Callable[[int], Iterable[tuple[Tensor, ...]]],
+        validate: Callable[[nn.Module], dict] | None,
+        checkpoint: Path | None = None,
+        progress: bool = True,
+    ) -> dict[str, Any]:
         """Train for config.epochs; leave the best state in the model; return a report.
 
         make_batches(epoch) yields (inputs, labels, *extras) batches (extras go to loss_fn);
@@ -235,8 +256,14 @@ class Trainer:
 
         schedule = None if steps_per_epoch is None else self.make_schedule(steps_per_epoch)
         total = None if steps_per_epoch is None else cfg.epochs * steps_per_epoch
-        bar = tqdm(total=total, initial=step, disable=not (progress and self.dist.is_main), desc="train",
-                   unit="it", leave=False)
+        bar = tqdm(
+            total=total,
+            initial=step,
+            disable=not (progress and self.dist.is_main),
+            desc="train",
+            unit="it",
+            leave=False,
+        )
         last_loss = math.nan
         try:
             for epoch in range(start_epoch, cfg.epochs):
@@ -267,13 +294,21 @@ class Trainer:
                         parts_sum[k] = parts_sum.get(k, 0.0) + v
                     step += 1
                     bar.update(1)
-                    bar.set_postfix(epoch=epoch, loss=f"{loss:.3f}", lr=f"{lr:.2e}",
-                                    val_miou=f"{best_score:.3f}" if best_epoch >= 0 else "-")
+                    bar.set_postfix(
+                        epoch=epoch,
+                        loss=f"{loss:.3f}",
+                        lr=f"{lr:.2e}",
+                        val_miou=f"{best_score:.3f}" if best_epoch >= 0 else "-",
+                    )
                 if not losses:
                     raise DataError(None, f"epoch {epoch} had no training batches")
                 last_loss = self.dist.mean(sum(losses) / len(losses))
-                record: dict[str, Any] = {"epoch": epoch, "loss": last_loss, "lr": lr,
-                                          **{k: v / len(losses) for k, v in parts_sum.items()}}
+                record: dict[str, Any] = {
+                    "epoch": epoch,
+                    "loss": last_loss,
+                    "lr": lr,
+                    **{k: v / len(losses) for k, v in parts_sum.items()},
+                }
                 if validate is not None:
                     metrics = None
                     if self.dist.is_main:  # one rank validates; all select the same best epoch
@@ -282,29 +317,38 @@ class Trainer:
                             metrics = validate(self.model)
                         self.model.train()
                     metrics = self.dist.broadcast(metrics)
-                    record.update({f"val_{k}": float(v) for k, v in metrics.items()
-                                   if isinstance(v, int | float)})
+                    record.update({f"val_{k}": float(v) for k, v in metrics.items() if isinstance(v, int | float)})
                     score = float(metrics[key])
                 else:
                     score = -last_loss  # nothing to validate on: keep the lowest training loss
                 if score > best_score:
                     best_score, best_epoch = score, epoch
-                    best_state = {k: v.detach().to("cpu", copy=True)
-                                  for k, v in self.model.state_dict().items()}
+                    best_state = {k: v.detach().to("cpu", copy=True) for k, v in self.model.state_dict().items()}
                 seconds += time.perf_counter() - t0
                 record["seconds"] = seconds
                 self.history.append(record)
                 bar.set_postfix(epoch=epoch, loss=f"{last_loss:.3f}", val_miou=f"{best_score:.3f}")
                 if checkpoint is not None and self.dist.is_main:
-                    self.save_checkpoint(Path(checkpoint), {
-                        "format": CHECKPOINT_FORMAT, "config": _jsonable(cfg.as_dict()), "seed": cfg.seed,
-                        "world_size": world,
-                        "epoch": epoch, "step": step, "seconds": seconds, "steps_per_epoch": steps_per_epoch,
-                        "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
-                        "scaler": self.scaler.state_dict() if self.use_amp else None,
-                        "best_score": best_score, "best_epoch": best_epoch, "best_state": best_state,
-                        "history": self.history,
-                    })
+                    self.save_checkpoint(
+                        Path(checkpoint),
+                        {
+                            "format": CHECKPOINT_FORMAT,
+                            "config": _jsonable(cfg.as_dict()),
+                            "seed": cfg.seed,
+                            "world_size": world,
+                            "epoch": epoch,
+                            "step": step,
+                            "seconds": seconds,
+                            "steps_per_epoch": steps_per_epoch,
+                            "model": self.model.state_dict(),
+                            "optimizer": self.optimizer.state_dict(),
+                            "scaler": self.scaler.state_dict() if self.use_amp else None,
+                            "best_score": best_score,
+                            "best_epoch": best_epoch,
+                            "best_state": best_state,
+                            "history": self.history,
+                        },
+                    )
                 self.dist.barrier()  # no rank runs ahead of the checkpoint it may have to resume from
         finally:
             bar.close()

@@ -15,5 +15,15 @@ from lzbench.pipeline.spherical import (
     project_spherical,
 )
 
-__all__ = ["OrthoProjection", "SENSOR_FOV", "SphericalProjection", "backproject_ortho", "knn_backproject",
-           "nla_backproject", "normalise", "prelabel", "project_ortho", "project_spherical"]
+__all__ = [
+    "OrthoProjection",
+    "SENSOR_FOV",
+    "SphericalProjection",
+    "backproject_ortho",
+    "knn_backproject",
+    "nla_backproject",
+    "normalise",
+    "prelabel",
+    "project_ortho",
+    "project_spherical",
+]

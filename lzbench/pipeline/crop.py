@@ -32,9 +32,15 @@ def _timed_crop(pmap: PointMap, centre: np.ndarray, size, pose, index: int) -> C
     t0 = time.perf_counter()
     cloud = pmap.crop_box(centre[:2], size)
     ms = (time.perf_counter() - t0) * 1e3
-    return Crop(cloud=cloud, centre=np.asarray(centre, np.float64)[:3].copy(), size=tuple(size),
-                pose=None if pose is None else np.array(pose), index=index, sequence=pmap.sequence,
-                crop_ms=ms)
+    return Crop(
+        cloud=cloud,
+        centre=np.asarray(centre, np.float64)[:3].copy(),
+        size=tuple(size),
+        pose=None if pose is None else np.array(pose),
+        index=index,
+        sequence=pmap.sequence,
+        crop_ms=ms,
+    )
 
 
 def algorithm1_steps(n_poses: int, lag: int = 10, every: int = 1) -> list[tuple[int, int]]:
@@ -45,17 +51,24 @@ def algorithm1_steps(n_poses: int, lag: int = 10, every: int = 1) -> list[tuple[
     return [(k, max(k - lag, 0)) for k in range(start, n_poses, max(int(every), 1))]
 
 
-def inference_crops(pmap: PointMap, poses: np.ndarray, size=(100.0, 100.0), lag: int = 10,
-                    every: int = 1) -> Iterator[Crop]:
+def inference_crops(
+    pmap: PointMap, poses: np.ndarray, size=(100.0, 100.0), lag: int = 10, every: int = 1
+) -> Iterator[Crop]:
     """Algorithm 1 on a finished map: for k = lag, lag + every, ..., a crop centred on pose k - lag."""
     poses = np.asarray(poses, np.float64).reshape(-1, 4, 4)
     for i, (k, c) in enumerate(algorithm1_steps(len(poses), lag, every)):
         yield _timed_crop(pmap, poses[c, :3, 3], size, poses[k], index=i)
 
 
-def stream_crops(frames: Iterable[Frame], size=(100.0, 100.0), lag: int = 10, every: int = 1,
-                 at: Iterable[int] | None = None, pmap: PointMap | None = None,
-                 motion_compensate: bool = True) -> Iterator[Crop]:
+def stream_crops(
+    frames: Iterable[Frame],
+    size=(100.0, 100.0),
+    lag: int = 10,
+    every: int = 1,
+    at: Iterable[int] | None = None,
+    pmap: PointMap | None = None,
+    motion_compensate: bool = True,
+) -> Iterator[Crop]:
     """Algorithm 1 in real time: add each scan to `pmap` (a new map if None), then at k >= lag (every
     `every`th, or only the frame numbers in `at`) cut the box centred on the pose k - lag."""
     pmap = pmap if pmap is not None else PointMap()
@@ -72,8 +85,9 @@ def stream_crops(frames: Iterable[Frame], size=(100.0, 100.0), lag: int = 10, ev
             i += 1
 
 
-def training_crops(pmap: PointMap, n: int, size=(100.0, 100.0), min_points: int = 200_000, seed: int = 0,
-                   max_draws: int | None = None) -> list[Crop]:
+def training_crops(
+    pmap: PointMap, n: int, size=(100.0, 100.0), min_points: int = 200_000, seed: int = 0, max_draws: int | None = None
+) -> list[Crop]:
     """`n` random boxes with at least `min_points` points each (module docstring); raises DataError
     when `max_draws` (default 50 n + 100) draws do not give enough, naming what the map holds."""
     if n <= 0:
@@ -98,6 +112,9 @@ def training_crops(pmap: PointMap, n: int, size=(100.0, 100.0), min_points: int 
             crops.append(crop)
             if len(crops) == n:
                 return crops
-    raise DataError(None, f"only {len(crops)} of {n} random {sx:g} x {sy:g} m crops reached {min_points:,} "
-                    f"points in {max_draws} draws (largest {best:,}; the map has {len(pmap):,} points over "
-                    f"{x1 - x0:.0f} x {y1 - y0:.0f} m); lower min_points or use a denser map")
+    raise DataError(
+        None,
+        f"only {len(crops)} of {n} random {sx:g} x {sy:g} m crops reached {min_points:,} "
+        f"points in {max_draws} draws (largest {best:,}; the map has {len(pmap):,} points over "
+        f"{x1 - x0:.0f} x {y1 - y0:.0f} m); lower min_points or use a denser map",
+    )

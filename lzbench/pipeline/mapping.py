@@ -114,8 +114,14 @@ class _Chunk:
 class PointMap:
     """Full-resolution world map, incremental, with a 2-D grid index (module docstring)."""
 
-    def __init__(self, cell: float = 5.0, scan_period: float | None = None, voxel: float | None = None,
-                 merge_factor: float = 2.0, sequence: str = "00"):
+    def __init__(
+        self,
+        cell: float = 5.0,
+        scan_period: float | None = None,
+        voxel: float | None = None,
+        merge_factor: float = 2.0,
+        sequence: str = "00",
+    ):
         if not cell > 0:
             raise ValueError(f"cell must be positive, got {cell}")
         self.cell = float(cell)
@@ -179,8 +185,9 @@ class PointMap:
         values = {}
         for name in self.fields:
             v = getattr(cloud, name)
-            values[name] = (np.zeros(len(world), _FIELD_DTYPES[name]) if v is None
-                            else np.asarray(v, _FIELD_DTYPES[name]))
+            values[name] = (
+                np.zeros(len(world), _FIELD_DTYPES[name]) if v is None else np.asarray(v, _FIELD_DTYPES[name])
+            )
         if self.voxel and len(world):  # optional: keep the first point of each voxel of this scan
             q = np.floor(world / self.voxel).astype(np.int64)
             _, keep = np.unique(q, axis=0, return_index=True)
@@ -192,8 +199,9 @@ class PointMap:
             return
         keys = self._keys(world[:, 0], world[:, 1])
         order = np.argsort(keys, kind="stable")
-        chunk = _Chunk.from_sorted(keys[order], world[order, 0], world[order, 1], world[order, 2],
-                                   {k: v[order] for k, v in values.items()})
+        chunk = _Chunk.from_sorted(
+            keys[order], world[order, 0], world[order, 1], world[order, 2], {k: v[order] for k, v in values.items()}
+        )
         lo, hi = world.min(axis=0), world.max(axis=0)
         self.x_min, self.x_max = min(self.x_min, lo[0]), max(self.x_max, hi[0])
         self.y_min, self.y_max = min(self.y_min, lo[1]), max(self.y_max, hi[1])
@@ -208,9 +216,13 @@ class PointMap:
         keys = np.concatenate([c.keys() for c in chunks])
         order = np.argsort(keys, kind="stable")  # timsort: sorted runs merge in linear time
         cat = lambda arrs: np.concatenate(arrs).take(order)  # noqa: E731
-        return _Chunk.from_sorted(keys.take(order), cat([c.x for c in chunks]), cat([c.y for c in chunks]),
-                                  cat([c.z for c in chunks]),
-                                  fields={k: cat([c.fields[k] for c in chunks]) for k in chunks[0].fields})
+        return _Chunk.from_sorted(
+            keys.take(order),
+            cat([c.x for c in chunks]),
+            cat([c.y for c in chunks]),
+            cat([c.z for c in chunks]),
+            fields={k: cat([c.fields[k] for c in chunks]) for k in chunks[0].fields},
+        )
 
     def compact(self) -> None:
         """Merge every chunk into one (fastest queries)."""
@@ -221,8 +233,14 @@ class PointMap:
     @property
     def bounds(self) -> tuple[float, float, float, float, float, float]:
         """x_min, x_max, y_min, y_max, z_min, z_max of the map (world frame)."""
-        return (float(self.x_min), float(self.x_max), float(self.y_min), float(self.y_max),
-                float(self.z_min), float(self.z_max))
+        return (
+            float(self.x_min),
+            float(self.x_max),
+            float(self.y_min),
+            float(self.y_max),
+            float(self.z_min),
+            float(self.z_max),
+        )
 
     def crop_box(self, centre_xy: np.ndarray, size=(100.0, 100.0)) -> PointCloud:
         """Points with x in [cx - sx/2, cx + sx/2) and y likewise, over the map's full z range, in the
@@ -236,8 +254,9 @@ class PointMap:
         origin = np.array([cx, cy, z0])
         names = self.fields or ()
         if not self._chunks:
-            return PointCloud(np.zeros((0, 3), np.float32), origin=origin,
-                              **{k: np.zeros(0, _FIELD_DTYPES[k]) for k in names})
+            return PointCloud(
+                np.zeros((0, 3), np.float32), origin=origin, **{k: np.zeros(0, _FIELD_DTYPES[k]) for k in names}
+            )
         c = self.cell
         cy1, cy2 = int(np.floor(y1 / c)), int(np.floor(y2 / c))
         cx1, cx2 = np.int64(np.floor(x1 / c)) + _OFFSET, np.int64(np.floor(x2 / c)) + _OFFSET
@@ -297,8 +316,9 @@ class PointMap:
         return PointCloud(xyz, **{k: np.concatenate([c.fields[k] for c in self._chunks]) for k in names})
 
 
-def build_map(frames: Iterable[Frame], motion_compensate: bool = True, progress: bool = False,
-              **map_options) -> PointMap:
+def build_map(
+    frames: Iterable[Frame], motion_compensate: bool = True, progress: bool = False, **map_options
+) -> PointMap:
     """A compacted `PointMap` of all `frames` (options: cell, scan_period, voxel, sequence)."""
     pmap = PointMap(**map_options)
     it = frames

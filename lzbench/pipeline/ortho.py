@@ -67,11 +67,20 @@ class OrthoProjection:
     the projection's time.
     """
 
-    def __init__(self, image: np.ndarray, mask: np.ndarray, idx: np.ndarray, px: np.ndarray | None = None,
-                 py: np.ndarray | None = None, channels: tuple[str, ...] = CHANNEL_NAMES,
-                 xyz: np.ndarray | None = None, pixel_m: tuple[float, float] = (0.0, 0.0),
-                 bounds: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
-                 slot: np.ndarray | None = None, outside: int = 0):
+    def __init__(
+        self,
+        image: np.ndarray,
+        mask: np.ndarray,
+        idx: np.ndarray,
+        px: np.ndarray | None = None,
+        py: np.ndarray | None = None,
+        channels: tuple[str, ...] = CHANNEL_NAMES,
+        xyz: np.ndarray | None = None,
+        pixel_m: tuple[float, float] = (0.0, 0.0),
+        bounds: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+        slot: np.ndarray | None = None,
+        outside: int = 0,
+    ):
         if (px is None or py is None) and slot is None:
             raise ValueError("an OrthoProjection needs px and py, or slot")
         self.image, self.mask, self.idx = image, mask, idx
@@ -86,8 +95,10 @@ class OrthoProjection:
         pts = self.slot if self._px is None else self._px
         assert pts is not None  # the constructor requires px and py, or slot
         n = len(pts)
-        return (f"OrthoProjection(shape={self.shape}, points={n}, "
-                f"channels={self.channels}, pixel_m={self.pixel_m}, outside={self.outside})")
+        return (
+            f"OrthoProjection(shape={self.shape}, points={n}, "
+            f"channels={self.channels}, pixel_m={self.pixel_m}, outside={self.outside})"
+        )
 
     def _pixels_from_slot(self) -> None:
         assert self.slot is not None  # only called when px / py were left out, so slot was given
@@ -225,7 +236,7 @@ def _extrema(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         step = max(_BLOCK // _LANES, 1)
         row_lo, row_hi = rows[:step].min(axis=0), rows[:step].max(axis=0)
         for r in range(step, len(rows), step):  # min and max of a block while it is in cache
-            blk = rows[r:r + step]
+            blk = rows[r : r + step]
             np.minimum(row_lo, blk.min(axis=0), out=row_lo)
             np.maximum(row_hi, blk.max(axis=0), out=row_hi)
         lo = np.minimum(lo, row_lo.reshape(_LANES, 3).min(axis=0))
@@ -281,7 +292,7 @@ class _KeyPacker:
 
     def reduce(self, slot: np.ndarray) -> None:
         """Fold the keys written by the last `pack` into the per-pixel best."""
-        self.ufunc.at(self.best, slot, self.keys[:self._k])
+        self.ufunc.at(self.best, slot, self.keys[: self._k])
 
     def winners(self) -> np.ndarray:
         """(n_pixels,) int64 winning point per pixel, -1 where none (the outside slot dropped)."""
@@ -313,17 +324,17 @@ def pixel_winners(slot: np.ndarray, key: np.ndarray, n_pixels: int, largest: boo
     """
     key = np.asarray(key)
     n = len(key)
-    if (key.dtype != np.float32 or not n or n >= 1 << 32 or not _LITTLE_ENDIAN
-            or np.isnan(lo := key.min())):
+    if key.dtype != np.float32 or not n or n >= 1 << 32 or not _LITTLE_ENDIAN or np.isnan(lo := key.min()):
         return _pixel_winners_exact(slot, key, n_pixels, largest)
     packer = _KeyPacker(n_pixels, largest, signed=bool(lo < 0), block=min(n, _BLOCK))
     for s in range(0, n, _BLOCK):
-        packer.add(slot[s:s + _BLOCK], key[s:s + _BLOCK], s)
+        packer.add(slot[s : s + _BLOCK], key[s : s + _BLOCK], s)
     return packer.winners()
 
 
-def _minmax_slots(xyz: np.ndarray, lo: np.ndarray, hi: np.ndarray, h: int, w: int, winner: str
-                  ) -> tuple[np.ndarray, np.ndarray]:
+def _minmax_slots(
+    xyz: np.ndarray, lo: np.ndarray, hi: np.ndarray, h: int, w: int, winner: str
+) -> tuple[np.ndarray, np.ndarray]:
     """The minmax pixels of every float32 point and the pixel winners, fused in one blocked pass.
 
     Per block of points: each axis is ``((v - min) / (max - min)) * (n - 1)`` in float32 (the
@@ -348,11 +359,10 @@ def _minmax_slots(xyz: np.ndarray, lo: np.ndarray, hi: np.ndarray, h: int, w: in
     tx, ty = np.empty(m, np.float32), np.empty(m, np.float32)
     squares = np.empty(3 * m if winner == "nearest" else 0, np.float32)
     sx, sy = (np.empty(m, np.float64) for _ in range(2)) if wide else (tx, ty)
-    packer = _KeyPacker(h * w, largest=winner == "highest", signed=winner != "nearest" and lo[2] < 0,
-                        block=m)
+    packer = _KeyPacker(h * w, largest=winner == "highest", signed=winner != "nearest" and lo[2] < 0, block=m)
     slot = np.empty(n, np.int64)
     for s in range(0, n, _BLOCK):
-        blk = xyz[s:s + _BLOCK]
+        blk = xyz[s : s + _BLOCK]
         k = len(blk)
         for col, t, (lo_a, ext, scale, mid) in ((blk[:, 0], tx[:k], ops[0]), (blk[:, 1], ty[:k], ops[1])):
             np.subtract(col, lo_a, out=t)
@@ -367,26 +377,28 @@ def _minmax_slots(xyz: np.ndarray, lo: np.ndarray, hi: np.ndarray, h: int, w: in
             np.copyto(fy, ty[:k])
         fy *= w
         fy += fx
-        np.copyto(slot[s:s + k], fy, casting="unsafe")
+        np.copyto(slot[s : s + k], fy, casting="unsafe")
         if winner == "nearest":  # squared range, summed as `squared_range` does: (x^2 + y^2) + z^2
-            sq = np.square(blk.reshape(-1), out=squares[:3 * k]).reshape(k, 3)  # one contiguous pass
+            sq = np.square(blk.reshape(-1), out=squares[: 3 * k]).reshape(k, 3)  # one contiguous pass
             v = np.add(sq[:, 0], sq[:, 1], out=packer.high[:k])
             v += sq[:, 2]
-            packer.add(slot[s:s + k], v, s, canonical=True)
+            packer.add(slot[s : s + k], v, s, canonical=True)
         else:
-            packer.add(slot[s:s + k], blk[:, 2], s)
+            packer.add(slot[s : s + k], blk[:, 2], s)
     return slot, packer.winners()
 
 
-def _metric_pixels(x: np.ndarray, y: np.ndarray, h: int, w: int, pixel_m: float | None,
-                   centre: Sequence[float] | None):
+def _metric_pixels(x: np.ndarray, y: np.ndarray, h: int, w: int, pixel_m: float | None, centre: Sequence[float] | None):
     """Metric-scale pixels: (px, py, outside count, pixel_m, bounds); outside points get -1 on both."""
     if len(x):
         x_lo, x_hi, y_lo, y_hi = x.min(), x.max(), y.min(), y.max()
     else:
         x_lo = x_hi = y_lo = y_hi = x.dtype.type(0)
-    cx, cy = ((float(x_lo) + float(x_hi)) / 2, (float(y_lo) + float(y_hi)) / 2) if centre is None \
+    cx, cy = (
+        ((float(x_lo) + float(x_hi)) / 2, (float(y_lo) + float(y_hi)) / 2)
+        if centre is None
         else (float(centre[0]), float(centre[1]))
+    )
     if pixel_m is None:
         extent = max(float(x_hi - x_lo) / max(w - 1, 1), float(y_hi - y_lo) / max(h - 1, 1))
         pixel_m = extent if extent > 0 else 1.0
@@ -402,10 +414,17 @@ def _metric_pixels(x: np.ndarray, y: np.ndarray, h: int, w: int, pixel_m: float 
     return px, py, outside, pixel_m, bounds
 
 
-def project_ortho(xyz: np.ndarray, intensity: np.ndarray | None, size: int | Sequence[int] = 300,
-                  winner: str = "highest", scale: str = "minmax", pixel_m: float | None = None,
-                  channels: Sequence[str] = CHANNEL_NAMES, centre: Sequence[float] | None = None,
-                  drop_index0: bool = False) -> OrthoProjection:
+def project_ortho(
+    xyz: np.ndarray,
+    intensity: np.ndarray | None,
+    size: int | Sequence[int] = 300,
+    winner: str = "highest",
+    scale: str = "minmax",
+    pixel_m: float | None = None,
+    channels: Sequence[str] = CHANNEL_NAMES,
+    centre: Sequence[float] | None = None,
+    drop_index0: bool = False,
+) -> OrthoProjection:
     """Project (N, 3) points top-down into a (len(channels), H, W) image (module docstring for options).
 
     `intensity` may be None (zeros). Raises DataError for malformed arrays, ValueError for bad options.
@@ -472,12 +491,24 @@ def project_ortho(xyz: np.ndarray, intensity: np.ndarray | None, size: int | Seq
         if "range" in channels:
             values["range"] = point_range(pts)
         if "intensity" in channels:
-            values["intensity"] = (np.zeros(len(won), np.float32) if intensity is None
-                                   else np.asarray(intensity).take(won))
+            values["intensity"] = (
+                np.zeros(len(won), np.float32) if intensity is None else np.asarray(intensity).take(won)
+            )
         for c, name in enumerate(channels):
             image[c][mask] = values[name]
-    return OrthoProjection(image=image, mask=mask, idx=idx, px=px, py=py, channels=channels, xyz=xyz,
-                           pixel_m=pixel, bounds=bounds, slot=slot, outside=outside)
+    return OrthoProjection(
+        image=image,
+        mask=mask,
+        idx=idx,
+        px=px,
+        py=py,
+        channels=channels,
+        xyz=xyz,
+        pixel_m=pixel,
+        bounds=bounds,
+        slot=slot,
+        outside=outside,
+    )
 
 
 def backproject_ortho(pixel_labels: np.ndarray, proj: OrthoProjection) -> np.ndarray:
@@ -516,8 +547,9 @@ def kitti_stats(channels: Sequence[str] = CHANNEL_NAMES) -> tuple[np.ndarray, np
     return KITTI_MEAN[order].copy(), KITTI_STD[order].copy()
 
 
-def channel_stats(projections: Iterable[OrthoProjection] | Iterable[tuple[np.ndarray, np.ndarray]],
-                  min_std: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+def channel_stats(
+    projections: Iterable[OrthoProjection] | Iterable[tuple[np.ndarray, np.ndarray]], min_std: float = 1e-3
+) -> tuple[np.ndarray, np.ndarray]:
     """Per-channel mean and std over the filled pixels of a training split's projections.
 
     Accepts projections (anything with `.image` and `.mask`) or (image, mask) pairs. Accumulates in

@@ -73,17 +73,38 @@ def patch_stats(xyz: np.ndarray, patch: float = 3.0, origin=None) -> dict[str, n
         raise ValueError(f"patch size must be positive, got {patch}")
     if len(xyz) == 0:
         empty = np.zeros(0)
-        return {"cell": np.zeros(0, np.int64), "grid": np.zeros((0, 2), np.int64), "n": np.zeros(0, np.int64),
-                "mean_z": empty, "std_z": empty, "min_z": empty, "max_z": empty, "max_dev": empty,
-                "z_range": empty, "slope_deg": empty, "fit_ok": np.zeros(0, bool)}
+        return {
+            "cell": np.zeros(0, np.int64),
+            "grid": np.zeros((0, 2), np.int64),
+            "n": np.zeros(0, np.int64),
+            "mean_z": empty,
+            "std_z": empty,
+            "min_z": empty,
+            "max_z": empty,
+            "max_dev": empty,
+            "z_range": empty,
+            "slope_deg": empty,
+            "fit_ok": np.zeros(0, bool),
+        }
     xyz = xyz.astype(np.float64, copy=False)
     cell, grid, lx, ly = _cells(xyz, float(patch), origin)
     m = len(grid)
     z = xyz[:, 2] - xyz[:, 2].min()  # shift so the sums of squares do not cancel at large altitudes
     n = np.bincount(cell, minlength=m)
-    s = {name: np.bincount(cell, weights=w, minlength=m) for name, w in
-         (("x", lx), ("y", ly), ("z", z), ("xx", lx * lx), ("yy", ly * ly), ("xy", lx * ly),
-          ("xz", lx * z), ("yz", ly * z), ("zz", z * z))}
+    s = {
+        name: np.bincount(cell, weights=w, minlength=m)
+        for name, w in (
+            ("x", lx),
+            ("y", ly),
+            ("z", z),
+            ("xx", lx * lx),
+            ("yy", ly * ly),
+            ("xy", lx * ly),
+            ("xz", lx * z),
+            ("yz", ly * z),
+            ("zz", z * z),
+        )
+    }
     mx, my, mz = s["x"] / n, s["y"] / n, s["z"] / n
     # centred second moments (sums)
     cxx = s["xx"] - n * mx * mx
@@ -104,30 +125,51 @@ def patch_stats(xyz: np.ndarray, patch: float = 3.0, origin=None) -> dict[str, n
     np.minimum.at(zmin, cell, z)
     np.maximum.at(zmax, cell, z)
     shift = xyz[:, 2].min()
-    return {"cell": cell, "grid": grid, "n": n, "mean_z": mz + shift, "std_z": np.sqrt(var_z),
-            "min_z": zmin + shift, "max_z": zmax + shift, "max_dev": np.maximum(zmax - mz, mz - zmin),
-            "z_range": zmax - zmin, "slope_deg": slope, "fit_ok": fit_ok}
+    return {
+        "cell": cell,
+        "grid": grid,
+        "n": n,
+        "mean_z": mz + shift,
+        "std_z": np.sqrt(var_z),
+        "min_z": zmin + shift,
+        "max_z": zmax + shift,
+        "max_dev": np.maximum(zmax - mz, mz - zmin),
+        "z_range": zmax - zmin,
+        "slope_deg": slope,
+        "fit_ok": fit_ok,
+    }
 
 
-def patch_labels(stats: dict[str, np.ndarray], max_std: float = 0.5, max_dev: float = 6.0,
-                 min_points: int = 15, max_slope_deg: float = 5.0,
-                 deviation: str = "from-mean") -> np.ndarray:
+def patch_labels(
+    stats: dict[str, np.ndarray],
+    max_std: float = 0.5,
+    max_dev: float = 6.0,
+    min_points: int = 15,
+    max_slope_deg: float = 5.0,
+    deviation: str = "from-mean",
+) -> np.ndarray:
     """(M,) uint8 label per patch from `patch_stats`: LZ if every test passes, 0 if the patch has
     `min_points` points or fewer (the paper's "more than 15"), else non-LZ."""
     if deviation not in DEVIATIONS:
         raise ValueError(f"deviation must be one of {DEVIATIONS}, got {deviation!r}")
     dev = stats["max_dev"] if deviation == "from-mean" else stats["z_range"]
     with np.errstate(invalid="ignore"):  # slope is NaN where the fit failed; NaN < x is False
-        safe = ((stats["std_z"] < max_std) & (dev < max_dev) & stats["fit_ok"]
-                & (stats["slope_deg"] < max_slope_deg))
+        safe = (stats["std_z"] < max_std) & (dev < max_dev) & stats["fit_ok"] & (stats["slope_deg"] < max_slope_deg)
     out = np.where(safe, LZ, NON_LZ).astype(np.uint8)
     out[stats["n"] <= min_points] = UNLABELED
     return out
 
 
-def prelabel(xyz: np.ndarray, patch: float = 3.0, max_std: float = 0.5, max_dev: float = 6.0,
-             min_points: int = 15, max_slope_deg: float = 5.0, deviation: str = "from-mean",
-             origin=None) -> np.ndarray:
+def prelabel(
+    xyz: np.ndarray,
+    patch: float = 3.0,
+    max_std: float = 0.5,
+    max_dev: float = 6.0,
+    min_points: int = 15,
+    max_slope_deg: float = 5.0,
+    deviation: str = "from-mean",
+    origin=None,
+) -> np.ndarray:
     """(N,) uint8 per point: 1 LZ, 2 non-LZ, 0 unknown (sparse patch). See the module docstring."""
     stats = patch_stats(xyz, patch, origin)
     if not len(stats["cell"]):

@@ -60,8 +60,15 @@ def _skew_exp(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(theta) * kx + (1 - np.cos(theta)) * kx @ kx
 
 
-def icp_scipy(source: np.ndarray, target: np.ndarray, max_distance: float, init: np.ndarray,
-              point_to_plane: bool = True, max_iterations: int = 40, tol: float = 1e-6) -> np.ndarray:
+def icp_scipy(
+    source: np.ndarray,
+    target: np.ndarray,
+    max_distance: float,
+    init: np.ndarray,
+    point_to_plane: bool = True,
+    max_iterations: int = 40,
+    tol: float = 1e-6,
+) -> np.ndarray:
     """4x4 transform taking `source` onto `target` (both (N, 3)), by Gauss-Newton ICP."""
     from scipy.spatial import cKDTree
 
@@ -81,8 +88,10 @@ def icp_scipy(source: np.ndarray, target: np.ndarray, max_distance: float, init:
             jac = np.hstack([np.cross(p, n), n])  # d residual / d (rotation, translation)
             res = np.einsum("ij,ij->i", p - q, n)
         else:
-            jac = np.concatenate([np.stack([np.cross(p, e) for e in np.eye(3)], axis=1),
-                                  np.broadcast_to(np.eye(3), (len(p), 3, 3))], axis=2).reshape(-1, 6)
+            jac = np.concatenate(
+                [np.stack([np.cross(p, e) for e in np.eye(3)], axis=1), np.broadcast_to(np.eye(3), (len(p), 3, 3))],
+                axis=2,
+            ).reshape(-1, 6)
             res = (p - q).reshape(-1)
         delta = np.linalg.lstsq(jac, -res, rcond=None)[0]
         step = np.eye(4)
@@ -102,9 +111,16 @@ def _to_o3d(xyz: np.ndarray):
     return pc
 
 
-def register_scans(frames: Sequence[Frame], initial: np.ndarray | None = None, voxel: float = 0.5,
-                   max_distance: float = 2.0, map_radius: float = 80.0, method: str = "point-to-plane",
-                   max_iterations: int = 40, backend: str = "auto") -> np.ndarray:
+def register_scans(
+    frames: Sequence[Frame],
+    initial: np.ndarray | None = None,
+    voxel: float = 0.5,
+    max_distance: float = 2.0,
+    map_radius: float = 80.0,
+    method: str = "point-to-plane",
+    max_iterations: int = 40,
+    backend: str = "auto",
+) -> np.ndarray:
     """(K, 4, 4) estimated sensor-to-world poses of `frames` (module docstring)."""
     if method not in ("point-to-plane", "point-to-point"):
         raise ValueError(f"method must be 'point-to-plane' or 'point-to-point', got {method!r}")
@@ -117,8 +133,7 @@ def register_scans(frames: Sequence[Frame], initial: np.ndarray | None = None, v
         import open3d as o3d
 
         reg = o3d.pipelines.registration
-        estimation = reg.TransformationEstimationPointToPlane() if plane else \
-            reg.TransformationEstimationPointToPoint()
+        estimation = reg.TransformationEstimationPointToPlane() if plane else reg.TransformationEstimationPointToPoint()
         criteria = reg.ICPConvergenceCriteria(max_iteration=max_iterations)
 
         def align(src: np.ndarray, dst: np.ndarray, guess: np.ndarray) -> np.ndarray:
@@ -128,6 +143,7 @@ def register_scans(frames: Sequence[Frame], initial: np.ndarray | None = None, v
             result = reg.registration_icp(_to_o3d(src), target, max_distance, guess, estimation, criteria)
             return np.asarray(result.transformation)
     else:
+
         def align(src: np.ndarray, dst: np.ndarray, guess: np.ndarray) -> np.ndarray:
             return icp_scipy(src, dst, max_distance, guess, plane, max_iterations)
 
@@ -170,5 +186,10 @@ def trajectory_drift(estimate: np.ndarray, truth: np.ndarray) -> dict[str, float
     path = float(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1).sum())
     r = aligned[-1, :3, :3].T @ gt[-1, :3, :3]
     angle = float(np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1))))
-    return {"final_m": float(err[-1]), "ate_rmse_m": float(np.sqrt(np.mean(err**2))), "path_m": path,
-            "drift_pct": float(100 * err[-1] / path) if path > 0 else 0.0, "final_rot_deg": angle}
+    return {
+        "final_m": float(err[-1]),
+        "ate_rmse_m": float(np.sqrt(np.mean(err**2))),
+        "path_m": path,
+        "drift_pct": float(100 * err[-1] / path) if path > 0 else 0.0,
+        "final_rot_deg": angle,
+    }

@@ -86,9 +86,15 @@ class SphericalProjection:
         return self.mask.shape
 
 
-def project_spherical(xyz: np.ndarray, intensity: np.ndarray | None, H: int = 16, W: int = 2048,
-                      fov_up: float = 15.0, fov_down: float = -15.0, fov_h: float = 360.0
-                      ) -> SphericalProjection:
+def project_spherical(
+    xyz: np.ndarray,
+    intensity: np.ndarray | None,
+    H: int = 16,
+    W: int = 2048,
+    fov_up: float = 15.0,
+    fov_down: float = -15.0,
+    fov_h: float = 360.0,
+) -> SphericalProjection:
     """Range image of a scan in its sensor frame (module docstring); `fov_h` is centred on +x."""
     xyz = np.asarray(xyz)
     if xyz.ndim != 2 or xyz.shape[1] != 3:
@@ -156,7 +162,7 @@ def _knn_votes(d: np.ndarray, knn: int, cutoff: np.float32) -> np.ndarray:
         return d <= cutoff
     # numpy's vectorised sort of short rows beats np.partition here; only the k-th value is needed
     srt = np.sort(d, axis=1)
-    kth = srt[:, knn - 1:knn]
+    kth = srt[:, knn - 1 : knn]
     votes = d <= np.minimum(kth, cutoff)
     # A row whose (k+1)-th value equals its k-th has more than knn entries <= kth: a tie at kth.
     # Ties beyond the cutoff never vote, so only ties within it need the exact selection.
@@ -169,9 +175,17 @@ def _knn_votes(d: np.ndarray, knn: int, cutoff: np.float32) -> np.ndarray:
     return votes
 
 
-def knn_backproject(pred_image: np.ndarray, proj, knn: int = 7, search: int = 7, sigma: float = 1.0,
-                    cutoff: float = 2.0, fallback: str = "non-lz", nclasses: int = 3,
-                    chunk: int = 1 << 14) -> np.ndarray:
+def knn_backproject(
+    pred_image: np.ndarray,
+    proj,
+    knn: int = 7,
+    search: int = 7,
+    sigma: float = 1.0,
+    cutoff: float = 2.0,
+    fallback: str = "non-lz",
+    nclasses: int = 3,
+    chunk: int = 1 << 14,
+) -> np.ndarray:
     """(N,) uint8 labels by RangeNet++ KNN voting in each point's search x search window.
 
     For point i in pixel (py, px): neighbour ranges from the zero-padded range image, empty pixels
@@ -273,7 +287,7 @@ def nla_backproject(pred_image: np.ndarray, proj, size: int = 5, ignore_empty: b
     out = classes[base].copy()
     unmatched = np.flatnonzero(inside & (ranges[base] != point_range))
     for start in range(0, len(unmatched), 1 << 17):  # chunks bound the (M, size^2) temporaries
-        sel = unmatched[start:start + (1 << 17)]
+        sel = unmatched[start : start + (1 << 17)]
         window = base[sel, None] + offsets[None, :]
         best = np.argmin(np.abs(ranges[window] - point_range[sel, None]), axis=1)
         out[sel] = classes[np.take_along_axis(window, best[:, None], axis=1)[:, 0]]

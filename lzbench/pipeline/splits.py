@@ -37,8 +37,15 @@ def clear_cache() -> None:
 def _dataset_key(dataset: Dataset) -> tuple:
     root = dataset.ensure_ready()
     splits = getattr(dataset, "_splits", None)
-    return (type(dataset).__module__, type(dataset).__qualname__, dataset.name, str(root), dataset.scale,
-            dataset.seed, repr(splits))
+    return (
+        type(dataset).__module__,
+        type(dataset).__qualname__,
+        dataset.name,
+        str(root),
+        dataset.scale,
+        dataset.seed,
+        repr(splits),
+    )
 
 
 def split_map(dataset: Dataset, split: str, sequence: str) -> PointMap:
@@ -56,8 +63,16 @@ def _even_counts(n: int, parts: int) -> list[int]:
 
 def map_crops(dataset: Dataset, split: str, scale: Scale, seed: int = 0) -> list[Crop]:
     """Training crops (split "train") or Algorithm-1 crops (any other split); module docstring."""
-    key = (_dataset_key(dataset), split, scale.name, scale.train_crops, scale.val_crops,
-           scale.min_crop_points, scale.crop_size_m, seed if split == "train" else None)
+    key = (
+        _dataset_key(dataset),
+        split,
+        scale.name,
+        scale.train_crops,
+        scale.val_crops,
+        scale.min_crop_points,
+        scale.crop_size_m,
+        seed if split == "train" else None,
+    )
     if key in _CROPS:
         return _CROPS[key]
     seqs = dataset.sequences(split)
@@ -66,21 +81,22 @@ def map_crops(dataset: Dataset, split: str, scale: Scale, seed: int = 0) -> list
     if split == "train":
         for j, (seq, n) in enumerate(zip(seqs, _even_counts(scale.train_crops, len(seqs)))):
             pmap = split_map(dataset, split, seq.name)
-            crops += training_crops(pmap, n, size=size, min_points=scale.min_crop_points,
-                                    seed=seed * 1009 + j)
+            crops += training_crops(pmap, n, size=size, min_points=scale.min_crop_points, seed=seed * 1009 + j)
     else:
         steps = [(s, k) for s in range(len(seqs)) for k, _ in algorithm1_steps(len(seqs[s]), LAG)]
         if steps:
-            pick = np.unique(np.linspace(0, len(steps) - 1, min(scale.val_crops, len(steps))).round()
-                             .astype(int))
+            pick = np.unique(np.linspace(0, len(steps) - 1, min(scale.val_crops, len(steps))).round().astype(int))
             wanted = [steps[i] for i in pick]
             for s, seq in enumerate(seqs):
                 at = [k for (ws, k) in wanted if ws == s]
                 pmap = PointMap(sequence=seq.name)
                 if at:
                     # the stream adds every frame, so the map is complete afterwards: keep it
-                    crops += [c for c in stream_crops(seq.frames(labels=True), size=size, lag=LAG, at=at,
-                                                      pmap=pmap) if len(c.cloud)]
+                    crops += [
+                        c
+                        for c in stream_crops(seq.frames(labels=True), size=size, lag=LAG, at=at, pmap=pmap)
+                        if len(c.cloud)
+                    ]
                     pmap.compact()
                     _MAPS.setdefault((_dataset_key(dataset), split, seq.name), pmap)
     for i, c in enumerate(crops):
@@ -105,6 +121,13 @@ def raw_scans(dataset: Dataset, split: str, scale: Scale) -> list[Frame]:
             has_poses = (seq.path / "poses.txt").exists()
             poses[s] = seq.poses() if has_poses else np.tile(np.eye(4), (len(seq), 1, 1))
         p = poses[s]
-        frames.append(Frame(cloud=seq.cloud(i, labels=True), pose=p[i], index=i, sequence=seq.name,
-                            end_pose=p[i + 1] if i + 1 < len(p) else None))
+        frames.append(
+            Frame(
+                cloud=seq.cloud(i, labels=True),
+                pose=p[i],
+                index=i,
+                sequence=seq.name,
+                end_pose=p[i + 1] if i + 1 < len(p) else None,
+            )
+        )
     return frames

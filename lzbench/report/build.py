@@ -39,9 +39,7 @@ def parse_formats(text: str | Sequence[str]) -> list[str]:
     out = [f.strip().lower() for f in items if f.strip()]
     bad = [f for f in out if f not in FORMATS]
     if bad or not out:
-        raise DataError(
-            None, f"unknown report format(s) {', '.join(bad) or '(none)'}; known: {', '.join(FORMATS)}"
-        )
+        raise DataError(None, f"unknown report format(s) {', '.join(bad) or '(none)'}; known: {', '.join(FORMATS)}")
     return list(dict.fromkeys(out))
 
 
@@ -164,9 +162,7 @@ def build_report(
         {
             "sources": [str(s) for s in rs.sources],
             "formats": formats,
-            "written": [
-                str(p.relative_to(out_dir)) if p.is_relative_to(out_dir) else str(p) for p in result.written
-            ],
+            "written": [str(p.relative_to(out_dir)) if p.is_relative_to(out_dir) else str(p) for p in result.written],
         },
     )
     return result

@@ -65,11 +65,7 @@ def _cells(path: Path) -> dict[tuple[str, str, str], RunRecord]:
     _, records = read_results(path)
     out: dict[tuple[str, str, str], RunRecord] = {}
     for r in records:
-        key = (
-            r.cell
-            if not r.timing_only
-            else (r.method, r.dataset, f"{r.backend} @ {r.hardware} (timing-only)")
-        )
+        key = r.cell if not r.timing_only else (r.method, r.dataset, f"{r.backend} @ {r.hardware} (timing-only)")
         if key in out:
             raise DataError(
                 path,
@@ -90,9 +86,7 @@ def compare_cells(base: RunRecord, new: RunRecord, tol: Tolerances) -> CellDiff:
     if not base.timing_only:
         for attr in ("data", "scale"):
             if getattr(base, attr) != getattr(new, attr):
-                diff.reasons.append(
-                    f"{attr} differs: baseline {getattr(base, attr)}, new {getattr(new, attr)}"
-                )
+                diff.reasons.append(f"{attr} differs: baseline {getattr(base, attr)}, new {getattr(new, attr)}")
         # (metric, tolerance, +1 if higher is better)
         for key, limit, better in (
             ("miou", tol.miou, +1),
@@ -146,9 +140,7 @@ def compare_results(baseline: str | Path, new: str | Path, tol: Tolerances | Non
     for key, b in base_cells.items():
         n = new_cells.get(key)
         if n is None:
-            cells.append(
-                CellDiff(key, "missing", b, None, reasons=["in the baseline, missing from the new results"])
-            )
+            cells.append(CellDiff(key, "missing", b, None, reasons=["in the baseline, missing from the new results"]))
         else:
             cells.append(compare_cells(b, n, tol))
     cells += [CellDiff(key, "new", None, n) for key, n in new_cells.items() if key not in base_cells]

@@ -62,9 +62,7 @@ def example_crop(seed: int, n: int = 6000, size: float = 100.0) -> PointCloud:
     # Water returns weakly; vegetation is bright.
     intensity = np.select([mat == 3, mat == 5, mat == 2], [0.05, 0.6, 0.2], 0.4) + rng.normal(0, 0.03, n)
     xyz = np.column_stack([x, y, z]).astype(np.float32)
-    return PointCloud(
-        xyz=xyz, intensity=np.clip(intensity, 0, 1).astype(np.float32), labels=labels, materials=mat
-    )
+    return PointCloud(xyz=xyz, intensity=np.clip(intensity, 0, 1).astype(np.float32), labels=labels, materials=mat)
 
 
 def _predict(cloud: PointCloud, errors: tuple[float, float, bool], seed: int) -> np.ndarray:
@@ -75,9 +73,7 @@ def _predict(cloud: PointCloud, errors: tuple[float, float, bool], seed: int) ->
     flip = rng.random(len(gt)) < flip_p
     if blobs:  # errors in patches, as a 2-D network makes them
         centres = rng.uniform(-50, 50, (6, 2))
-        d = np.min(
-            np.hypot(cloud.xyz[:, None, 0] - centres[:, 0], cloud.xyz[:, None, 1] - centres[:, 1]), axis=1
-        )
+        d = np.min(np.hypot(cloud.xyz[:, None, 0] - centres[:, 0], cloud.xyz[:, None, 1] - centres[:, 1]), axis=1)
         flip = (d < 6) & (rng.random(len(gt)) < 0.7) | (rng.random(len(gt)) < flip_p / 4)
     pred = np.where(flip, 3 - gt, gt).astype(np.uint8)
     water = cloud.materials == 3
@@ -94,9 +90,7 @@ def _sites(cloud: PointCloud, pred: np.ndarray) -> dict[str, Any] | None:
     return site_metrics(cloud.xyz, pred, cloud.labels, cell=2.0)
 
 
-def _timing(
-    method: str, backend: str, points: int, hardware: str, rng: np.random.Generator
-) -> dict[str, Any]:
+def _timing(method: str, backend: str, points: int, hardware: str, rng: np.random.Generator) -> dict[str, Any]:
     base = {
         "scherer": 40.0,
         "convpoint": 900.0,

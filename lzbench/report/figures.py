@@ -82,10 +82,7 @@ class RadarAxes:
 
 def radar_axes(records: Sequence[RunRecord]) -> RadarAxes:
     scores = [
-        v
-        for r in records
-        for v in (r.number("metrics", "miou"), r.number("metrics", "accuracy"))
-        if not math.isnan(v)
+        v for r in records for v in (r.number("metrics", "miou"), r.number("metrics", "accuracy")) if not math.isnan(v)
     ]
     floor = max(0.0, math.floor(min(scores, default=0.5) * 10) / 10 - 0.1)
     tps = [t for r in records if not math.isnan(t := r.number("timing", "throughput_pts_s")) and t > 0]
@@ -99,9 +96,7 @@ def radar_radii(record: RunRecord, axes: RadarAxes) -> list[float]:
     out = []
     for key in ("miou", "accuracy"):
         v = record.number("metrics", key)
-        out.append(
-            0.0 if math.isnan(v) else float(np.clip((v - axes.score_floor) / (1 - axes.score_floor), 0, 1))
-        )
+        out.append(0.0 if math.isnan(v) else float(np.clip((v - axes.score_floor) / (1 - axes.score_floor), 0, 1)))
     t = record.number("timing", "throughput_pts_s")
     out.append(
         0.0
@@ -249,9 +244,7 @@ def _site_cell(n_points: int, extent: tuple[float, float, float, float]) -> floa
     return max(0.5, math.ceil(math.sqrt(8.0 / max(density, 1e-9)) * 2) / 2)
 
 
-def _draw_sites(
-    ax: Any, xyz: np.ndarray, labels: np.ndarray, gt: np.ndarray, vehicle: str, cell: float
-) -> int | None:
+def _draw_sites(ax: Any, xyz: np.ndarray, labels: np.ndarray, gt: np.ndarray, vehicle: str, cell: float) -> int | None:
     """Draw the top sites chosen from `labels`, green when the ground truth agrees, red when not.
 
     Returns how many were drawn, or None when lzbench.sites is not available."""
@@ -264,9 +257,7 @@ def _draw_sites(
     return len(sites)
 
 
-def _mark_sites(
-    ax: Any, xyz: np.ndarray, labels: np.ndarray, gt: np.ndarray, vehicle: str, cell: float
-) -> int | None:
+def _mark_sites(ax: Any, xyz: np.ndarray, labels: np.ndarray, gt: np.ndarray, vehicle: str, cell: float) -> int | None:
     n = _draw_sites(ax, xyz, labels, gt, vehicle, cell)
     if n == 0:  # say so: an empty panel would read as "not computed"
         ax.text(
@@ -313,9 +304,7 @@ def qualitative_figure(
         rel = r.raw.get("predictions")
         p = r.folder.prediction_dir(str(rel)) / f"{index:06d}.label" if rel else None
         if p is None or not p.exists():
-            notes.append(
-                f"{r.label}: no prediction file for {seq.name}/{index:06d} ({p}); left out of the figure"
-            )
+            notes.append(f"{r.label}: no prediction file for {seq.name}/{index:06d} ({p}); left out of the figure")
             continue
         preds.append((r, read_label(p, len(cloud))))
     td = top_down(cloud.xyz)
@@ -372,17 +361,14 @@ def qualitative_figure(
         Patch(facecolor=NO_POINTS, edgecolor="#888", label="no points"),
     ]
     handles += [
-        Patch(color=ERROR_COLOURS[k], label=ERROR_NAMES[k])
-        for k in ("correct", "unsafe", "missed", "unpredicted")
+        Patch(color=ERROR_COLOURS[k], label=ERROR_NAMES[k]) for k in ("correct", "unsafe", "missed", "unpredicted")
     ]
     if sites_drawn:
         handles += [
             Line2D([], [], color="#1a9850", lw=1.6, label=f"{vehicle} site, safe in ground truth"),
             Line2D([], [], color="#d73027", lw=1.6, label=f"{vehicle} site, unsafe in ground truth"),
         ]
-    fig.legend(
-        handles=handles, loc="outside lower center", ncol=min(len(handles), 5), fontsize=8, frameon=False
-    )
+    fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 5), fontsize=8, frameon=False)
     fig.suptitle(title, fontsize=11)
     if sites_drawn:
         notes.append(f"sites for {vehicle} on a {cell:g} m grid")
@@ -441,8 +427,7 @@ def qualitative_figures(
         seqs = _sequence_dirs(q.eval_dir)
         if not seqs:
             notes.append(
-                f"{q.eval_dir}: no evaluated clouds on disk; qualitative figures for {q.dataset} "
-                f"({q.input}) left out"
+                f"{q.eval_dir}: no evaluated clouds on disk; qualitative figures for {q.dataset} ({q.input}) left out"
             )
             continue
         seq = seqs[0]
@@ -455,9 +440,7 @@ def qualitative_figures(
                 f"{q.dataset} ({r0.data}, scale {r0.scale}), {q.input} {seq.name}/{c:06d}: top-down, "
                 "highest point per pixel"
             )
-            path = (
-                out_dir / f"qualitative_{slug(q.dataset)}_{slug(r0.scale)}_{q.input}_{seq.name}_{c:06d}.png"
-            )
+            path = out_dir / f"qualitative_{slug(q.dataset)}_{slug(r0.scale)}_{q.input}_{seq.name}_{c:06d}.png"
             fig_path, fig_notes = qualitative_figure(q, seq, c, path, v, title)
             notes += [n_ for n_ in fig_notes if not n_.startswith("sites for")]
             site_note = next((n_ for n_ in fig_notes if n_.startswith("sites for")), None)

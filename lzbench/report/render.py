@@ -199,9 +199,7 @@ def _ordered(tables: Sequence[Table]) -> list[tuple[str, list[Table]]]:
     return out
 
 
-def render_markdown(
-    ctx: ReportContext, tables: Sequence[Table], figures: Sequence[Figure], base: Path
-) -> str:
+def render_markdown(ctx: ReportContext, tables: Sequence[Table], figures: Sequence[Figure], base: Path) -> str:
     lines = [f"# {ctx.title}", ""]
     lines += [f"- **{k}:** {v}" for k, v in ctx.header_items()]
     lines.append("")

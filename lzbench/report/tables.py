@@ -120,9 +120,7 @@ def table_i(rs: ResultSet) -> Table:
     cap = (
         "Training and validation map crops and training epochs of the proposed method per dataset. "
         "Paper (real data): "
-        + "; ".join(
-            f"{d} {v['train_crops']} / {v['val_crops']} / {v['epochs']} epochs" for d, v in paper.items()
-        )
+        + "; ".join(f"{d} {v['train_crops']} / {v['val_crops']} / {v['epochs']} epochs" for d, v in paper.items())
         + "."
     )
     return Table(
@@ -342,14 +340,14 @@ def _proposed_rows(rs: ResultSet, paper: dict[str, dict], metrics: dict[str, str
 
 
 def table_iv(rs: ResultSet) -> Table:
-    rows, cols = _proposed_rows(rs, paper_numbers()["table_iv"],
-                                {"mIoU": "miou", "LZ IoU": "iou_lz", "non-LZ IoU": "iou_non_lz"})
+    rows, cols = _proposed_rows(
+        rs, paper_numbers()["table_iv"], {"mIoU": "miou", "LZ IoU": "iou_lz", "non-LZ IoU": "iou_non_lz"}
+    )
     return Table(
         "table4_iou",
         "Table IV: mIoU and class-wise IoU of the proposed method",
         pd.DataFrame(rows, columns=cols),
-        f"{PROPOSED} per dataset; the paper's columns are its real-data results for the dataset this one "
-        "stands for.",
+        f"{PROPOSED} per dataset; the paper's columns are its real-data results for the dataset this one stands for.",
         {c: ".3f" for c in cols if "IoU" in c},
     )
 

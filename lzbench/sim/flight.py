@@ -114,9 +114,7 @@ def survey_path(
     return np.stack([start_xy[0] + u * c - v * si, start_xy[1] + u * si + v * c], axis=1)
 
 
-def loop_path(
-    centre_xy, radius: float, length: float, start_deg: float = 0.0, ds: float = 0.05
-) -> np.ndarray:
+def loop_path(centre_xy, radius: float, length: float, start_deg: float = 0.0, ds: float = 0.05) -> np.ndarray:
     """Counter-clockwise circle of `radius`, `length` metres of it (several turns if longer)."""
     s = np.arange(0.0, length + ds, ds)
     a = np.radians(start_deg) + s / radius

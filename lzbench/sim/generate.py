@@ -260,9 +260,7 @@ def _write_tree(
             n_lz += int((scan.cloud.labels == LZ).sum())
             counts += np.bincount(scan.cloud.materials, minlength=256)
             if preview and sp.index == 0:
-                keep_preview.append(
-                    (scan.world, scan.cloud.intensity, scan.cloud.materials, scan.cloud.labels)
-                )
+                keep_preview.append((scan.world, scan.cloud.intensity, scan.cloud.materials, scan.cloud.labels))
         poses = np.asarray(poses)
         if len(poses) == 0:
             raise DataError(seq_dir, "no scans were simulated")
@@ -317,7 +315,5 @@ def _write_tree(
     if preview_data is not None:
         from lzbench.sim.preview import preview_png
 
-        preview_png(
-            root / "preview.png", *preview_data, title=f"{preset.name} ({scale}, seed {seed}), sequence 00"
-        )
+        preview_png(root / "preview.png", *preview_data, title=f"{preset.name} ({scale}, seed {seed}), sequence 00")
     return info

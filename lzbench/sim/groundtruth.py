@@ -80,9 +80,7 @@ def lz_grid(scene: Scene, rule: LabelRule) -> np.ndarray:
     return safe
 
 
-def label_points(
-    scene: Scene, grid: np.ndarray, x: np.ndarray, y: np.ndarray, materials: np.ndarray
-) -> np.ndarray:
+def label_points(scene: Scene, grid: np.ndarray, x: np.ndarray, y: np.ndarray, materials: np.ndarray) -> np.ndarray:
     """(N,) uint8 internal labels for points with true scene-local (x, y) and their materials."""
     ny, nx = grid.shape
     j = np.clip(np.rint(x / scene.res).astype(np.int64), 0, nx - 1)

@@ -55,9 +55,7 @@ def layout_paradise(scene: Scene, path: np.ndarray, rng: Rng) -> None:
             cy + (1 if k // 2 else -1) * (field_w / 2 + 7),
             14.0,
         )
-    sc.add_fence(
-        scene, cx - field_l / 2 - 11, cy - field_w / 2 - 9, cx + field_l / 2 + 11, cy - field_w / 2 - 9, 1.2
-    )
+    sc.add_fence(scene, cx - field_l / 2 - 11, cy - field_w / 2 - 9, cx + field_l / 2 + 11, cy - field_w / 2 - 9, 1.2)
     ring = lambda x, y: abs(x - cx) > field_l / 2 + 13 or abs(y - cy) > field_w / 2 + 11  # noqa: E731
     scatter_trees(scene, rng, cx - 80, cy - 62, cx + 80, cy + 62, 0.02, avoid=lambda x, y: not ring(x, y))
     house(scene, rng, cx - field_l / 2 - 4, cy + field_w / 2 + 16, 0.0, flat=True, size=(18, 9))  # club house
@@ -133,9 +131,7 @@ def layout_lighthouse(scene: Scene, path: np.ndarray, rng: Rng) -> None:
     scene.height[:] = scene.ground
     sc.add_boulders(
         scene,
-        lambda x, y: (
-            (x - (cx + 25 + 10 * np.sin(y / 35.0)) > -10) & (x - (cx + 25 + 10 * np.sin(y / 35.0)) < 4)
-        ),
+        lambda x, y: (x - (cx + 25 + 10 * np.sin(y / 35.0)) > -10) & (x - (cx + 25 + 10 * np.sin(y / 35.0)) < 4),
         cx - 10,
         0,
         cx + 60,
@@ -191,9 +187,7 @@ def layout_taxiway(scene: Scene, path: np.ndarray, rng: Rng) -> None:
         sc.paint_rect(scene, cx - off * np.sin(ang), cy + off * np.cos(ang), L, 0.3, ang, "runway_marking")
         for s in np.arange(-L / 2, L / 2, 30.0):
             o2 = side * 14.0
-            sc.add_pole(
-                scene, cx + s * np.cos(ang) - o2 * np.sin(ang), cy + s * np.sin(ang) + o2 * np.cos(ang), 0.5
-            )
+            sc.add_pole(scene, cx + s * np.cos(ang) - o2 * np.sin(ang), cy + s * np.sin(ang) + o2 * np.cos(ang), 0.5)
 
     # one side: a service road with traffic, a fence, the apron with parked aircraft, hangars
     def at(s_along, off):
@@ -282,9 +276,7 @@ def layout_hkairport(scene: Scene, path: np.ndarray, rng: Rng) -> None:
     road(scene, rng, cx - 400, cy + 44, cx + 400, cy + 44, width=7, traffic=0.03)
     scatter_trees(scene, rng, cx - 400, cy - 34, cx + 400, cy - 24, 0.05)
     airfield = lambda x, y: abs(x - cx) < 130 and abs(y - cy) < 50  # noqa: E731
-    parcels(
-        scene, rng, 30.0, {"pond": 4.0, "forest": 1.5, "field": 0.8, "house": 0.7, "lawn": 0.5}, skip=airfield
-    )
+    parcels(scene, rng, 30.0, {"pond": 4.0, "forest": 1.5, "field": 0.8, "house": 0.7, "lawn": 0.5}, skip=airfield)
 
 
 def layout_amtown(scene: Scene, path: np.ndarray, rng: Rng) -> None:

@@ -126,9 +126,7 @@ class Heightfield:
         # float64 rays for the exact cell test, in cell units: (u0, v0, z0, du, dv, dz, 1/|du|, 1/|dv|)
         with np.errstate(divide="ignore"):
             ray64 = np.ascontiguousarray(
-                np.concatenate(
-                    [oc[:2] * inv_res, oc[2:], dc[:2] * inv_res, dc[2:], self.res / np.abs(dc[:2])]
-                )
+                np.concatenate([oc[:2] * inv_res, oc[2:], dc[:2] * inv_res, dc[2:], self.res / np.abs(dc[:2])])
             )  # C order: take(axis=1) on an F-ordered array is 100x slower
         dxy = np.maximum(np.abs(dc[0]), np.abs(dc[1]))
         with np.errstate(divide="ignore"):
@@ -137,9 +135,7 @@ class Heightfield:
             sh = np.where(dxy > 0, (1.0 - 1e-5) / dxy, 1e30)
             # 1 / descent rate; 1e30 for level or rising rays keeps (clearance * inv) free of inf * 0
             inv_down = np.where(dc[2] < 0, 1.0 / -dc[2], 1e30)
-        state = np.stack([t0 * inv_res, tmax * inv_res, *(oc * inv_res), *dc, sh, inv_down]).astype(
-            np.float32
-        )
+        state = np.stack([t0 * inv_res, tmax * inv_res, *(oc * inv_res), *dc, sh, inv_down]).astype(np.float32)
         rows = np.arange(len(ids))  # each working ray's column in ray64
         L = self.levels
         radius = self.radii

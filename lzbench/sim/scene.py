@@ -95,9 +95,7 @@ def bilinear(grid: np.ndarray, res: float, x: np.ndarray, y: np.ndarray) -> np.n
     j, i = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
     fu, fv = u - j, v - i
     g = grid
-    return (g[i, j] * (1 - fu) + g[i, j + 1] * fu) * (1 - fv) + (
-        g[i + 1, j] * (1 - fu) + g[i + 1, j + 1] * fu
-    ) * fv
+    return (g[i, j] * (1 - fu) + g[i, j + 1] * fu) * (1 - fv) + (g[i + 1, j] * (1 - fu) + g[i + 1, j + 1] * fu) * fv
 
 
 # ---- noise -------------------------------------------------------------------------------------
@@ -160,9 +158,7 @@ def paint_rect(
             w = inside.astype(np.float64)
         g = scene.ground[sy, sx]
         scene.ground[sy, sx] = g * (1 - w) + level * w
-        scene.height[sy, sx] = np.where(
-            scene.height[sy, sx] > g + 0.05, scene.height[sy, sx], scene.ground[sy, sx]
-        )
+        scene.height[sy, sx] = np.where(scene.height[sy, sx] > g + 0.05, scene.height[sy, sx], scene.ground[sy, sx])
     scene.material[sy, sx][inside] = mid(material)
 
 

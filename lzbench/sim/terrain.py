@@ -75,9 +75,7 @@ def parking_lot(
         v = -width / 2 + 6 + r * 12
         for k in range(int((length - 4) // 3)):
             u = -length / 2 + 3 + k * 3
-            sc.paint_rect(
-                scene, cx + u * ca - v * sa, cy + u * sa + v * ca, 0.12, 5.0, angle, "runway_marking"
-            )
+            sc.paint_rect(scene, cx + u * ca - v * sa, cy + u * sa + v * ca, 0.12, 5.0, angle, "runway_marking")
             if rng.random() < fill:
                 du = u + 1.5
                 sc.raise_box(
@@ -176,9 +174,7 @@ def house(
 def lawn_with_shrubs(
     scene: Scene, rng: Rng, x0: float, y0: float, x1: float, y1: float, shrub_density: float = 0.0015
 ) -> None:
-    scatter_trees(
-        scene, rng, x0, y0, x1, y1, shrub_density, material="shrub", radius=(0.8, 1.8), height=(1.0, 2.5)
-    )
+    scatter_trees(scene, rng, x0, y0, x1, y1, shrub_density, material="shrub", radius=(0.8, 1.8), height=(1.0, 2.5))
 
 
 def parcels(

@@ -34,8 +34,11 @@ def _scene(points_per_cell: int = 4, seed: int = 0):
     z = 0.3 * np.sin(xy[:, 0] / 20) + 0.2 * np.cos(xy[:, 1] / 15) + rng.normal(0, 0.02, n)
     labels = np.full(n, LZ, np.uint8)
     keep = np.ones(n, bool)
-    for centre, radius, kind in zip(rng.uniform(0, GRID * CELL, (16, 2)), rng.uniform(1, 8, 16),
-                                    rng.choice(["obstacle", "hole"], 16, p=[0.75, 0.25])):
+    for centre, radius, kind in zip(
+        rng.uniform(0, GRID * CELL, (16, 2)),
+        rng.uniform(1, 8, 16),
+        rng.choice(["obstacle", "hole"], 16, p=[0.75, 0.25]),
+    ):
         inside = np.hypot(*(xy - centre).T) < radius
         if kind == "obstacle":
             labels[inside] = NON_LZ

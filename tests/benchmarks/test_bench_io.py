@@ -63,19 +63,30 @@ def test_bench_pointcloud2_decode(benchmark):
 
     s = default_typestore(False)
     xyz = _vlp16_like()
-    dt = np.dtype({"names": ["x", "y", "z", "intensity", "ring", "time"],
-                   "formats": ["<f4", "<f4", "<f4", "<f4", "<u2", "<f4"],
-                   "offsets": [0, 4, 8, 16, 20, 24], "itemsize": 32})
+    dt = np.dtype(
+        {
+            "names": ["x", "y", "z", "intensity", "ring", "time"],
+            "formats": ["<f4", "<f4", "<f4", "<f4", "<u2", "<f4"],
+            "offsets": [0, 4, 8, 16, 20, 24],
+            "itemsize": 32,
+        }
+    )
     rec = np.zeros(len(xyz), dt)
     rec["x"], rec["y"], rec["z"] = xyz.T
     pf = s.types["sensor_msgs/msg/PointField"]
     layout = [("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("intensity", 16, 7), ("ring", 20, 4), ("time", 24, 7)]
     stamp = s.types["builtin_interfaces/msg/Time"](sec=1, nanosec=0)
     msg = s.types["sensor_msgs/msg/PointCloud2"](
-        header=s.types["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id="velodyne"), height=1,
-        width=len(xyz), fields=[pf(name=a, offset=o, datatype=d, count=1) for a, o, d in layout],
-        is_bigendian=False, point_step=32, row_step=32 * len(xyz),
-        data=np.frombuffer(rec.tobytes(), np.uint8), is_dense=True)
+        header=s.types["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id="velodyne"),
+        height=1,
+        width=len(xyz),
+        fields=[pf(name=a, offset=o, datatype=d, count=1) for a, o, d in layout],
+        is_bigendian=False,
+        point_step=32,
+        row_step=32 * len(xyz),
+        data=np.frombuffer(rec.tobytes(), np.uint8),
+        is_dense=True,
+    )
     out = benchmark(lambda: _pc2_fields(decode_pointcloud2(msg), 1.0, None))
     assert out["xyz"].shape == (len(xyz), 3)
     _rate(benchmark, len(xyz))
@@ -87,12 +98,19 @@ def test_bench_livox_decode(benchmark):
     s = default_typestore(True)
     xyz = _vlp16_like(24_000)  # one 10 Hz Avia frame
     cp = s.types["livox_ros_driver/msg/CustomPoint"]
-    pts = [cp(offset_time=i, x=float(a), y=float(b), z=float(c), reflectivity=1, tag=0, line=i % 6)
-           for i, (a, b, c) in enumerate(xyz)]
+    pts = [
+        cp(offset_time=i, x=float(a), y=float(b), z=float(c), reflectivity=1, tag=0, line=i % 6)
+        for i, (a, b, c) in enumerate(xyz)
+    ]
     stamp = s.types["builtin_interfaces/msg/Time"](sec=1, nanosec=0)
     msg = s.types["livox_ros_driver/msg/CustomMsg"](
-        header=s.types["std_msgs/msg/Header"](stamp=stamp, frame_id="livox"), timebase=1_000_000_000,
-        point_num=len(pts), lidar_id=0, rsvd=np.zeros(3, np.uint8), points=pts)
+        header=s.types["std_msgs/msg/Header"](stamp=stamp, frame_id="livox"),
+        timebase=1_000_000_000,
+        point_num=len(pts),
+        lidar_id=0,
+        rsvd=np.zeros(3, np.uint8),
+        points=pts,
+    )
     typ = "livox_ros_driver/msg/CustomMsg"
     raw = s.serialize_cdr(msg, typ)
     meta, decoded = benchmark(decode_livox_raw, raw, typ, s, True)

@@ -24,9 +24,7 @@ POINTS = 200_000  # the paper's minimum points per crop
 def crop_labels():
     rng = np.random.default_rng(0)
     gt = rng.integers(0, 3, POINTS).astype(np.uint8)
-    pred = np.where(rng.uniform(size=POINTS) < 0.95, np.maximum(gt, 1), 3 - np.maximum(gt, 1)).astype(
-        np.uint8
-    )
+    pred = np.where(rng.uniform(size=POINTS) < 0.95, np.maximum(gt, 1), 3 - np.maximum(gt, 1)).astype(np.uint8)
     materials = rng.integers(0, 12, POINTS).astype(np.uint8)
     return pred, gt, materials
 

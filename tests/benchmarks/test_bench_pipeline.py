@@ -46,8 +46,11 @@ def ten_million_map():
     x, y = rng.uniform(0, 1000, n), rng.uniform(0, 1000, n)
     keys = pmap._keys(x, y)
     order = np.argsort(keys)
-    fields = {"intensity": rng.random(n, dtype=np.float32), "labels": rng.integers(0, 3, n, dtype=np.uint8),
-              "materials": rng.integers(0, 9, n, dtype=np.uint8)}
+    fields = {
+        "intensity": rng.random(n, dtype=np.float32),
+        "labels": rng.integers(0, 3, n, dtype=np.uint8),
+        "materials": rng.integers(0, 9, n, dtype=np.uint8),
+    }
     # built directly as one compacted chunk: adding 10 M points scan by scan takes minutes on 2 cores
     pmap._chunks = [_Chunk.from_sorted(keys[order], x[order], y[order], rng.uniform(0, 30, n), fields)]
     pmap.fields = tuple(fields)
@@ -109,10 +112,18 @@ def test_algorithm1_crop_from_ten_million_points(benchmark, ten_million_map):
 
 def test_accumulate_scans(benchmark):
     rng = np.random.default_rng(5)
-    frames = [Frame(PointCloud(rng.uniform(-60, 60, (30_000, 3)).astype(np.float32),
-                               intensity=rng.random(30_000).astype(np.float32),
-                               time=np.linspace(0, 0.1, 30_000)),
-                    np.eye(4), end_pose=np.eye(4) @ np.diag([1.0, 1, 1, 1])) for _ in range(20)]
+    frames = [
+        Frame(
+            PointCloud(
+                rng.uniform(-60, 60, (30_000, 3)).astype(np.float32),
+                intensity=rng.random(30_000).astype(np.float32),
+                time=np.linspace(0, 0.1, 30_000),
+            ),
+            np.eye(4),
+            end_pose=np.eye(4) @ np.diag([1.0, 1, 1, 1]),
+        )
+        for _ in range(20)
+    ]
     for i, f in enumerate(frames):
         f.pose[:3, 3] = [i * 1.2, 0, 40]
         f.end_pose = f.pose.copy()

@@ -56,8 +56,15 @@ def main() -> None:
     reference = "--reference" in sys.argv
     torch.manual_seed(0)
     model = nn.Sequential(nn.Conv2d(2, 4, 3, padding=1), nn.ReLU(), nn.Conv2d(4, 3, 1))
-    cfg = TrainConfig(epochs=3, batch_size=BATCH * (2 if reference else 1), lr=0.2, optimizer="sgd",
-                      weight_decay=0.0, schedule="constant", seed=0)
+    cfg = TrainConfig(
+        epochs=3,
+        batch_size=BATCH * (2 if reference else 1),
+        lr=0.2,
+        optimizer="sgd",
+        weight_decay=0.0,
+        schedule="constant",
+        seed=0,
+    )
 
     def loss_fn(outputs, labels):
         return F.cross_entropy(outputs, labels)
@@ -73,8 +80,10 @@ def main() -> None:
     report = trainer.fit(make, validate, checkpoint=None if reference else out / "ckpt.pt", progress=False)
     rank = trainer.dist.rank
     final = {k: v.clone() for k, v in model.state_dict().items()}
-    torch.save({"report": {k: v for k, v in report.items() if k != "history"}, "history": report["history"],
-                "weights": final}, out / f"{'reference' if reference else f'rank{rank}'}.pt")
+    torch.save(
+        {"report": {k: v for k, v in report.items() if k != "history"}, "history": report["history"], "weights": final},
+        out / f"{'reference' if reference else f'rank{rank}'}.pt",
+    )
 
 
 if __name__ == "__main__":
