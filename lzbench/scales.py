@@ -1,7 +1,8 @@
 """Scale presets: `smoke` (seconds, CI), `quick` (minutes on 2 CPU cores, `make bench`), `paper`.
 
 Components read the settings they need from here; per-method training settings per scale live with
-each method (its `SCALE_CONFIG`), since epochs and widths differ by method.
+each method (its `Options` defaults and `SCALES` overrides, `lzbench.method`), since epochs and
+widths differ by method.
 """
 
 from __future__ import annotations

@@ -7,6 +7,8 @@ stops working (a missing import, a changed Method signature).
 from __future__ import annotations
 
 import re
+import sys
+import types
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -38,12 +40,15 @@ def example_code() -> str:
 def example() -> Iterator[dict[str, Any]]:
     # Executed as a module of its own; it registers into the global registry, so the name is
     # removed afterwards (other tests list every registered method).
-    namespace: dict[str, Any] = {"__name__": "readme_example"}
+    # It runs as a real module (dataclasses look their module up in sys.modules).
+    module = types.ModuleType("readme_example")
+    sys.modules[module.__name__] = module
     try:
-        exec(compile(example_code(), str(README), "exec"), namespace)
-        yield namespace
+        exec(compile(example_code(), str(README), "exec"), module.__dict__)
+        yield module.__dict__
     finally:
         unregister_method(EXAMPLE_NAME)
+        sys.modules.pop(module.__name__, None)
 
 
 def small_cloud(seed: int = 0, n: int = 500) -> PointCloud:
@@ -83,3 +88,17 @@ def test_readme_example_labels_every_point(example: dict[str, Any]) -> None:
     method.load_state_dict(method.state_dict())
     with pytest.raises(DataError):
         method.predict(PointCloud(np.zeros((0, 3), np.float32)))
+
+
+def test_readme_example_options_are_typed(example: dict[str, Any]) -> None:
+    from lzbench.errors import OptionError
+
+    cls = example["MyMethod"]
+    assert cls(scale="quick").config()["z_max"] == 0.5
+    method = cls(scale="smoke", z_max=4.0)  # above the block: every point is "low"
+    assert method.config()["z_max"] == 4.0
+    assert set(np.unique(method.predict(small_cloud(3))).tolist()) == {LZ}
+    with pytest.raises(OptionError, match="'below', 'above'"):
+        cls(scale="smoke", rule="sideways")
+    with pytest.raises(OptionError, match="known options"):
+        cls(scale="smoke", z_mx=1.0)
