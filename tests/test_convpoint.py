@@ -10,18 +10,14 @@ import torch
 from lzbench.methods.convpoint import (
     BlockIndex,
     ConvPoint,
-    PtConv,
     SegBig,
     accumulate_block_scores,
     block_centres,
-    farthest_point_sample,
     fill_unsampled,
-    knn,
-    least_used_sample,
-    random_sample,
 )
 
 from lzbench.errors import DataError, OptionError
+from lzbench.nn.ptconv import PtConv, farthest_point_sample, knn, least_used_sample, random_sample
 from lzbench.registry import create_method, get_method_class
 from lzbench.types import LZ, NON_LZ, PointCloud
 

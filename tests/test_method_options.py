@@ -192,11 +192,12 @@ def _literal(options_cls: type, field: str) -> tuple[Any, ...]:
 
 def test_literals_match_the_names_their_sources_accept():
     from lzbench.methods.cenet import CENetOrthoOptions, CENetSphericalOptions
-    from lzbench.methods.convpoint import KNN_BACKENDS, SAMPLERS, ConvPointOptions
+    from lzbench.methods.convpoint import ConvPointOptions
     from lzbench.methods.fidnet import FiDNetOptions
     from lzbench.methods.scherer import FIT_SUCCESS, RESIDUALS, TUNE_METRICS, SchererOptions
 
     from lzbench.nn.blocks import ACTIVATIONS
+    from lzbench.nn.ptconv import KNN_BACKENDS, SAMPLERS
     from lzbench.nn.trainer import OPTIMIZERS, SELECT_ON
     from lzbench.pipeline.ortho import SCALES as ORTHO_SCALES
     from lzbench.pipeline.ortho import WINNERS

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import pytest
 import torch
-from lzbench.methods.convpoint import knn, least_used_sample
+
+from lzbench.nn.ptconv import knn, least_used_sample
 
 torch.set_num_threads(1)
 
