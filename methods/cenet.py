@@ -278,7 +278,8 @@ class _CENetMethod(Method):
             raise DataError(
                 None,
                 f"{self.name} state does not fit this network (state width {theirs}, "
-                f"this {self.settings.width}): {str(exc).splitlines()[0]}",
+                # torch's first line only says "Error(s) in loading"; the second names the tensor
+                f"this {self.settings.width}): {' '.join(line.strip() for line in str(exc).splitlines()[:2])}",
             ) from exc
         self.mean = np.asarray(state["mean"], np.float32)
         self.std = np.asarray(state["std"], np.float32)

@@ -67,6 +67,8 @@ def main() -> None:
     import torch
 
     from lzbench.backends import create_backend
+    from lzbench.checkpoints import FORMAT as CHECKPOINT_FORMAT
+    from lzbench.checkpoints import LEGACY_FORMAT, load_weights_only, read_checkpoint
     from lzbench.metrics import ConfusionMatrix
     from lzbench.pipeline.ortho import channel_stats
     from lzbench.pipeline.splits import map_crops
@@ -82,9 +84,12 @@ def main() -> None:
     val_crops = map_crops(dataset, "val", scale)[: args.frames]
     val = [c.cloud for c in val_crops]
     if args.checkpoint:
-        saved = torch.load(args.checkpoint, weights_only=False)
-        # a cached checkpoint of `lzbench train` / `lzbench run` holds the method's state under "state"
-        method.load_state_dict(saved["state"] if "state" in saved else saved)
+        # never a full unpickle: a cached checkpoint of `lzbench train` / `lzbench run` (its state is
+        # under "state"), or a bare state_dict saved with torch.save, both loaded without pickle
+        saved = load_weights_only(args.checkpoint)
+        if isinstance(saved, dict) and saved.get("format") in (CHECKPOINT_FORMAT, LEGACY_FORMAT):
+            saved = read_checkpoint(args.checkpoint)["state"]
+        method.load_state_dict(saved)
         weights = f"checkpoint {args.checkpoint}"
     else:
         method.mean, method.std = channel_stats([method.project(c) for c in train])

@@ -3,7 +3,9 @@
 Writes MODEL.onnx (checked with onnx.checker), MODEL.onnx.json (method, config, input shapes) and,
 with --frames-from, MODEL.inputs.npz: real projected validation frames for `lzbench time` to run
 on the target machine. The checkpoint is one `lzbench run` cached (its path is in results.json,
-runs[].fit.checkpoint).
+runs[].fit.checkpoint). Checkpoints load without pickle, so a file from elsewhere cannot run code;
+one that needs pickle (written by lzbench before checkpoint format 2, or crafted) is refused unless
+--trust-checkpoint is given.
 
 example:
   lzbench export cenet-ortho --checkpoint ~/.cache/lzbench/checkpoints/cenet-ortho-....pt \\
@@ -17,18 +19,26 @@ from pathlib import Path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from lzbench.cliargs import non_negative_int, positive_int
+
     p.add_argument("method", help="registered method name (must match the checkpoint)")
     p.add_argument("--checkpoint", type=Path, required=True, help="checkpoint written by `lzbench run`")
     p.add_argument("--out", type=Path, required=True, help="ONNX file to write")
+    p.add_argument(
+        "--trust-checkpoint",
+        action="store_true",
+        help="also load a checkpoint that needs pickle (older lzbench); unpickling runs any code the file "
+        "holds, so only for a file whose origin you trust",
+    )
     p.add_argument(
         "--frames-from",
         default=None,
         metavar="DATASET",
         help="also save real network inputs from this dataset's validation split",
     )
-    p.add_argument("--frames", type=int, default=10, help="how many frames --frames-from saves (default 10)")
+    p.add_argument("--frames", type=positive_int, default=10, help="how many frames --frames-from saves (default 10)")
     p.add_argument("--scale", default=None, help="scale of --frames-from data (default: the checkpoint's)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--force", action="store_true", help="overwrite an existing OUT")
 
 
@@ -59,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.out.exists() and not args.force:
         raise OutputExistsError(f"{args.out} exists; pass --force to overwrite it")
-    method = load_checkpoint_method(args.checkpoint)
+    method = load_checkpoint_method(args.checkpoint, trust=args.trust_checkpoint)
     if method.name != args.method:
         raise DataError(args.checkpoint, f"holds method {method.name!r}, not {args.method!r}")
     network = method.network()

@@ -7,6 +7,7 @@ so they cannot disagree on which checkpoint belongs to which run.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import time
@@ -15,14 +16,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from lzbench.checkpoints import read_checkpoint, save_checkpoint
 from lzbench.dataset import Dataset
-from lzbench.errors import DataError
-from lzbench.fsutil import atomic_path
+from lzbench.errors import DataError, LzbenchError
 from lzbench.method import Method
 from lzbench.scales import Scale
 from lzbench.types import PointCloud
-
-CHECKPOINT_FORMAT = "lzbench-checkpoint/1"
 
 
 def keyed_card(dataset: Dataset, card: dict[str, Any]) -> dict[str, Any]:
@@ -98,15 +97,12 @@ class FitRunner:
         return self.checkpoint_dir / f"{built.method.name}-{built.key}.pt"
 
     def run(self, built: BuiltMethod, train: Sequence[PointCloud], val: Sequence[PointCloud]) -> dict[str, Any]:
-        import torch
-
         method, key = built.method, built.key
         path = self.path_for(built)
         if path.exists() and not self.retrain:
-            # our own cache file (state dicts may hold numpy thresholds), so a full unpickle is fine
-            saved = torch.load(path, map_location="cpu", weights_only=False)
-            method.load_state_dict(saved["state"])
-            return {**saved["fit"], "cached": True, "checkpoint": str(path)}
+            cached = self._load_cached(built, path)
+            if cached is not None:
+                return {**cached, "cached": True, "checkpoint": str(path)}
         self.fits += 1
         t0 = time.perf_counter()
         report = method.fit(list(train), list(val), progress=self.progress) or {}
@@ -119,7 +115,6 @@ class FitRunner:
             "checkpoint_key": key,
         }
         blob = {
-            "format": CHECKPOINT_FORMAT,
             "method": method.name,
             "config": method.config(),
             "init": {"scale": method.scale, "seed": method.seed, "options": method.options},
@@ -129,29 +124,68 @@ class FitRunner:
             "state": method.state_dict(),
         }
         if self.save:
-            with atomic_path(path) as tmp:
-                torch.save(blob, tmp)
+            save_checkpoint(path, blob)
         return {**fit, "cached": False, "checkpoint": str(path)}
 
+    def _load_cached(self, built: BuiltMethod, path: Path) -> dict[str, Any] | None:
+        """The cached fit report with its state loaded into the method, or None (logged) to fit again.
 
-def load_checkpoint_method(path: str | Path, device: str = "cpu") -> Method:
-    """Rebuild a fitted method from a checkpoint FitRunner wrote (for `lzbench export`)."""
-    import torch
+        The cache may be shared, so its files are input like any other: read without pickle, and a
+        file that is damaged, needs pickle or belongs to another run is replaced by a new fit.
+        """
+        method = built.method
+        try:
+            saved = read_checkpoint(path)
+            if saved["method"] != method.name or saved["key"] != built.key:
+                raise DataError(path, f"holds {saved['method']} with key {saved['key']}, not this run's")
+        except DataError as exc:
+            self.log(f"checkpoint {path} is unreadable ({exc.problem}): fitting again")
+            return None
+        # a state that fails half way leaves the method half loaded: the refit must start from the
+        # untouched initial state (a network's initial weights), or it would not reproduce the run
+        try:
+            before: dict[str, Any] | None = copy.deepcopy(method.state_dict())
+        except Exception:  # noqa: BLE001 - an unfitted method may have no state yet: fit() sets all of it
+            before = None
+        try:
+            method.load_state_dict(saved["state"])
+        except Exception as exc:  # noqa: BLE001 - the file's content is untrusted; any failure means refit
+            if before is not None:
+                method.load_state_dict(before)
+            problem = exc.problem if isinstance(exc, DataError) else _gist(exc)
+            self.log(
+                f"checkpoint {path} is unreadable (its state does not fit {method.name}: {problem}): fitting again"
+            )
+            return None
+        return dict(saved["fit"])
 
+
+def load_checkpoint_method(path: str | Path, device: str = "cpu", trust: bool = False) -> Method:
+    """Rebuild a fitted method from a checkpoint FitRunner wrote (for `lzbench export`).
+
+    Reads without pickle; `trust=True` (`--trust-checkpoint`) also loads old pickle checkpoints.
+    Every problem with the file, including a method or options this lzbench does not know, is a
+    DataError naming it.
+    """
     from lzbench.registry import create_method
 
     path = Path(path)
-    if not path.exists():
-        raise DataError(path, "checkpoint not found")
-    try:
-        saved = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # noqa: BLE001 - any unreadable file is bad input here
-        raise DataError(path, f"not a readable checkpoint: {exc}") from exc
-    if not isinstance(saved, dict) or saved.get("format") != CHECKPOINT_FORMAT:
-        raise DataError(path, "not an lzbench checkpoint (written by `lzbench run`)")
+    saved = read_checkpoint(path, trust=trust)
     init = saved["init"]
-    method: Method = create_method(
-        saved["method"], scale=init["scale"], seed=init["seed"], device=device, **init["options"]
-    )
-    method.load_state_dict(saved["state"])
+    try:
+        method: Method = create_method(
+            saved["method"], scale=init["scale"], seed=init["seed"], device=device, **init["options"]
+        )
+    except (LzbenchError, TypeError, ValueError) as exc:  # an option this method does not take
+        raise DataError(path, f"cannot rebuild its method: {exc}") from exc
+    try:
+        method.load_state_dict(saved["state"])
+    except Exception as exc:  # noqa: BLE001 - the state is input: a mismatch is a bad file, not a bug here
+        problem = exc.problem if isinstance(exc, DataError) else _gist(exc)
+        raise DataError(path, f"its state does not fit {saved['method']}: {problem}") from exc
     return method
+
+
+def _gist(exc: BaseException) -> str:
+    """An exception in one line; torch's load_state_dict puts the tensor it refused on the second."""
+    return f"{type(exc).__name__}: {' '.join(line.strip() for line in str(exc).splitlines()[:2])}"
