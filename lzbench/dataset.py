@@ -10,6 +10,7 @@ Synthetic presets generate their SemanticKITTI tree into the cache on first use
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, ClassVar
@@ -20,6 +21,21 @@ from lzbench.labels import LabelSchema
 from lzbench.types import Frame
 
 SPLITS = ("train", "val")
+# A sequence name is one folder under sequences/: a plain name, never a path
+SEQUENCE_NAME = re.compile(r"[A-Za-z0-9_-]+")
+
+
+def sequence_name(name: object, source: str | Path | None = None) -> str:
+    """`name` as the folder under sequences/ it names: digits padded to two ("1" -> "01"), as the
+    reference readers do; anything but letters, digits, `_` and `-` (a separator, `..`) is refused.
+
+    Sequence names come from dataset.json files and command lines of other people: one that was
+    a path would read or write outside the dataset.
+    """
+    text = str(name)
+    if isinstance(name, bool) or not isinstance(name, (str, int)) or not SEQUENCE_NAME.fullmatch(text):
+        raise DataError(source, f"sequence name {text!r} is not a plain name (letters, digits, '_', '-')")
+    return f"{int(text):02d}" if text.isdigit() else text
 
 
 class Dataset:
@@ -57,7 +73,12 @@ class Dataset:
     def card(self) -> dict[str, Any]:
         """dataset.json if the tree has one, else a minimal description."""
         p = self.ensure_ready(progress=False) / "dataset.json"
-        info = json.loads(p.read_text()) if p.exists() else {}
+        try:
+            info = json.loads(p.read_text()) if p.exists() else {}
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise DataError(p, f"unreadable dataset card: {exc}") from exc
+        if not isinstance(info, dict):
+            raise DataError(p, f"top level is a {type(info).__name__}, not an object")
         return {"name": self.name, "kind": self.kind, "scale": self.scale, "seed": self.seed, **info}
 
     @property
@@ -77,13 +98,14 @@ class Dataset:
         if split not in SPLITS:
             raise DataError(None, f"unknown split {split!r}; known: {', '.join(SPLITS)}")
         splits = self._splits or self.card().get("splits") or {"train": ["00"], "val": ["01"]}
-        return [f"{int(s):02d}" if str(s).isdigit() else str(s) for s in splits[split]]
+        return [sequence_name(s, self.root / "dataset.json") for s in splits[split]]
 
     def sequences(self, split: str) -> list[SequenceDir]:
         root = self.ensure_ready()
         seqs = []
         for s in self.split_sequences(split):
-            path = root / "sequences" / s
+            # checked here too: subclasses (datasets/real.py) list the names their own way
+            path = root / "sequences" / sequence_name(s, root / "dataset.json")
             if not path.is_dir():
                 raise DataError(path, f"sequence {s} of split {split!r} is missing")
             seqs.append(SequenceDir(path, self.schema))

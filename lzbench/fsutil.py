@@ -1,10 +1,13 @@
 """Atomic writes: write to a temporary name in the same folder, then rename.
 
-Also where lzbench keeps its files (`cache_dir`).
+Also where lzbench keeps its files (`cache_dir`), and the lock that gives an output folder to one
+process at a time (`folder_lock`).
 """
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import json
 import os
 import re
@@ -15,6 +18,10 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
+
+from lzbench.errors import DataError, LzbenchError
+
+LOCK_FILE = ".lock"  # inside the locked folder; holds the owner's pid while it is held
 
 
 @contextmanager
@@ -165,3 +172,116 @@ def _json_default(o: Any) -> Any:
     if isinstance(o, Path):
         return str(o)
     raise TypeError(f"{type(o).__name__} is not JSON serialisable")
+
+
+# ---- one process per output folder --------------------------------------------------------------------
+class FolderLockedError(LzbenchError):
+    """Another process holds the folder's lock (`folder_lock`)."""
+
+    def __init__(self, folder: Path, holder: int | None):
+        self.folder, self.holder = folder, holder
+        who = f"process {holder}" if holder else "another process"
+        super().__init__(
+            f"{folder} is in use by {who} (lock {folder / LOCK_FILE}); wait for it to finish, or choose another --out"
+        )
+
+
+# Locks this process holds, so that nested use on one folder (a report built inside a run) is no
+# deadlock: flock locks belong to an open file, and a second open of the same file would conflict.
+_HELD: dict[Path, int] = {}
+
+
+@contextmanager
+def folder_lock(path: str | Path) -> Iterator[Path]:
+    """Hold `path`/.lock (fcntl.flock, non-blocking) for the block; create `path` if it is missing.
+
+    A second process raises FolderLockedError at once, naming the holder's pid (written into the
+    lock file). The lock dies with its process, so a killed holder never blocks the next start; the
+    stale pid it leaves in the file is simply overwritten. Taking the lock is also the write test of
+    the folder: a file in its place, a read-only or full file system raise DataError naming the path
+    before any work is done. On release the lock file is removed, and `path` too when this call
+    created it and nothing else was written into it (a command that failed early leaves no folder).
+    """
+    path = Path(path)
+    key = path.resolve()
+    if key in _HELD:
+        _HELD[key] += 1
+        try:
+            yield path
+        finally:
+            _HELD[key] -= 1
+        return
+    created = not os.path.lexists(path)
+    lock = path / LOCK_FILE
+    fd = _acquire(path, lock)
+    _HELD[key] = 1
+    try:
+        yield path
+    finally:
+        del _HELD[key]
+        # unlinked while still held: a process that opens the name afterwards gets a new file, and
+        # one that opened the old file before checks, after its flock, that the name is still it
+        try:
+            lock.unlink(missing_ok=True)
+        except OSError:
+            pass
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+        if created:
+            try:
+                path.rmdir()
+            except OSError:  # not empty (the command wrote its output) or already gone
+                pass
+
+
+def _acquire(path: Path, lock: Path) -> int:
+    for _ in range(20):  # retried only while another process removes the file or folder meanwhile
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)
+        except FileNotFoundError:
+            continue
+        except FileExistsError as exc:  # mkdir: a file (or a dangling link) has the folder's name
+            raise DataError(path, "is not a folder; choose another output path") from exc
+        except OSError as exc:
+            raise DataError(path, f"cannot write to the output folder: {exc.strerror or exc}") from exc
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            holder = _read_pid(fd)
+            os.close(fd)
+            if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise FolderLockedError(path, holder) from None
+            raise DataError(lock, f"cannot lock: {exc.strerror or exc}") from exc
+        try:
+            same = os.fstat(fd).st_ino == os.stat(lock).st_ino
+        except FileNotFoundError:
+            same = False
+        if not same:  # the holder released and removed the file between our open and flock
+            os.close(fd)
+            continue
+        try:
+            os.ftruncate(fd, 0)
+            os.write(fd, f"{os.getpid()}\n".encode())
+            os.fsync(fd)
+        except OSError as exc:  # e.g. a full disk: better now than after an hour of fitting
+            os.close(fd)
+            raise DataError(path, f"cannot write to the output folder: {exc.strerror or exc}") from exc
+        return fd
+    raise LzbenchError(f"{lock}: could not take the lock (the folder keeps being removed and recreated)")
+
+
+def _read_pid(fd: int) -> int | None:
+    try:
+        text = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+    except OSError:
+        return None
+    return int(text) if text.isdigit() else None
+
+
+def folder_is_empty(path: str | Path) -> bool:
+    """True when `path` is missing or holds nothing but the lock file (`folder_lock`)."""
+    try:
+        return all(entry.name == LOCK_FILE for entry in Path(path).iterdir())
+    except FileNotFoundError:
+        return True

@@ -82,8 +82,42 @@ def now() -> str:
 
 # ---- the run folder ---------------------------------------------------------------------------------
 def slug(name: str) -> str:
-    """A file-name-safe form of a dataset argument (`semantickitti:/data/x` -> `semantickitti_data_x`)."""
+    """A file-name-safe form of a dataset argument (`semantickitti:/data/x` -> `semantickitti_data_x`).
+
+    Lossy: two names may give one slug; `check_dataset_slugs` refuses such a pair in one run folder.
+    """
     return re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("_") or "dataset"
+
+
+def check_dataset_slugs(names: Iterable[str], where: str | Path | None = None) -> None:
+    """Refuse two different dataset names that would share one folder of a run folder (`slug`).
+
+    Their eval/, predictions/ and timings/ files would land in one place and belong to whichever
+    dataset wrote last. Refused rather than renamed with a hash: the folder of a name must not
+    depend on which other names a run (or a later resume or merge) holds.
+    """
+    seen: dict[str, str] = {}
+    for name in dict.fromkeys(names):
+        other = seen.setdefault(slug(name), name)
+        if other != name:
+            raise DataError(
+                where,
+                f"datasets {other!r} and {name!r} would share the folder name {slug(name)!r} in a run folder "
+                "(eval/, predictions/, timings/); run them into separate --out folders that are never merged, "
+                "or give one a path of plain characters (e.g. a symbolic link)",
+            )
+
+
+def rel_path_problem(rel: Any) -> str | None:
+    """Why `rel` is not a relative path inside a run folder (as results.json stores them), or None."""
+    if not isinstance(rel, str) or not rel:
+        return "is not a non-empty string"
+    if "\0" in rel:
+        return "holds a NUL character"
+    p = Path(rel)
+    if p.is_absolute() or ".." in p.parts:
+        return "leaves the run folder (absolute or '..')"
+    return None
 
 
 @dataclass(frozen=True)
@@ -116,11 +150,19 @@ class RunFolder:
         return f"timings/{cls.cell_stem(method, dataset, backend)}.csv"
 
     def path(self, rel: str) -> Path:
-        """`rel` (as results.json stores it) inside this folder; a path that leaves it is refused."""
-        p = Path(rel)
-        if p.is_absolute() or ".." in p.parts:
-            raise DataError(self.results, f"file path {rel!r} leaves the run folder")
-        return self.root / p
+        """`rel` (as results.json stores it) inside this folder; a path that leaves it is refused.
+
+        Refused are absolute paths, `..`, and paths that leave the folder through a symbolic link
+        on the way: results files come from other machines and people, and merge and resume write
+        where they point.
+        """
+        problem = rel_path_problem(rel)
+        if problem:
+            raise DataError(self.results, f"file path {rel!r} {problem}")
+        full = self.root / rel
+        if not full.resolve().is_relative_to(self.root.resolve()):
+            raise DataError(self.results, f"file path {rel!r} leads out of the run folder through a symbolic link")
+        return full
 
     def sequence(self, rel: str) -> Path:
         """The SemanticKITTI sequence folder of an eval/ or predictions/ entry."""
@@ -330,8 +372,9 @@ def _check_record(path: Path, i: int, rec: Any) -> None:
                 _check_number(path, where, f"sites.{vehicle}.{key}", entry.get(key))
     for key in FILE_FIELDS:
         rel = rec.get(key)
-        if rel is not None and (not isinstance(rel, str) or Path(rel).is_absolute() or ".." in Path(rel).parts):
-            raise DataError(path, f"{where}: {key} {rel!r} is not a path inside the run folder")
+        problem = None if rel is None or rel == "" else rel_path_problem(rel)
+        if problem:
+            raise DataError(path, f"{where}: {key} {rel!r} is not a path inside the run folder: it {problem}")
 
 
 def read_results(path: str | Path) -> tuple[dict[str, Any], list[RunRecord]]:

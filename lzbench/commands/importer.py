@@ -45,14 +45,29 @@ def _ints(text: str) -> tuple[int, ...]:
         raise argparse.ArgumentTypeError(f"expected comma-separated class codes, got {text!r}") from exc
 
 
+def _sequence(text: str) -> str:
+    from lzbench.dataset import sequence_name
+
+    try:
+        return sequence_name(text)  # a folder under sequences/, never a path
+    except DataError as exc:
+        raise argparse.ArgumentTypeError(exc.problem) from None
+
+
 def _splits(text: str) -> tuple[str, list[str]]:
     name, _, seqs = text.partition("=")
     if name not in ("train", "val") or not seqs:
         raise argparse.ArgumentTypeError(f"expected train=00,02 or val=01, got {text!r}")
-    return name, [s for s in seqs.split(",") if s]
+    return name, list(dict.fromkeys(_sequence(s) for s in seqs.split(",") if s))
+
+
+# Below this share of LZ among the labelled points, LZ metrics rest on a handful of points
+LOW_LZ_SHARE = 0.01
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from lzbench.cliargs import finite_float, non_negative_float, positive_float, positive_int
+
     p.add_argument("format", choices=FORMATS, help="input format (laz = las)")
     p.add_argument(
         "inputs",
@@ -63,7 +78,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, type=Path, help="dataset folder to create")
     p.add_argument("--force", action="store_true", help="replace DIR (or, with --append, the sequence)")
     p.add_argument("--append", action="store_true", help="add a sequence to an existing dataset DIR")
-    p.add_argument("--sequence", default="00", help="sequence name (default 00)")
+    p.add_argument(
+        "--sequence", type=_sequence, default="00", help="sequence name: letters, digits, _ and - (default 00)"
+    )
     p.add_argument(
         "--splits",
         type=_splits,
@@ -74,11 +91,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "(readers default to train 00 / val 01)",
     )
     g = p.add_argument_group("maps (las, ply, pcd)")
-    g.add_argument("--tile-size", type=float, default=100.0, help="tile edge in metres; 0 = one scan (100)")
-    g.add_argument("--min-tile-points", type=int, default=1, help="skip tiles with fewer points (1)")
+    g.add_argument(
+        "--tile-size", type=non_negative_float, default=100.0, help="tile edge in metres; 0 = one scan (100)"
+    )
+    g.add_argument("--min-tile-points", type=positive_int, default=1, help="skip tiles with fewer points (1)")
     g.add_argument(
         "--origin",
-        type=float,
+        type=finite_float,
         nargs=3,
         metavar=("X", "Y", "Z"),
         help="local origin (float64 world coordinates); default floor(min x), floor(min y), 0 "
@@ -86,7 +105,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--intensity-max",
-        type=float,
+        type=positive_float,
         default=None,
         help="intensity divisor (LAS 65535; PLY/PCD auto: 1, 255 or 65535; bags 255)",
     )
@@ -95,7 +114,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--vegetation-classes", type=_ints, default=(3, 4, 5), help="vegetation (3,4,5)")
     g.add_argument(
         "--low-vegetation",
-        type=float,
+        type=non_negative_float,
         default=0.3,
         help="vegetation lower than this above ground counts as a candidate (0.3 m; 0 = never)",
     )
@@ -109,7 +128,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="candidate points in empty/sparse patches (non-lz)",
     )
     g.add_argument("--no-labels", action="store_true", help="write no labels (LAS: skip the rule)")
-    g.add_argument("--chunk-size", type=int, default=2_000_000, help="points per LAZ read chunk")
+    g.add_argument("--chunk-size", type=positive_int, default=2_000_000, help="points per LAZ read chunk")
     g.add_argument("--keep-withheld", action="store_true", help="keep points flagged withheld")
     g = p.add_argument_group("PLY/PCD")
     g.add_argument("--intensity-field", help="intensity attribute (default: intensity, reflectivity, ...)")
@@ -134,15 +153,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="PointCloud2 or Livox CustomMsg topic (default: /velodyne_points, /livox/lidar, or the only cloud topic)",
     )
     g.add_argument("--pose-topic", help="Odometry / PoseStamped topic (default: the only one; 'none' = identity poses)")
-    g.add_argument("--every", type=int, default=1, help="keep every N-th scan (1)")
-    g.add_argument("--max-frames", type=int, help="stop after this many scans")
-    g.add_argument("--min-range", type=float, default=0.0, help="drop points this close to the sensor (0)")
+    g.add_argument("--every", type=positive_int, default=1, help="keep every N-th scan (1)")
+    g.add_argument("--max-frames", type=positive_int, help="stop after this many scans")
+    g.add_argument("--min-range", type=non_negative_float, default=0.0, help="drop points this close to the sensor (0)")
     g.add_argument(
-        "--pose-tolerance", type=float, default=0.05, help="seconds a scan may lie outside the pose time range (0.05)"
+        "--pose-tolerance",
+        type=non_negative_float,
+        default=0.05,
+        help="seconds a scan may lie outside the pose time range (0.05)",
     )
     g.add_argument(
         "--extrinsic",
-        type=float,
+        type=finite_float,
         nargs=6,
         metavar=("X", "Y", "Z", "ROLL", "PITCH", "YAW"),
         help="LiDAR pose in the odometry body frame (metres, degrees)",
@@ -307,11 +329,7 @@ def import_bag(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any
 
     write_text(seq_dir / "times.txt", "".join(f"{t:.9f}\n" for t in stamps))
     if scans.stats["poses"] == "identity":
-        print(
-            f"lzbench import: warning: {args.inputs[0]} has no pose topic; poses are identity "
-            "(estimate them by registration before mapping)",
-            file=sys.stderr,
-        )
+        _warn(f"{args.inputs[0]} has no pose topic; poses are identity (estimate them by registration before mapping)")
     sensor = "livox-avia" if "CustomMsg" in scans.cloud_type else "velodyne"
     return {
         "origin": np.zeros(3),
@@ -361,6 +379,44 @@ def _dataset_json(args: argparse.Namespace, seq_info: dict[str, Any], existing: 
     return info
 
 
+def _check_splits(args: argparse.Namespace) -> None:
+    """One --splits per split name: a second one would silently replace the first."""
+    names = [name for name, _ in args.splits]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise DataError(None, f"--splits {twice[0]}=... given twice; list its sequences once, comma-separated")
+
+
+def _warn(message: str) -> None:
+    print(f"lzbench import: warning: {message}", file=sys.stderr)
+
+
+def _warn_about(out: Path, info: dict[str, Any], dataset: dict[str, Any]) -> None:
+    """What makes the imported dataset a poor benchmark, said once at import rather than hidden in metrics."""
+    share, counts = info.get("lz_share"), info.get("labels") or {}
+    known = int(counts.get("lz", 0)) + int(counts.get("non_lz", 0))
+    if counts and share is None:
+        _warn(f"{out}: no point is labelled LZ or non-LZ; the metrics of this sequence are undefined")
+    elif share is not None and share < LOW_LZ_SHARE:
+        _warn(
+            f"{out}: only {share:.2%} of the labelled points are LZ ({counts.get('lz', 0):,} of {known:,}, "
+            f"below {LOW_LZ_SHARE:.0%}): LZ IoU, recall and missed-LZ rate rest on very few points"
+        )
+    splits = dataset.get("splits") or {}
+    both = sorted(set(splits.get("train", [])) & set(splits.get("val", [])))
+    if both:
+        _warn(
+            f"{out}: sequence(s) {', '.join(both)} are in both train and val: a method is scored on its training data"
+        )
+    present = set(dataset.get("sequences", {}))
+    missing = sorted({s for seqs in splits.values() for s in seqs} - present)
+    if missing:
+        _warn(
+            f"{out}: the splits name sequence(s) {', '.join(missing)} that {out} does not hold yet "
+            "(add them with --append --sequence NAME)"
+        )
+
+
 def run(args: argparse.Namespace) -> int:
     from lzbench.fsutil import atomic_dir, write_json, write_text
     from lzbench.labels import LabelSchema
@@ -372,6 +428,7 @@ def run(args: argparse.Namespace) -> int:
     for p in args.inputs:
         if not Path(p).exists():
             raise DataError(p, "no such file or folder")
+    _check_splits(args)
     out: Path = args.out
     schema = LabelSchema.default()
     importer = {"las": import_las, "ply": import_pointfile, "pcd": import_pointfile, "bag": import_bag}[fmt]
@@ -387,14 +444,17 @@ def run(args: argparse.Namespace) -> int:
             raise OutputExistsError(f"{final} exists; use --force to replace it")
         with atomic_dir(final, replace=args.force) as tmp:
             info = importer(args, tmp, schema)
-        write_json(out / "dataset.json", _dataset_json(args, info, existing))
+        card = _dataset_json(args, info, existing)
+        write_json(out / "dataset.json", card)
     else:
         if out.exists() and not args.force:
             raise OutputExistsError(f"{out} exists; use --force to replace it")
         with atomic_dir(out, replace=args.force) as tmp:
             info = importer(args, tmp / "sequences" / seq, schema)
-            write_json(tmp / "dataset.json", _dataset_json(args, info, {"name": out.name}))
+            card = _dataset_json(args, info, {"name": out.name})
+            write_json(tmp / "dataset.json", card)
             write_text(tmp / "labels.yaml", schema.to_yaml())
+    _warn_about(out, info, card)
     share = info.get("lz_share")
     scans = f"{info['frames']} scan" + ("" if info["frames"] == 1 else "s")
     print(

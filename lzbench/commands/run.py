@@ -3,6 +3,8 @@
 Writes OUT/results.json (rewritten after every finished cell), per-frame timings in OUT/timings/,
 the evaluated clouds in OUT/eval/ and the predictions in OUT/predictions/ (SemanticKITTI layout).
 Checkpoints are cached, so re-running does not retrain; --resume skips finished cells.
+OUT is locked (OUT/.lock) for the whole run: a second run, merge or report on it exits at once,
+naming the process that holds it; an OUT that cannot be written fails before any data or fitting.
 Timing definitions (paper eqs. 6-8 and the honest end-to-end figure): docs/running.md.
 
 examples:
@@ -29,6 +31,7 @@ def _shard(text: str) -> tuple[int, int]:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from lzbench.backends import backends_help
+    from lzbench.cliargs import non_negative_int, positive_int
     from lzbench.results import NO_NETWORK
 
     p.add_argument(
@@ -50,7 +53,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help=f"comma list of {backends_help()} (default: torch); methods without a network run once, "
         f"as their own code, recorded under backend {NO_NETWORK!r}",
     )
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--out", type=Path, required=True, help="run folder")
     p.add_argument("--resume", action="store_true", help="continue a run in OUT, skipping finished cells")
     p.add_argument("--force", action="store_true", help="recompute the cells even if OUT holds them")
@@ -64,7 +67,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--threads",
-        type=int,
+        type=positive_int,
         default=None,
         help="intra-op threads for torch and onnxruntime (default: the CPUs this process may use)",
     )

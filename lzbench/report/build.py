@@ -1,5 +1,11 @@
 """Write a report: tables (md, csv, tex, html), figures, report.md and report.html, into one folder.
 
+Records the tables cannot show as they stand are listed, never dropped silently: each gets a line
+in the report's notes (and `lzbench report` prints it): a record without `metrics` that is not
+marked `"kind": "timing-only"` (a benchmark cell that lost its numbers: only its timing is shown,
+marked "no metrics"), and a value that is NaN, infinite or a rate outside [0, 1] (shown as "—").
+Undefined metrics (null in results.json, lzbench.metrics) are shown as "—" without a note.
+
 The folder keeps `report-manifest.json`, naming the results.json files the report was built from.
 Rebuilding a report from the same files overwrites it (a run folder's own report is refreshed as
 the run goes on); a folder holding the report of other results is refused unless `force`.
@@ -13,9 +19,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from lzbench.errors import DataError, OutputExistsError
-from lzbench.fsutil import write_json, write_text
+from lzbench.fsutil import folder_lock, write_json, write_text
 from lzbench.report import figures as figs
 from lzbench.report import render
+from lzbench.report.compare import bad_values, lacks_metrics
 from lzbench.report.tables import Table, all_tables
 from lzbench.results import ResultSet, load_results
 
@@ -63,6 +70,22 @@ def check_output(out_dir: Path, sources: Sequence[Path], force: bool) -> None:
             f"{out_dir} holds the report of {', '.join(map(str, old))}; refusing to overwrite "
             "it with the report of other results (use --out for another folder, or --force)"
         )
+
+
+def untabulated(rs: ResultSet) -> list[str]:
+    """One note per record the tables cannot show as it stands (see the module docstring)."""
+    notes = []
+    for r in rs.records:
+        where = f"{r.source} runs[{r.index}] ({r.label})"
+        if lacks_metrics(r):
+            notes.append(
+                f'NOT TABULATED {where}: no \'metrics\' and not marked "kind": "timing-only"; it has no row in '
+                "the accuracy, safety and material tables (its timing is shown, marked 'no metrics')"
+            )
+        bad = bad_values(r)
+        if bad:
+            notes.append(f"INVALID VALUES {where}: {', '.join(bad)}: not a measurement, shown as —")
+    return notes
 
 
 def context(rs: ResultSet, title: str) -> render.ReportContext:
@@ -120,9 +143,23 @@ def build_report(
     formats = parse_formats(formats)
     rs = load_results(paths)
     out_dir = Path(out) if out is not None else rs.sources[0].parent
+    with folder_lock(out_dir):  # one process per folder: a run, merge or report there is refused
+        return _write_report(rs, out_dir, formats, force, crops, vehicle, figures, title)
+
+
+def _write_report(
+    rs: ResultSet,
+    out_dir: Path,
+    formats: list[str],
+    force: bool,
+    crops: Sequence[int] | None,
+    vehicle: str | None,
+    figures: bool,
+    title: str,
+) -> ReportOutput:
     check_output(out_dir, rs.sources, force)
     tables = all_tables(rs)
-    result = ReportOutput(out_dir, rs, tables, [])
+    result = ReportOutput(out_dir, rs, tables, [], notes=untabulated(rs))
     if figures:
         fig_dir = out_dir / "figures"
         result.figures += figs.radar_figures(rs, fig_dir)

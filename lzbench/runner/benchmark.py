@@ -18,11 +18,11 @@ import numpy as np
 from lzbench.backends import REFERENCE_BACKEND, backend_rank, get_backend_class, list_backends
 from lzbench.backends.base import BackendUnavailableError
 from lzbench.errors import DataError, UnknownNameError
-from lzbench.fsutil import cache_dir
+from lzbench.fsutil import cache_dir, folder_lock
 from lzbench.io.semantickitti import read_label, write_frame, write_poses, write_predictions
 from lzbench.method import Method
 from lzbench.metrics import MODES
-from lzbench.results import FINISHED, NO_NETWORK, RunFolder
+from lzbench.results import FINISHED, NO_NETWORK, RunFolder, check_dataset_slugs
 from lzbench.runner.evaluate import (
     PARITY_MAX_MIOU_DELTA,
     PARITY_MIN_AGREEMENT,
@@ -89,6 +89,7 @@ class Benchmark:
             if b not in known_backends:
                 raise UnknownNameError("backend", b, known_backends)
         self.method_classes = {m: get_method_class(m) for m in config.methods}
+        check_dataset_slugs(config.datasets)  # again in run(), with the datasets a resumed OUT holds
         self.source: DataSource = source or PipelineSource()
         self.site_fn: SiteFn | None = default_site_fn() if site_fn == "auto" else site_fn
         self.log: Callable[[str], None] = log or _tqdm_log
@@ -102,10 +103,24 @@ class Benchmark:
         self._check_backends(self.cells)
         self.threads = fix_threads(config.threads)
         self.hardware = (gpu_name() if config.device.startswith("cuda") else None) or cpu_model()
-        self.store = ResultsStore(
-            self.folder, config.scale, config.seed, environment(self.threads), config.resume, config.force, self.log
-        )
+        self.env = environment(self.threads)
+        self._store: ResultsStore | None = None  # opened by run(), under the run folder's lock
         self.evaluations = 0  # eval passes run (tests count on it)
+
+    @property
+    def store(self) -> ResultsStore:
+        if self._store is None:
+            raise RuntimeError("the results store is opened by Benchmark.run()")
+        return self._store
+
+    def _open_store(self) -> ResultsStore:
+        c = self.config
+        store = ResultsStore(
+            self.folder, c.scale, c.seed, self.env, c.resume, c.force, self.log, metric_mode=c.metric_mode
+        )
+        # this run's datasets and those a resumed results.json holds must not share a folder name
+        check_dataset_slugs([*store.datasets, *c.datasets], store.path if store.datasets else None)
+        return store
 
     # -- planning
     def uses_backends(self, method: str) -> bool:
@@ -132,6 +147,15 @@ class Benchmark:
 
     # -- running
     def run(self) -> dict[str, Any]:
+        """Run the cells not finished yet; OUT is locked for the whole run (one process per folder).
+
+        The lock, and with it the test that OUT can be written, comes before any data or fitting.
+        """
+        with folder_lock(self.config.out):
+            self._store = self._open_store()
+            return self._run()
+
+    def _run(self) -> dict[str, Any]:
         from tqdm import tqdm
 
         c, store, cells = self.config, self.store, self.cells

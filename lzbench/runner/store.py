@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from lzbench.errors import OutputExistsError
+from lzbench.fsutil import LOCK_FILE
 from lzbench.results import (
     FINISHED,
     TIMING_ONLY,
@@ -18,6 +19,14 @@ from lzbench.results import (
     write_results,
 )
 from lzbench.runner.plan import Cell
+
+# What a run writes into OUT before results.json exists (eval clouds first, then the first cell)
+RUN_ENTRIES = frozenset({"eval", "predictions", "timings"})
+
+
+def record_mode(rec: dict[str, Any]) -> str:
+    """The metric mode a record was scored in (records without one predate `reference`: strict)."""
+    return str((rec.get("metrics") or {}).get("mode") or "strict")
 
 
 class ResultsStore:
@@ -32,16 +41,19 @@ class ResultsStore:
         resume: bool = False,
         force: bool = False,
         log: Callable[[str], None] = print,
+        metric_mode: str | None = None,
     ):
         self.folder = folder
         self.scale, self.seed = scale, int(seed)
+        self.metric_mode = metric_mode
         self.env = env
         self.records: list[dict[str, Any]] = []
         self.failures: list[dict[str, Any]] = []
         self.skipped: list[dict[str, Any]] = []  # cells a backend cannot run (no fixed network)
         self.created = now()
         out = folder.root
-        if out.exists() and any(out.iterdir()):
+        entries = sorted(e.name for e in out.iterdir() if e.name != LOCK_FILE) if out.is_dir() else []
+        if entries:
             if not (resume or force):
                 raise OutputExistsError(
                     f"{out} is not empty; pass --resume to continue that run or "
@@ -49,7 +61,8 @@ class ResultsStore:
                 )
             if self.path.exists():
                 self._load(force, log)
-            elif not force:
+            elif not force and not set(entries) <= RUN_ENTRIES | {e for e in entries if e.startswith(".")}:
+                # only what a run writes before its first record (a run killed that early): resumable
                 raise OutputExistsError(
                     f"{out} is not empty and holds no results.json; choose another --out or pass --force"
                 )
@@ -71,9 +84,24 @@ class ResultsStore:
                 )
             log(f"--force: dropping {len(runs)} earlier records of another scale/seed from {self.path}")
             return
+        modes = sorted({record_mode(r) for r in runs} - {self.metric_mode or record_mode({})})
+        if self.metric_mode is not None and modes:
+            if not force:
+                raise OutputExistsError(
+                    f"{self.path} holds results in metric mode {', '.join(modes)}, not {self.metric_mode!r}: "
+                    "one run folder holds one mode (choose another --out, pass that --metric-mode, or --force)"
+                )
+            log(f"--force: dropping {len(runs)} earlier records of metric mode {', '.join(modes)} from {self.path}")
+            return
         self.records = [r.raw for r in records]
         self.skipped = list(doc.get("skipped", []))
         self.created = doc.get("created", self.created)
+
+    @property
+    def datasets(self) -> list[str]:
+        """The datasets of the records and cells stored so far (a resumed run holds earlier ones)."""
+        cells = [*self.records, *self.failures, *self.skipped]
+        return list(dict.fromkeys(str(c["dataset"]) for c in cells if c.get("dataset")))
 
     def finished(self, cell: Cell) -> bool:
         if any(cell_key(s) == cell.key for s in self.skipped):
