@@ -7,7 +7,13 @@ from pathlib import Path
 
 
 class LzbenchError(Exception):
-    """Base class; the CLI prints these as one line and exits non-zero."""
+    """Base class; the CLI prints these as one line and exits with `exit_code`.
+
+    2 (the default) means bad input: the user can fix the command or the files it names.
+    1 means the input was accepted and something failed while working on it (`RuntimeFailure`).
+    """
+
+    exit_code: int = 2
 
 
 class DataError(LzbenchError, ValueError):
@@ -53,3 +59,17 @@ class OptionError(LzbenchError, ValueError):
 
 class OutputExistsError(LzbenchError, FileExistsError):
     """Refuse to overwrite earlier results without --force."""
+
+
+class RuntimeFailure(LzbenchError):
+    """The input passed its checks and the work still failed (training diverged, a backend crashed):
+    exit code 1, like a failed cell, rather than 2 for bad input."""
+
+    exit_code = 1
+
+
+class TrainingDivergedError(RuntimeFailure, FloatingPointError):
+    """The training loss became NaN or infinite.
+
+    A FloatingPointError too, which the trainer raised before this class existed.
+    """

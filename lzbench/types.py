@@ -56,11 +56,20 @@ class PointCloud:
         return len(self.xyz)
 
     def validate(self, source: str | None = None) -> PointCloud:
-        """Raise DataError (naming `source`) if any coordinate is NaN or infinite."""
+        """Raise DataError (naming `source`) if any coordinate or intensity is NaN or infinite.
+
+        Intensity is a network input channel like the coordinates: one NaN there turns the training
+        loss into NaN many steps later, far from the file that held it.
+        """
         bad = ~np.isfinite(self.xyz).all(axis=1)
         if bad.any():
             first = int(np.flatnonzero(bad)[0])
             raise DataError(source, f"{int(bad.sum())} points have NaN/inf coordinates (first at index {first})")
+        if self.intensity is not None:
+            bad = ~np.isfinite(self.intensity)
+            if bad.any():
+                first = int(np.flatnonzero(bad)[0])
+                raise DataError(source, f"{int(bad.sum())} points have NaN/inf intensity (first at index {first})")
         return self
 
     def subset(self, index: np.ndarray) -> PointCloud:

@@ -1,7 +1,8 @@
 """Generate a synthetic preset's SemanticKITTI tree (scans, labels, poses, materials, dataset.json).
 
 Example: lzbench generate holyrood-paradise-sim --scale smoke --seed 0 --out data/hp-smoke
-The same preset, scale and seed give byte-identical files. An existing DIR is replaced only with
+The same preset, scale and seed give byte-identical files, all but generation-timing.json (the
+elapsed time). An existing DIR is replaced only with
 --force. --preview also draws preview.png (intensity, materials, LZ labels of sequence 00).
 """
 
@@ -9,13 +10,15 @@ from __future__ import annotations
 
 import argparse
 
+from lzbench.cliargs import non_negative_int, positive_int
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from lzbench.scales import SCALES
 
     p.add_argument("preset", help="holyrood-paradise-sim, lighthouse-bell412-sim or hkairport-amtown-sim")
     p.add_argument("--scale", default="quick", choices=list(SCALES), help="size (default quick)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="random seed (default 0)")
     p.add_argument("--out", required=True, help="output folder (the dataset root)")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
     p.add_argument(
@@ -24,7 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="write poses with SLAM-like drift and jitter (scans are simulated with the true ones)",
     )
     p.add_argument("--preview", action="store_true", help="also write preview.png")
-    p.add_argument("--scans", type=int, default=None, help="scans per sequence (default: the scale's)")
+    p.add_argument("--scans", type=positive_int, default=None, help="scans per sequence, >= 1 (default: the scale's)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -33,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from lzbench.errors import OutputExistsError
-    from lzbench.sim.generate import generate, get_preset
+    from lzbench.sim.generate import TIMING_FILE, generate, get_preset
 
     get_preset(args.preset)  # unknown names fail before anything is written
     out = Path(args.out)
@@ -51,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
         scans=args.scans,
     )
     info = json.loads((root / "dataset.json").read_text())
-    secs = json.loads((root / "generation.json").read_text())["seconds"]
+    secs = json.loads((root / TIMING_FILE).read_text())["seconds"]
     print(
         f"{root}: {len(info['sequences'])} sequences, {info['points']:,} points, "
         f"{info['lz_share']:.1%} LZ, {secs:.1f} s"

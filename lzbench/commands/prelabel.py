@@ -18,6 +18,8 @@ import argparse
 import shutil
 from pathlib import Path
 
+from lzbench.cliargs import finite_float, non_negative_int, positive_float
+
 SUMMARY = {"prelabel": "geometric LZ pre-labels (3 x 3 m patches) as SemanticKITTI labels to correct by hand"}
 
 _IDENTITY_CALIB = "P0: 1 0 0 0 0 1 0 0 0 0 1 0\nTr: 1 0 0 0 0 1 0 0 0 0 1 0\n"
@@ -28,11 +30,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output sequence folder (velodyne/, labels/, poses.txt)")
     p.add_argument("--force", action="store_true", help="overwrite labels already in --out")
     p.add_argument("--per-scan", action="store_true", help="label every scan alone in its own frame")
-    p.add_argument("--patch", type=float, default=3.0, help="patch edge in metres (default 3)")
-    p.add_argument("--max-std", type=float, default=0.5, help="z standard deviation below this, m (0.5)")
-    p.add_argument("--max-dev", type=float, default=6.0, help="max z deviation below this, m (6)")
-    p.add_argument("--min-points", type=int, default=15, help="a patch needs more points than this (15)")
-    p.add_argument("--max-slope", type=float, default=5.0, help="plane slope below this, degrees (5)")
+    p.add_argument("--patch", type=positive_float, default=3.0, help="patch edge in metres (default 3)")
+    p.add_argument("--max-std", type=positive_float, default=0.5, help="z standard deviation below this, m (0.5)")
+    p.add_argument("--max-dev", type=positive_float, default=6.0, help="max z deviation below this, m (6)")
+    p.add_argument("--min-points", type=non_negative_int, default=15, help="a patch needs more points than this (15)")
+    p.add_argument("--max-slope", type=positive_float, default=5.0, help="plane slope below this, degrees (5)")
     p.add_argument(
         "--deviation",
         choices=("from-mean", "range"),
@@ -41,7 +43,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--origin",
-        type=float,
+        type=finite_float,
         nargs=2,
         metavar=("X", "Y"),
         default=None,

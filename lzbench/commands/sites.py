@@ -21,19 +21,21 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from lzbench.cliargs import non_negative_int, positive_float, positive_int
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("input", type=Path, help="a .bin scan or a SemanticKITTI sequence folder")
     p.add_argument("--vehicle", required=True, help="m600 | m300 | bell412 | name=..,length=..,slope=.. | FILE.yaml")
     p.add_argument("--labels", type=Path, default=None, help="a .label file (scan) or a folder of them (sequence)")
-    p.add_argument("--k", type=int, default=5, help="how many distinct sites (default 5)")
-    p.add_argument("--cell", type=float, default=0.5, help="grid cell size in metres (default 0.5)")
+    p.add_argument("--k", type=positive_int, default=5, help="how many distinct sites (default 5)")
+    p.add_argument("--cell", type=positive_float, default=0.5, help="grid cell size in metres (default 0.5)")
     p.add_argument(
         "--position",
         default=None,
         help="'X,Y' of the vehicle, to prefer nearer sites (default: the centre of the data)",
     )
-    p.add_argument("--scan", type=int, default=None, help="for a folder: only this scan index")
+    p.add_argument("--scan", type=non_negative_int, default=None, help="for a folder: only this scan index")
     p.add_argument(
         "--out",
         type=Path,

@@ -16,6 +16,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from lzbench.cliargs import non_negative_int, positive_int
+
 # Short names for the onnxruntime execution providers `--provider` accepts; anything else is passed through.
 PROVIDERS = {
     "cpu": "CPUExecutionProvider",
@@ -34,9 +36,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="cpu",
         help="cpu, cuda, tensorrt, openvino, or a full onnxruntime provider name (default: cpu)",
     )
-    p.add_argument("--frames", type=int, default=50, help="timed frames (default 50)")
-    p.add_argument("--warmup", type=int, default=10, help="untimed warm-up frames first (default 10)")
-    p.add_argument("--threads", type=int, default=None, help="intra-op threads (default: onnxruntime's choice)")
+    p.add_argument("--frames", type=positive_int, default=50, help="timed frames (default 50)")
+    p.add_argument("--warmup", type=non_negative_int, default=10, help="untimed warm-up frames first (default 10)")
+    p.add_argument(
+        "--threads", type=positive_int, default=None, help="intra-op threads (default: onnxruntime's choice)"
+    )
     p.add_argument("--inputs", type=Path, default=None, help="frames file (default: MODEL.inputs.npz if present)")
     p.add_argument("--hardware", default=None, help="what this is, e.g. 'Jetson AGX Xavier, MAXN' (recorded)")
     p.add_argument("--out", type=Path, default=None, help="record file to write (default: MODEL.timing.json)")

@@ -21,12 +21,14 @@ from __future__ import annotations
 import argparse
 import json
 
+from lzbench.cliargs import non_negative_int, positive_int
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("method", help="registered method name")
     p.add_argument("--dataset", required=True, help="dataset name; real data as semantickitti:PATH")
     p.add_argument("--scale", default="quick", help="smoke | quick | paper (default: quick)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument(
         "--device",
         default="auto",
@@ -43,7 +45,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "so `lzbench run` does not pick such a checkpoint up; `lzbench export` takes it",
     )
     p.add_argument("--retrain", action="store_true", help="train even if a cached checkpoint exists")
-    p.add_argument("--threads", type=int, default=None, help="intra-op threads per process")
+    p.add_argument("--threads", type=positive_int, default=None, help="intra-op threads per process")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

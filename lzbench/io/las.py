@@ -31,6 +31,7 @@ real object in it does.
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -67,7 +68,16 @@ ASPRS_CLASSES: dict[int, str] = {
 # LAS intensity is "normalised to a 16-bit unsigned value" (LAS 1.4 spec), so 65535 maps it to [0, 1].
 LAS_INTENSITY_MAX = 65535.0
 
-_READ_ERRORS: tuple[type[BaseException], ...] = (OSError, ValueError, RuntimeError, EOFError)
+# what laspy and lazrs raise on a corrupt file: struct.error from a header whose version field promises
+# more fields than the file holds, OverflowError from absurd sizes (found by tests/test_fuzz_readers.py)
+_READ_ERRORS: tuple[type[BaseException], ...] = (
+    OSError,
+    ValueError,
+    RuntimeError,
+    EOFError,
+    struct.error,
+    OverflowError,
+)
 
 
 def asprs_name(code: int) -> str:
@@ -123,13 +133,13 @@ class AsprsLabelRule:
         }
         return cls(**{k: v for k, v in d.items() if k in keys})
 
-    def candidates(self, xyz: np.ndarray, classes: np.ndarray) -> np.ndarray:
+    def candidates(self, xyz: np.ndarray, classes: np.ndarray, source: str | Path | None = None) -> np.ndarray:
         """Points whose class allows a landing: landable classes and vegetation lower than the limit."""
         cand = np.isin(classes, self.landable_classes)
         veg = np.isin(classes, self.vegetation_classes)
         if veg.any() and self.low_vegetation_m > 0:
             ground = np.isin(classes, (2, *self.landable_classes))
-            hag = height_above_ground(xyz, ground, self.ground_cell_m)
+            hag = height_above_ground(xyz, ground, self.ground_cell_m, source)
             cand |= veg & (hag < self.low_vegetation_m)
         return cand
 
@@ -148,10 +158,13 @@ class AsprsLabelRule:
         if not kept.any():
             return labels
         # patches anchored at the local origin, so they do not move with whichever points are ignored
-        geometric = np.asarray(prelabel(xyz[kept], **{"origin": (0.0, 0.0), **self.prelabel}))
+        try:
+            geometric = np.asarray(prelabel(xyz[kept], **{"origin": (0.0, 0.0), **self.prelabel}))
+        except DataError as exc:  # prelabel knows no file name
+            raise type(exc)(source, exc.problem) from exc
         if geometric.shape != (int(kept.sum()),):
             raise DataError(source, f"prelabel gave {geometric.shape} labels for {int(kept.sum())} points")
-        cand = self.candidates(xyz[kept], classes[kept])
+        cand = self.candidates(xyz[kept], classes[kept], source)
         sub = labels[kept]
         sub[cand & (geometric == LZ)] = LZ
         if self.unknown == "ignore":
@@ -160,21 +173,60 @@ class AsprsLabelRule:
         return labels
 
 
-def height_above_ground(xyz: np.ndarray, ground: np.ndarray, cell: float = 1.0) -> np.ndarray:
+def height_above_ground(
+    xyz: np.ndarray, ground: np.ndarray, cell: float = 1.0, source: str | Path | None = None
+) -> np.ndarray:
     """Height of every point above the lowest ground point of its grid cell.
 
     Cells without ground take the nearest cell that has some (Euclidean distance transform), so
     vegetation under a canopy gap still gets a height. With no ground point at all, heights are +inf
     (nothing can be called low).
+
+    The grid spans the points' bounding box, anchored at their minimum x and y. When it would hold
+    more than `lzbench.pipeline.grids.dense_cell_limit(N)` cells (a far outlier, or tiles far apart),
+    the cloud is cut along empty strips (`_split_at_gaps`) and each piece is treated as a cloud of its
+    own, recursively, until every piece fits: ground is then looked up within a piece only, and a piece
+    without ground gets +inf. The piece holding everything but a far outlier is the cloud without it,
+    so its heights are exactly those of that cloud. A piece over the limit that has no empty strip
+    (points spread thinly over a huge area) is a `GridTooLarge` error.
     """
+    from lzbench.pipeline.grids import check_dense, check_span, dense_cell_limit
+
     xyz = np.asarray(xyz, dtype=np.float64)
+    ground = np.asarray(ground, bool)
     if not ground.any():
         return np.full(len(xyz), np.inf)
+    out = np.full(len(xyz), np.inf)
+    pending: list[np.ndarray | None] = [None]  # point indices of the pieces to do; None = all (no copy)
+    while pending:
+        idx = pending.pop()
+        pts, gnd = (xyz, ground) if idx is None else (xyz[idx], ground[idx])
+        if not gnd.any():
+            continue  # +inf: no ground in this piece
+        lo = pts[:, :2].min(axis=0)
+        hi = pts[:, :2].max(axis=0)
+        check_span(lo[0], hi[0], cell, "x", source, "height-above-ground grid")
+        check_span(lo[1], hi[1], cell, "y", source, "height-above-ground grid")
+        ij = np.floor((pts[:, :2] - lo) / cell).astype(np.int64)
+        shape = (int(ij[:, 0].max()) + 1, int(ij[:, 1].max()) + 1)
+        if shape[0] * shape[1] <= dense_cell_limit(len(pts)):
+            h = _height_dense(pts, gnd, ij, shape)
+            if idx is None:
+                return h
+            out[idx] = h
+            continue
+        pieces = _split_at_gaps(ij)
+        if pieces is None:
+            check_dense(shape, len(pts), cell, source, "height-above-ground grid", "remove far outliers")
+        assert pieces is not None  # check_dense raised otherwise
+        pending.extend(piece if idx is None else idx[piece] for piece in pieces)
+    return out
+
+
+def _height_dense(xyz: np.ndarray, ground: np.ndarray, ij: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """height_above_ground on one dense grid (`ij` the cell of every point, `shape` the grid's)."""
     from scipy import ndimage
 
-    lo = xyz[:, :2].min(axis=0)
-    ij = np.floor((xyz[:, :2] - lo) / cell).astype(np.int64)
-    shape = tuple(int(v) for v in ij.max(axis=0) + 1)
     flat = ij[:, 0] * shape[1] + ij[:, 1]
     ground_z = np.full(shape[0] * shape[1], np.inf)
     np.minimum.at(ground_z, flat[ground], xyz[ground, 2])
@@ -186,7 +238,66 @@ def height_above_ground(xyz: np.ndarray, ground: np.ndarray, cell: float = 1.0) 
     return xyz[:, 2] - grid.ravel()[flat]
 
 
+# An over-limit cloud is cut at every empty strip this many cells wide at once (parts that far apart
+# are unrelated for a ground lookup), else at its widest strip: a chain of outliers at growing
+# distances then costs a few passes, not one pass per outlier.
+_ALWAYS_SPLIT_CELLS = 2048
+
+
+def _split_at_gaps(ij: np.ndarray) -> list[np.ndarray] | None:
+    """Index arrays of the pieces of a cloud cut along empty cell rows or columns, or None if none.
+
+    On the axis with the widest empty strip: cut at every strip at least `_ALWAYS_SPLIT_CELLS` wide,
+    or, when there is none that wide, at the widest one.
+    """
+    best: tuple[int, int, np.ndarray] | None = None  # (widest gap, axis, occupied coordinates)
+    for axis in (0, 1):
+        used = np.unique(ij[:, axis])
+        if len(used) > 1:
+            widest = int(np.diff(used).max())
+            if widest > 1 and (best is None or widest > best[0]):
+                best = (widest, axis, used)
+    if best is None:
+        return None
+    widest, axis, used = best
+    gaps = np.diff(used)
+    cut = gaps >= min(widest, _ALWAYS_SPLIT_CELLS)
+    edges = used[1:][cut]  # the first occupied coordinate after each cut
+    piece = np.searchsorted(edges, ij[:, axis], side="right")
+    order = np.argsort(piece, kind="stable")  # stable: each piece keeps the points' order
+    bounds = np.searchsorted(piece[order], np.arange(len(edges) + 2))
+    return [order[a:b] for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+
+
 # ---- reading -----------------------------------------------------------------------------------------
+# LASzip codes repeated or regular points in under 1 bit each (0.1-0.14 bit measured on a grid and on
+# identical points), so a LAZ file's size bounds its point count only loosely: arrays start at this
+# many points per compressed byte and grow while reading.
+_LAZ_POINTS_PER_BYTE = 64
+
+
+def _capacity(path: Path, header: Any, n: int, chunk_size: int) -> int:
+    """How many points to allocate for a file whose header says `n`: all of them when the file is
+    big enough to hold them (a LAS file must be; DataError otherwise), else a bound from its size."""
+    data_bytes = max(0, path.stat().st_size - int(header.offset_to_point_data))
+    if path.suffix.lower() != ".laz" and not getattr(header, "are_points_compressed", False):
+        record = int(header.point_format.size)
+        if n * record > data_bytes:
+            raise DataError(
+                path,
+                f"truncated: the header's {n} points of {record} bytes need {n * record} bytes of point "
+                f"data, the file has {data_bytes}",
+            )
+        return n
+    return min(n, max(chunk_size, _LAZ_POINTS_PER_BYTE * data_bytes))
+
+
+def _grown(a: np.ndarray, cap: int) -> np.ndarray:
+    out = np.empty((cap, *a.shape[1:]), a.dtype)
+    out[: len(a)] = a
+    return out
+
+
 def _open(path: Path):
     import laspy
 
@@ -250,10 +361,12 @@ def read_las(
         with _open(path) as f:
             h = f.header
             n = int(h.point_count)
-            xyz = np.empty((n, 3), np.float32)
-            inten = np.empty(n, np.float32)
-            cls = np.empty(n, np.uint8)
-            keep = np.ones(n, bool)
+            # arrays for what the file can hold, not what a (corrupt) header claims: grown if need be
+            cap = _capacity(path, h, n, chunk_size)
+            xyz = np.empty((cap, 3), np.float32)
+            inten = np.empty(cap, np.float32)
+            cls = np.empty(cap, np.uint8)
+            keep = np.ones(cap, bool)
             # offset - origin first, in float64: the int * scale part is then small and exact enough
             shift = np.asarray(h.offsets, np.float64) - org
             scale = np.asarray(h.scales, np.float64)
@@ -263,9 +376,14 @@ def read_las(
                     m = len(chunk)
                     if at + m > n:
                         raise DataError(path, f"more points than the header's {n}")
+                    if at + m > cap:
+                        cap = min(n, max(2 * cap, at + m))
+                        xyz, inten, cls, keep = (_grown(a, cap) for a in (xyz, inten, cls, keep))
                     sl = slice(at, at + m)
-                    for axis, name in enumerate(("X", "Y", "Z")):
-                        xyz[sl, axis] = np.asarray(chunk[name], np.float64) * scale[axis] + shift[axis]
+                    # a corrupt scale or offset can overflow float32: inf, refused by validate() below
+                    with np.errstate(over="ignore", invalid="ignore"):
+                        for axis, name in enumerate(("X", "Y", "Z")):
+                            xyz[sl, axis] = np.asarray(chunk[name], np.float64) * scale[axis] + shift[axis]
                     inten[sl] = np.asarray(chunk["intensity"], np.float32)
                     cls[sl] = np.asarray(chunk["classification"], np.uint8)
                     if drop_withheld:
@@ -351,7 +469,22 @@ def split_tiles(cloud: PointCloud, tile_size: float = 100.0, min_points: int = 1
         centre = np.zeros(3)
         centre[:2] = np.round((xyz[:, :2].min(axis=0).astype(np.float64) + xyz[:, :2].max(axis=0)) / 2, 3)
         return [_make_tile((0, 0), cloud, np.arange(len(xyz)), centre)] if len(xyz) >= min_points else []
-    ij = np.floor(xyz[:, :2].astype(np.float64) / tile_size).astype(np.int64)
+    from lzbench.pipeline.grids import check_span
+
+    # Tiles are numbered sparsely (np.unique on the keys), so memory is O(N) whatever the extent; the
+    # span check keeps the tile coordinates and the key (j - j_lo) * ni + (i - i_lo) inside int64.
+    scaled = xyz[:, :2].astype(np.float64) / tile_size
+    for axis, name in ((0, "x"), (1, "y")):
+        col = scaled[:, axis]
+        check_span(
+            min(float(col.min()), 0.0) * tile_size,
+            max(float(col.max()), 0.0) * tile_size,
+            tile_size,
+            name,
+            what="tiles",
+        )
+    ij = np.floor(scaled).astype(np.int64)
+    del scaled
     i_lo, j_lo = ij.min(axis=0)
     ni, nj = ij.max(axis=0) - (i_lo, j_lo) + 1
     key = (ij[:, 1] - j_lo) * ni + (ij[:, 0] - i_lo)  # row (y) major

@@ -19,7 +19,10 @@ EXTRA_FIELDS = {"times": ("time", np.float64), "rings": ("ring", np.uint16), "ma
 
 
 def read_bin(path: str | Path, mmap: bool = True, validate: bool = True) -> np.ndarray:
-    """(N, 4) float32 x, y, z, intensity; memory-mapped unless `mmap=False`."""
+    """(N, 4) float32 x, y, z, intensity; memory-mapped unless `mmap=False`.
+
+    validate: raise DataError if a coordinate or an intensity is NaN/inf (intensity is a network
+    input: a NaN there surfaces as a NaN training loss that names no file)."""
     path = Path(path)
     try:
         size = path.stat().st_size
@@ -34,9 +37,19 @@ def read_bin(path: str | Path, mmap: bool = True, validate: bool = True) -> np.n
         if mmap
         else np.fromfile(path, dtype=np.float32).reshape(-1, 4)
     )
-    if validate and not np.isfinite(data[:, :3]).all():
-        bad = int((~np.isfinite(data[:, :3]).all(axis=1)).sum())
-        raise DataError(path, f"{bad} points have NaN/inf coordinates")
+    if validate:
+        finite = np.isfinite(data)
+        if not finite[:, :3].all():
+            bad = ~finite[:, :3].all(axis=1)
+            raise DataError(
+                path,
+                f"{int(bad.sum())} points have NaN/inf coordinates (first at index {int(np.flatnonzero(bad)[0])})",
+            )
+        if not finite[:, 3].all():
+            bad = ~finite[:, 3]
+            raise DataError(
+                path, f"{int(bad.sum())} points have NaN/inf intensity (first at index {int(np.flatnonzero(bad)[0])})"
+            )
     return data
 
 
@@ -70,7 +83,10 @@ def write_label(path: str | Path, internal: np.ndarray, schema: LabelSchema | No
 def read_extra(path: str | Path, dtype, n_points: int) -> np.ndarray:
     path = Path(path)
     item = np.dtype(dtype).itemsize
-    size = path.stat().st_size
+    try:
+        size = path.stat().st_size
+    except OSError as exc:
+        raise DataError(path, f"cannot read: {exc.strerror}") from exc
     if size != n_points * item:
         raise DataError(path, f"{size // item} entries ({size} bytes) for a scan of {n_points} points")
     return np.fromfile(path, dtype=dtype)
@@ -81,8 +97,12 @@ def read_poses(path: str | Path) -> np.ndarray:
     path = Path(path)
     if not path.exists():
         raise DataError(path, "poses.txt is missing; poses are needed to build a map")
+    try:
+        text = path.read_bytes().decode("ascii")
+    except UnicodeDecodeError as exc:
+        raise DataError(path, f"not a text file of numbers (byte {exc.start} is not ASCII)") from exc
     rows = []
-    for i, line in enumerate(path.read_text().splitlines(), start=1):
+    for i, line in enumerate(text.splitlines(), start=1):
         if not line.strip():
             continue
         try:
@@ -92,6 +112,10 @@ def read_poses(path: str | Path) -> np.ndarray:
         if len(vals) != 12:
             raise DataError(path, f"line {i}: {len(vals)} numbers, a KITTI pose has 12")
         rows.append(vals)
+    tail = text[len(text.rstrip(" \t\r\n")) :]
+    if text.strip(" \t\r\n") and "\n" not in tail and "\r" not in tail:
+        # a file cut inside its last number still parses, as a different pose
+        raise DataError(path, "the last line has no newline: truncated? (add one if the file is complete)")
     poses = np.tile(np.eye(4), (len(rows), 1, 1))
     if rows:
         poses[:, :3, :] = np.asarray(rows).reshape(-1, 3, 4)

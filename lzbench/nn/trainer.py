@@ -33,7 +33,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from lzbench.errors import DataError
+from lzbench.errors import DataError, TrainingDivergedError
 from lzbench.fsutil import atomic_path
 from lzbench.nn.distributed import DistContext, shard_batches, steps_per_rank
 from lzbench.nn.losses import SegmentationLoss
@@ -175,7 +175,7 @@ class Trainer:
             outputs = self.train_model(inputs)
         loss, parts = self._loss(outputs, labels, extras)
         if not torch.isfinite(loss):
-            raise FloatingPointError(f"training loss is {float(loss)}")
+            raise self._diverged(float(loss.detach()))
         self.scaler.scale(loss).backward()
         if self.config.grad_clip:
             self.scaler.unscale_(self.optimizer)
@@ -183,6 +183,16 @@ class Trainer:
         self.scaler.step(self.optimizer)
         self.scaler.update()
         return float(loss.detach()), parts
+
+    def _diverged(self, loss: float) -> TrainingDivergedError:
+        """The error for a NaN/inf loss. The datasets' clouds are checked finite (coordinates and
+        intensity) before training, so the cause is the optimisation, not a file: say what to change."""
+        lr = self.optimizer.param_groups[0]["lr"] if self.optimizer.param_groups else self.config.lr
+        return TrainingDivergedError(
+            f"training of {type(self.model).__name__} diverged: the loss is {loss} at learning rate {lr:.3g} "
+            f"(peak {self.config.lr:g}); the input clouds passed the NaN/inf checks, so the optimisation "
+            f"blew up: lower the learning rate, e.g. lzbench train METHOD --set lr={self.config.lr / 10:g}"
+        )
 
     # ---- checkpoints ----------------------------------------------------------------------------
     def _comparable_config(self) -> dict[str, Any]:
