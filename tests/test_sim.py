@@ -221,8 +221,8 @@ def test_preset_lz_share_within_25_to_75_percent(name):
 def test_generate_layout_determinism_and_dataset(tmp_path, monkeypatch):
     a = generate("hkairport-amtown-sim", "smoke", 3, tmp_path / "a", progress=False, scans=2)
     b = generate("hkairport-amtown-sim", "smoke", 3, tmp_path / "b", progress=False, scans=2)
-    files = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file() and p.name != "generation.json")
-    assert files == sorted(p.relative_to(b) for p in b.rglob("*") if p.is_file() and p.name != "generation.json")
+    files = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file() and p.name != "generation-timing.json")
+    assert files == sorted(p.relative_to(b) for p in b.rglob("*") if p.is_file() and p.name != "generation-timing.json")
     for rel in files:
         assert (a / rel).read_bytes() == (b / rel).read_bytes(), rel
     info = json.loads((a / "dataset.json").read_text())

@@ -3,7 +3,10 @@
 Per (method, dataset, backend): a regression is mIoU or accuracy dropping by more than its
 tolerance, the unsafe-LZ rate or any vehicle's unsafe_site_rate rising beyond its tolerance, or a
 cell of the baseline missing from NEW. Time ratios (new / baseline) are always printed and gate
-only with --max-slowdown. Exit 0: no regression; 1: regression; 2: unreadable input.
+only with --max-slowdown. Exit 0: no regression; 1: regression; 2: bad input, including a file the
+gate could only pass by accident: no runs, a NaN/infinite metric, site or timing value, a cell
+without metrics, a baseline cell whose mIoU or accuracy is null, or a baseline of timing-only
+records without --max-slowdown (docs/report.md).
 
   lzbench compare reports/baselines/smoke.json .cache/smoke-run/results.json
 """

@@ -3,8 +3,17 @@
 A cell is (method, dataset, backend). It regresses when, beyond its tolerance, mIoU or accuracy
 drops, the unsafe-LZ rate rises, or any vehicle's unsafe_site_rate rises; when a cell (or a
 vehicle's site metrics, or a metric) of the baseline is missing from the new results; or when the
-data kind or scale differ (such numbers are not comparable). Time ratios (new / baseline) are
-always reported and gate only when `max_slowdown` is given: shared CI machines are noisy.
+data kind, scale or metric mode differ (such numbers are not comparable). Time ratios (new /
+baseline) are always reported and gate only when `max_slowdown` is given: shared CI machines are noisy.
+
+A gate must not pass by accident, so a file it cannot hold anything to is an input error
+(`DataError`, exit 2), not a pass: either file with no runs; a record with no `metrics` that is not
+marked `"kind": "timing-only"` (a benchmark cell that lost its numbers); a metric, site or timing
+value that is NaN or infinite, or a rate outside [0, 1]; a baseline cell whose mIoU or accuracy is
+null (it evaluated no labelled point); a baseline of timing-only records alone when no
+`max_slowdown` is given. Elsewhere null is a legitimate value (lzbench.metrics: undefined figures):
+a new mIoU or accuracy that is null where the baseline has a number is a regression; a null
+unsafe_lz_rate (no point predicted LZ) counts as 0 unsafe calls on either side.
 """
 
 from __future__ import annotations
@@ -15,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from lzbench.errors import DataError
-from lzbench.results import RunRecord, read_results
+from lzbench.results import TIMING_ONLY, RunRecord, read_results
 
 
 @dataclass(frozen=True)
@@ -61,8 +70,87 @@ class Comparison:
 TIME_FIELDS = ("runtime_ms", "end_to_end_ms")
 
 
-def _cells(path: Path) -> dict[tuple[str, str, str], RunRecord]:
+# Ratios by definition: a value outside [0, 1] is a damaged file, whichever way it would move the gate.
+RATE_FIELDS = (
+    "miou",
+    "accuracy",
+    "iou_lz",
+    "iou_non_lz",
+    "precision",
+    "recall",
+    "f1",
+    "unsafe_lz_rate",
+    "missed_lz_rate",
+)
+SITE_RATE_FIELDS = ("unsafe_site_rate", "site_found_rate")
+# What the gate holds a cell to: a baseline cell where these are null would be skipped, i.e. pass.
+REQUIRED_METRICS = ("miou", "accuracy")
+
+
+def lacks_metrics(rec: RunRecord) -> bool:
+    """A record read as timing-only only because `metrics` is absent: a benchmark cell that lost its
+    numbers (`lzbench time` marks its records `"kind": "timing-only"`)."""
+    return "metrics" not in rec.raw and rec.raw.get("kind") != TIMING_ONLY
+
+
+def bad_values(rec: RunRecord) -> list[str]:
+    """Fields of a record whose value no measurement can have: NaN or infinite anywhere, a rate
+    outside [0, 1]. Each as `section.key = value`."""
+    out: list[str] = []
+
+    def check(where: str, section: dict[str, Any], rates: tuple[str, ...]) -> None:
+        # every number of the section, not only the known fields: a NaN anywhere means a broken writer
+        for key, v in section.items():
+            if v is None or isinstance(v, bool) or not isinstance(v, (int, float)):
+                continue  # null is "undefined"; types are read_results' check
+            if not math.isfinite(v) or (key in rates and not 0.0 <= v <= 1.0):
+                out.append(f"{where}.{key} = {v!r}")
+
+    check("metrics", rec.metrics, RATE_FIELDS)
+    for name, entry in (rec.metrics.get("per_material") or {}).items():
+        check(f"metrics.per_material.{name}", entry, ("accuracy",))
+    for vehicle, entry in rec.sites.items():
+        check(f"sites.{vehicle}", entry, SITE_RATE_FIELDS)
+    check("timing", rec.timing, ())
+    return out
+
+
+def check_gateable(path: Path, records: list[RunRecord], role: str, tol: Tolerances) -> None:
+    """Refuse a file the gate could only pass by accident (see the module docstring)."""
+    if not records:
+        raise DataError(path, f"the {role} file has no runs: there is nothing to compare, so the gate cannot pass")
+    for r in records:
+        where = f"runs[{r.index}] ({r.label})"
+        if lacks_metrics(r):
+            raise DataError(
+                path,
+                f'{where} has no \'metrics\' and is not marked "kind": "{TIMING_ONLY}": '
+                "a benchmark cell without metrics cannot be compared",
+            )
+        bad = bad_values(r)
+        if bad:
+            raise DataError(
+                path, f"{where}: {', '.join(bad)} is not a valid measurement (NaN, infinite or out of range)"
+            )
+        if role == "baseline" and not r.timing_only:
+            for key in REQUIRED_METRICS:
+                if r.metrics.get(key) is None:
+                    raise DataError(
+                        path,
+                        f"{where}: metrics.{key} is null (no labelled point was evaluated): "
+                        "a baseline cell without it holds the new results to nothing",
+                    )
+    if role == "baseline" and tol.max_slowdown is None and all(r.timing_only for r in records):
+        raise DataError(
+            path,
+            "the baseline holds only timing-only records, and timings gate only with --max-slowdown: "
+            "nothing would be checked",
+        )
+
+
+def _cells(path: Path, role: str, tol: Tolerances) -> dict[tuple[str, str, str], RunRecord]:
     _, records = read_results(path)
+    check_gateable(path, records, role, tol)
     out: dict[tuple[str, str, str], RunRecord] = {}
     for r in records:
         key = r.cell if not r.timing_only else (r.method, r.dataset, f"{r.backend} @ {r.hardware} (timing-only)")
@@ -81,23 +169,35 @@ def _value(section: dict[str, Any], key: str) -> float | None:
     return None if v is None else float(v)
 
 
+def _gated(metrics: dict[str, Any], key: str) -> float | None:
+    """A gated metric; a null unsafe_lz_rate (no point predicted LZ) is 0 unsafe calls, so that a
+    baseline that never said "land here" still holds the new run to saying it safely."""
+    if key == "unsafe_lz_rate" and key in metrics and metrics[key] is None:
+        return 0.0
+    return _value(metrics, key)
+
+
 def compare_cells(base: RunRecord, new: RunRecord, tol: Tolerances) -> CellDiff:
     diff = CellDiff(base.cell, "ok", base, new)
     if not base.timing_only:
         for attr in ("data", "scale"):
             if getattr(base, attr) != getattr(new, attr):
                 diff.reasons.append(f"{attr} differs: baseline {getattr(base, attr)}, new {getattr(new, attr)}")
+        # strict and reference scoring of the same labels differ (lzbench.metrics): not comparable
+        b_mode, n_mode = base.metrics.get("mode", "strict"), new.metrics.get("mode", "strict")
+        if b_mode != n_mode:
+            diff.reasons.append(f"metric mode differs: baseline {b_mode}, new {n_mode}")
         # (metric, tolerance, +1 if higher is better)
         for key, limit, better in (
             ("miou", tol.miou, +1),
             ("accuracy", tol.accuracy, +1),
             ("unsafe_lz_rate", tol.unsafe, -1),
         ):
-            b, n = _value(base.metrics, key), _value(new.metrics, key)
-            if b is None or math.isnan(b):
-                continue  # nothing to hold the new run to
-            if n is None or math.isnan(n):
-                diff.reasons.append(f"{key} missing in the new results")
+            b, n = _gated(base.metrics, key), _gated(new.metrics, key)
+            if b is None:
+                continue  # absent from an older baseline: nothing to hold the new run to
+            if n is None:
+                diff.reasons.append(f"{key} missing in the new results (absent or null), baseline {b:.4f}")
                 continue
             diff.deltas[key] = n - b
             if better * (n - b) < -limit - 1e-12:
@@ -135,7 +235,7 @@ def compare_cells(base: RunRecord, new: RunRecord, tol: Tolerances) -> CellDiff:
 
 def compare_results(baseline: str | Path, new: str | Path, tol: Tolerances | None = None) -> Comparison:
     tol = tol or Tolerances()
-    base_cells, new_cells = _cells(Path(baseline)), _cells(Path(new))
+    base_cells, new_cells = _cells(Path(baseline), "baseline", tol), _cells(Path(new), "new", tol)
     cells = []
     for key, b in base_cells.items():
         n = new_cells.get(key)

@@ -2,7 +2,8 @@
 
 Every number in a table is copied from a results.json record (or from paper_numbers.json, in
 columns and rows labelled "paper"): nothing is recomputed, so a table can be checked against the
-file it came from. Missing values are NaN and print as "—".
+file it came from. Missing and undefined values (absent, or null in results.json: lzbench.metrics)
+are NaN in the DataFrames, print as "—" and are empty cells in the CSV files.
 
 Where one method and dataset were run on several backends, the accuracy tables use one record:
 the backend the run's parity check used as reference, else `torch`, else the first. Table VI and
@@ -20,7 +21,7 @@ from typing import Any
 
 import pandas as pd
 
-from lzbench.results import ResultSet, RunRecord
+from lzbench.results import TIMING_ONLY, ResultSet, RunRecord
 
 PROPOSED = "cenet-ortho"
 HEURISTIC = "scherer"
@@ -502,6 +503,14 @@ TIMING_FIELDS = {
 }
 
 
+def record_kind(r: RunRecord) -> str:
+    """What a record is, as the timing table says it: a record without metrics that `lzbench time`
+    did not mark timing-only is a damaged benchmark record, and says so (build.untabulated)."""
+    if not r.timing_only:
+        return "benchmark"
+    return "timing-only" if r.raw.get("kind") == TIMING_ONLY else "no metrics"
+
+
 def table_timing(rs: ResultSet) -> Table:
     rows = []
     for r in sorted((r for r in rs.records if r.timing), key=_sort_key):
@@ -510,7 +519,7 @@ def table_timing(rs: ResultSet) -> Table:
             "Dataset": r.dataset,
             "Backend": r.backend,
             "Hardware": r.hardware,
-            "Record": "timing-only" if r.timing_only else "benchmark",
+            "Record": record_kind(r),
         }
         row.update({col: r.number("timing", key) for key, col in TIMING_FIELDS.items()})
         rows.append(row)

@@ -184,7 +184,8 @@ def apply_pose_noise(
     drift = np.cumsum(rng.standard_normal((len(poses), 3)) * scale[:, None] * drift_per_100m, axis=0)
     yaw = np.cumsum(rng.standard_normal(len(poses)) * scale * np.radians(yaw_drift_deg_per_100m))
     jit_r = Rotation.from_rotvec(rng.standard_normal((len(poses), 3)) * np.radians(jitter_deg))
-    yaw_r = Rotation.from_euler("z", yaw)
+    # (N, 1), not (N,): scipy >= 1.17 reads a flat array for one axis as one rotation's angles
+    yaw_r = Rotation.from_euler("z", yaw[:, None])
     out = poses.copy()
     out[:, :3, :3] = (yaw_r * jit_r).as_matrix() @ poses[:, :3, :3]
     out[:, :3, 3] = poses[:, :3, 3] + drift + rng.standard_normal((len(poses), 3)) * jitter_m

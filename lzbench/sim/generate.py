@@ -8,12 +8,16 @@
     sequences/NN/materials/*.bin  uint8 material id (legend in dataset.json)
     sequences/NN/poses.txt        sensor-to-world pose at each scan start (KITTI 3 x 4 rows)
     sequences/NN/times.txt        scan start times (s)
-    dataset.json, labels.yaml
+    dataset.json, labels.yaml, preview.png (with --preview)
+    generation-timing.json        {"seconds": ...}: the one file that differs between two runs
 
 Sequences are numbered train parts first, then the same parts again over new terrain for
 validation. Each sequence sits at its own world offset (5 km apart in x), so maps of several
 sequences never overlap. Everything is a function of (preset, scale, seed): each scene and each
-scan draws from its own seeded generator, so the same seed gives byte-identical files.
+scan draws from its own seeded generator, so the same preset, scale, seed and options give
+byte-identical files: every file of the tree except `generation-timing.json` (TIMING_FILE), which
+holds the wall-clock seconds the generation took and is the one file that is not deterministic.
+No file records a date, a host or an absolute path.
 The tree is written into a temporary sibling folder and renamed into place at the end, so an
 interrupted generation never leaves a half tree behind.
 """
@@ -46,6 +50,9 @@ from lzbench.types import LZ, PointCloud
 GENERATOR_VERSION = "1.1"  # 1.1: lighthouse snow drawn by share (layouts.SNOW_SHARE)
 SEQUENCE_SPACING_M = 5000.0
 RAYS_PER_BATCH = 240_000
+# The generation's wall-clock time: kept apart from dataset.json (and named for what it is) so that
+# every other file of the tree is a pure function of (preset, scale, seed, options).
+TIMING_FILE = "generation-timing.json"
 
 
 def get_preset(name: str) -> Preset:
@@ -226,7 +233,7 @@ def generate(
     with atomic_dir(out, replace=force) as tmp:
         info = _write_tree(preset, scale, int(seed), tmp, progress, pose_noise, preview, scans)
         info["seconds"] = round(time.perf_counter() - t0, 2)
-        write_json(tmp / "generation.json", {"seconds": info["seconds"]})  # timing kept out of dataset.json
+        write_json(tmp / TIMING_FILE, {"seconds": info["seconds"]})
     return out
 
 
