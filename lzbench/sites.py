@@ -7,7 +7,9 @@ at per-point labels. The steps, all vectorised over cells:
 
 1. `rasterise`: a top-down grid (cell size `cell`, one ring of padding cells around the data) with
    per-cell point moments and a per-cell slope: a least-squares plane fit over the points of the
-   `slope_window` x `slope_window` cells around it (closed form from summed moments).
+   `slope_window` x `slope_window` cells around it (closed form from summed moments). The grid is
+   dense, so one over `lzbench.pipeline.grids.dense_cell_limit` cells (a far outlier) is refused
+   with `GridTooLarge` before anything is allocated.
 2. `label_cells`: a cell is LZ when it has points and all of them are labelled LZ; any non-LZ
    point makes it non-LZ; a cell with no points, or with unlabelled points, is unknown.
    Unknown is unsafe: water often returns nothing (sensors-and-ground-truth.md §3.2).
@@ -36,6 +38,7 @@ import numpy as np
 from scipy import ndimage
 
 from lzbench.errors import DataError
+from lzbench.pipeline.grids import check_dense, check_span
 from lzbench.types import LZ, NON_LZ, UNLABELED
 from lzbench.vehicles import VEHICLES, Vehicle, get_vehicle
 
@@ -199,12 +202,17 @@ def rasterise(xyz: np.ndarray, cell: float = 0.5, slope_window: int = 3, source:
     # Cells on multiples of `cell` (a translated cloud keeps its grid), plus one padding ring:
     # beyond the data is unknown, so clearance stops at its edge.
     origin = np.floor(lo / cell) * cell - cell
+    # The grid must be dense (distance transform, connected regions), so its size is checked before
+    # anything is cast or allocated: one far outlier would otherwise ask for many GiB.
+    check_span(origin[0], hi[0] + cell, cell, "x", source, "landing-site grid")
+    check_span(origin[1], hi[1] + cell, cell, "y", source, "landing-site grid")
     x = xyz[:, 0] - origin[0]  # contiguous columns: faster bincount weights
     y = xyz[:, 1] - origin[1]
     ix = np.floor(x / cell).astype(np.int64)
     iy = np.floor(y / cell).astype(np.int64)
     nx = int(ix.max()) + 2
     ny = int(iy.max()) + 2
+    check_dense((ny, nx), len(xyz), cell, source, "landing-site grid", "use a larger cell or crop the cloud")
     flat = iy * nx + ix
     z_ref = float(xyz[:, 2].mean())
     z = xyz[:, 2] - z_ref

@@ -45,6 +45,7 @@ import numpy as np
 
 from lzbench.errors import DataError, OptionError, UnknownNameError
 from lzbench.method import Method, MethodOptions, option
+from lzbench.pipeline.grids import check_span, dense_cell_limit
 from lzbench.registry import register_method
 from lzbench.types import LZ, NON_LZ, PointCloud
 
@@ -147,12 +148,15 @@ def cell_statistics(
     if xyz.ndim != 2 or xyz.shape[1] < 3 or len(xyz) == 0:
         raise DataError(source, f"need a non-empty (N, 3) cloud, got shape {xyz.shape}")
     cols = [np.ascontiguousarray(xyz[:, i]) for i in range(3)]  # bincount weighs these faster
+    # before the int casts: a far outlier must not wrap a cell coordinate or the flat key
+    for name, col in (("x", cols[0]), ("y", cols[1])):
+        check_span(col.min(), col.max(), cell, name, source, "Scherer cell grid")
     ix = np.floor((cols[0] - cols[0].min()) / cell).astype(np.int64)
     iy = np.floor((cols[1] - cols[1].min()) / cell).astype(np.int64)
     nx = int(ix.max()) + 1
     flat = iy * nx + ix
     n_cells = nx * (int(iy.max()) + 1)
-    if n_cells > max(4 * len(xyz), 1 << 20):  # a sparse, wide cloud: number only the occupied cells
+    if n_cells > dense_cell_limit(len(xyz)):  # a sparse, wide cloud: number only the occupied cells
         _, flat = np.unique(flat, return_inverse=True)
     else:  # dense: bincount over the full grid, then drop empty cells
         occupied = np.bincount(flat, minlength=n_cells) > 0

@@ -39,6 +39,7 @@ from lzbench.types import Frame, PointCloud
 MAP_FIELDS = ("intensity", "labels", "materials")
 _FIELD_DTYPES = {"intensity": np.float32, "labels": np.uint8, "materials": np.uint8}
 _OFFSET = np.int64(1 << 31)
+_KEY_MIN, _KEY_MAX = -float(1 << 31), float(1 << 31)  # cell coordinates the packed key holds
 
 
 def _rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
@@ -170,9 +171,18 @@ class PointMap:
         return world
 
     def _keys(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        cx = np.floor(x / self.cell).astype(np.int64)
-        cy = np.floor(y / self.cell).astype(np.int64)
-        return (cy << 32) + (cx + _OFFSET)
+        fx, fy = np.floor(x / self.cell), np.floor(y / self.cell)
+        # A key packs two signed 32-bit cell coordinates: beyond them (a point 10^7 km out at 5 m
+        # cells) keys would wrap and put points in wrong cells, silently.
+        for name, f in (("x", fx), ("y", fy)):
+            if len(f) and not (_KEY_MIN <= f.min() and f.max() < _KEY_MAX):
+                raise DataError(
+                    None,
+                    f"map point {name} = {float(f.min() if f.min() < _KEY_MIN else f.max()) * self.cell:.6g} m "
+                    f"is beyond the map index (|{name}| < {_KEY_MAX * self.cell:.3g} m at {self.cell:g} m cells); "
+                    "wrong pose or far outlier?",
+                )
+        return (fy.astype(np.int64) << 32) + (fx.astype(np.int64) + _OFFSET)
 
     def add(self, frame: Frame, motion_compensate: bool = True) -> None:
         """Append one scan: into the world frame, bucketed, sorted, merged into the index."""

@@ -25,6 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from lzbench.errors import DataError
+from lzbench.pipeline.grids import check_span, dense_cell_limit
 from lzbench.types import LZ, NON_LZ, UNLABELED
 
 DEVIATIONS = ("from-mean", "range")
@@ -36,6 +37,9 @@ def _cells(xyz: np.ndarray, patch: float, origin) -> tuple[np.ndarray, np.ndarra
     x0, y0 = (xyz[:, 0].min(), xyz[:, 1].min()) if origin is None else (float(origin[0]), float(origin[1]))
     fx = (xyz[:, 0] - x0) / patch
     fy = (xyz[:, 1] - y0) / patch
+    # before the int cast: a far outlier (or a far origin) must not wrap a patch coordinate or key
+    for name, f in (("x", fx), ("y", fy)):
+        check_span(min(float(f.min()), 0.0) * patch, max(float(f.max()), 0.0) * patch, patch, name, what="patches")
     ix = np.floor(fx).astype(np.int64)
     iy = np.floor(fy).astype(np.int64)
     ix_lo, iy_lo = ix.min(), iy.min()
@@ -44,7 +48,7 @@ def _cells(xyz: np.ndarray, patch: float, origin) -> tuple[np.ndarray, np.ndarra
     nx = int(ix.max()) + 1
     key = iy * nx + ix
     dense = nx * (int(iy.max()) + 1)
-    if dense <= max(4 * len(xyz), 1 << 20):  # a dense grid: O(N) with bincount
+    if dense <= dense_cell_limit(len(xyz)):  # a dense grid: O(N) with bincount (same ids as np.unique)
         counts = np.bincount(key, minlength=dense)
         occupied = np.flatnonzero(counts)
         lut = np.full(dense, -1, np.int64)

@@ -196,6 +196,8 @@ class EvalRunner:
                     xyz = xyz @ np.asarray(item.gravity, dtype=np.float64).T
                 per_frame_sites.append(self.site_fn(xyz, labels, item.cloud.labels))
         metrics = conf.compute(self.material_names)
+        if metrics["miou"] is None:  # undefined, not 0: say so instead of recording a number
+            raise DataError(None, f"{method_name}: the validation clouds hold no labelled point: nothing to score")
         return EvalResult(preds, timings, metrics, conf, aggregate_site_metrics(per_frame_sites))
 
 
