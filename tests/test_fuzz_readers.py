@@ -22,7 +22,12 @@ from lzbench.io import semantickitti as sk  # noqa: E402
 from lzbench.labels import LabelSchema  # noqa: E402
 from lzbench.types import PointCloud  # noqa: E402
 
-FUZZ = settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+FUZZ = settings(
+    max_examples=50,
+    deadline=None,
+    derandomize=True,  # the same examples on every run: CI stays reproducible
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
 N = 23  # points of the originals: small, so 50 examples of every reader stay well under a second each
 
 
@@ -364,3 +369,21 @@ def test_las_corrupted_never_crashes_or_invents_points(tmp_path, las_file, data)
     if got is not None:
         assert len(got) <= len(original)
         assert np.isfinite(got.xyz).all()
+
+
+@pytest.mark.parametrize("count", [1_000, 4_000_000_000])
+def test_las_with_an_impossible_vlr_count_is_refused_before_laspy_reads_it(tmp_path, las_file, count):
+    # found by this suite: a corrupted VLR count (bytes 100-103) made laspy build records until
+    # memory ran out (13 GB and growing); the count cannot exceed what fits before the points
+    import struct
+
+    from lzbench.io.las import read_las
+
+    suffix, raw, _ = las_file
+    bad = bytearray(raw)
+    struct.pack_into("<I", bad, 100, count)
+    path = tmp_path / f"vlrs{suffix}"
+    path.write_bytes(bytes(bad))
+    with pytest.raises(DataError, match="variable-length records cannot fit") as err:
+        read_las(path)
+    assert err.value.path == str(path)

@@ -298,9 +298,38 @@ def _grown(a: np.ndarray, cap: int) -> np.ndarray:
     return out
 
 
+# The public header block fields laspy trusts when it reads the VLRs (LAS 1.0-1.4, all little endian).
+_HEADER_SIZE_AT, _POINT_OFFSET_AT, _VLR_COUNT_AT, _VLR_HEADER_BYTES = 94, 96, 100, 54
+
+
+def _check_vlr_count(path: Path) -> None:
+    """A corrupted VLR count makes laspy build billions of records (unbounded memory): refuse it first.
+
+    Every VLR has a 54-byte header and lies between the public header block and the point data.
+    """
+    import struct
+
+    try:
+        with open(path, "rb") as f:
+            head = f.read(_VLR_COUNT_AT + 4)
+    except FileNotFoundError as exc:
+        raise DataError(path, "no such file") from exc
+    if len(head) < _VLR_COUNT_AT + 4 or head[:4] != b"LASF":
+        return  # not a LAS header: laspy's own error names the problem
+    header_size, point_offset, vlrs = struct.unpack_from("<HII", head, _HEADER_SIZE_AT)
+    room = min(point_offset, path.stat().st_size) - header_size
+    if vlrs * _VLR_HEADER_BYTES > max(room, 0):
+        raise DataError(
+            path,
+            f"corrupt LAS header: {vlrs:,} variable-length records cannot fit in the {max(room, 0):,} bytes "
+            "between the header and the point data",
+        )
+
+
 def _open(path: Path):
     import laspy
 
+    _check_vlr_count(path)
     try:
         return laspy.open(str(path))
     except FileNotFoundError as exc:
