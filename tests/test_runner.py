@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from lzbench import backends, registry
+from lzbench import backends, registry, results
 from lzbench.dataset import Dataset
 from lzbench.errors import OutputExistsError, UnknownNameError
 from lzbench.io.semantickitti import read_label, write_frame, write_poses
@@ -270,40 +270,9 @@ RUN_FIELDS = {
     "eval",
     "status",
 }
-METRIC_FIELDS = {
-    "miou",
-    "accuracy",
-    "iou_lz",
-    "iou_non_lz",
-    "correct",
-    "points",
-    "precision",
-    "recall",
-    "f1",
-    "unsafe_lz_rate",
-    "missed_lz_rate",
-    "mode",
-    "per_material",
-}
-TIMING_FIELDS = {
-    "crop_ms",
-    "projection_ms",
-    "network_ms",
-    "reprojection_ms",
-    "inference_ms",
-    "runtime_ms",
-    "end_to_end_ms",
-    "end_to_end_hz",
-    "throughput_pts_s",
-    "rate_hz",
-    "p50_ms",
-    "p90_ms",
-    "p99_ms",
-    "frames",
-    "warmup",
-    "points_per_frame",
-    "hardware",
-}
+# what the runner writes must be what lzbench.results (the reader's owner) declares, plus these
+METRIC_FIELDS = {*results.METRIC_FIELDS, "mode", "per_material"}
+TIMING_FIELDS = {*results.TIMING_FIELDS, "hardware"}
 ENV_FIELDS = {
     "cpu",
     "cores",
@@ -324,7 +293,7 @@ def test_results_json_has_every_field_and_the_files(toys):
     doc = bench(config(out, backends=["torch", "cpu-bf16"])).run()
     on_disk = json.loads((out / "results.json").read_text())
     assert on_disk["runs"] == json.loads(json.dumps(doc["runs"]))
-    assert on_disk["schema"] == "lzbench-results/1" and ENV_FIELDS <= set(on_disk["env"])
+    assert on_disk["schema"] == results.SCHEMA and ENV_FIELDS <= set(on_disk["env"])
     assert on_disk["env"]["threads"] == 1
     cells = [(r["method"], r["backend"]) for r in on_disk["runs"]]
     # the heuristic runs once under numpy whatever backends were asked; the net under each
