@@ -13,21 +13,19 @@ dtype and shape, tuples stay tuples, a module's `state_dict()` keeps its `_metad
 versions `load_state_dict` consults). Whatever JSON cannot say directly is a tagged object
 `{"$lz": kind, ...}`; a dict that itself has a "$lz" key, or non-string keys, is stored as items.
 
-Files of the first format (`lzbench-checkpoint/1`, a full pickle) load only with `trust=True`, the
-`--trust-checkpoint` of `lzbench export`; `python -m lzbench.checkpoints upgrade OLD.pt [NEW.pt]`
-rewrites a trusted one in this format.
+lzbench never unpickles: a file of the first format (`lzbench-checkpoint/1`, a full pickle) is
+refused, and docs/running.md ("Old checkpoints") says how the owner of a trusted one converts it
+(their own `torch.load`, then `save_checkpoint`).
 """
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import io
 import json
 import math
 import pickletools
 import re
-import sys
 import warnings
 import zipfile
 from collections import OrderedDict
@@ -46,8 +44,8 @@ if TYPE_CHECKING:
 FORMAT = "lzbench-checkpoint/2"
 LEGACY_FORMAT = "lzbench-checkpoint/1"
 TRUST_HINT = (
-    "pass --trust-checkpoint to `lzbench export` if you trust its origin "
-    "(or convert it once: python -m lzbench.checkpoints upgrade FILE)"
+    "lzbench never unpickles; if you trust its origin, convert it once as docs/running.md "
+    "('Old checkpoints') shows, or fit it again"
 )
 _TAG = "$lz"
 _SCAN_LIMIT = 64 << 20  # bytes of pickle stream parsed to explain a refusal
@@ -56,7 +54,7 @@ _REQUIRED = {"method": str, "init": dict, "state": object, "fit": dict, "key": s
 
 
 class NeedsPickleError(DataError):
-    """A checkpoint that only a full unpickle could load: refused unless its origin is trusted."""
+    """A checkpoint that only a full unpickle could load: always refused."""
 
 
 class _Encoder:
@@ -333,30 +331,15 @@ def _is_legacy(path: Path) -> bool:
     return data is not None and LEGACY_FORMAT.encode() in data
 
 
-def read_checkpoint(path: str | Path, trust: bool = False) -> dict[str, Any]:
+def read_checkpoint(path: str | Path) -> dict[str, Any]:
     """The blob `save_checkpoint` wrote, with "format"; DataError naming the file if it is not one.
 
-    `trust=True` also loads files that need pickle (FORMAT /1 of older lzbench) with
-    `weights_only=False`, which runs whatever code the file holds: only for files of known origin.
+    Never unpickles: a file that needs pickle raises NeedsPickleError.
     """
     import torch
 
     path = Path(path)
-    try:
-        saved = load_weights_only(path)
-    except NeedsPickleError:
-        if not trust:
-            raise
-        try:
-            saved = torch.load(path, map_location="cpu", weights_only=False)
-        except Exception as exc2:  # noqa: BLE001 - a trusted file can still be damaged
-            raise DataError(
-                path, f"not a readable checkpoint ({type(exc2).__name__}: {_first_line(str(exc2))})"
-            ) from exc2
-        if not isinstance(saved, dict) or saved.get("format") != LEGACY_FORMAT:
-            found = saved.get("format") if isinstance(saved, dict) else type(saved).__name__
-            raise DataError(path, f"not an lzbench checkpoint (format {found!r}, expected {LEGACY_FORMAT!r})") from None
-        return _checked(path, saved)
+    saved = load_weights_only(path)
     if isinstance(saved, dict) and saved.get("format") == LEGACY_FORMAT:
         # an old file whose state happened to be tensors and containers only: nothing ran, so it is safe
         return _checked(path, saved)
@@ -400,30 +383,3 @@ def _checked(path: Path, blob: dict[str, Any]) -> dict[str, Any]:
     ):
         raise DataError(path, "lzbench checkpoint's 'init' needs scale (text), seed (integer) and options (object)")
     return blob
-
-
-def upgrade_checkpoint(src: str | Path, dst: str | Path | None = None) -> Path:
-    """Rewrite a trusted checkpoint of any format in FORMAT (in place unless `dst`); the path written."""
-    blob = read_checkpoint(src, trust=True)
-    out = Path(dst) if dst is not None else Path(src)
-    save_checkpoint(out, blob)
-    return out
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m lzbench.checkpoints", description=__doc__.splitlines()[0])
-    sub = ap.add_subparsers(dest="command", required=True)
-    up = sub.add_parser("upgrade", help="rewrite a TRUSTED old (pickle) checkpoint in the format that loads without it")
-    up.add_argument("src", type=Path)
-    up.add_argument("dst", type=Path, nargs="?", default=None, help="default: replace SRC")
-    args = ap.parse_args(argv)
-    try:
-        print(f"wrote {upgrade_checkpoint(args.src, args.dst)} ({FORMAT})")
-    except DataError as exc:
-        print(f"lzbench: error: {exc}", file=sys.stderr)
-        return 2
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -25,7 +25,6 @@ from lzbench.checkpoints import (
     load_weights_only,
     read_checkpoint,
     save_checkpoint,
-    upgrade_checkpoint,
 )
 from lzbench.cli import main
 from lzbench.errors import DataError
@@ -228,7 +227,7 @@ def test_export_refuses_a_crafted_pickle_without_running_it(suffix, tmp_path, ca
     err = capsys.readouterr().err
     assert rc == 2
     assert not marker.exists()
-    assert str(path) in err and "needs pickle" in err and "--trust-checkpoint" in err
+    assert str(path) in err and "needs pickle" in err and "never unpickles" in err
     assert not (tmp_path / "m.onnx").exists()
 
 
@@ -402,14 +401,14 @@ def legacy(path: Path) -> tuple[Path, Method]:
     return path, method
 
 
-def test_trust_loads_an_old_pickle_checkpoint(tmp_path):
+def test_an_old_pickle_checkpoint_is_refused_and_converts_as_documented(tmp_path):
     path, original = legacy(tmp_path / "old.pt")
-    with pytest.raises(NeedsPickleError, match=str(path)):
+    with pytest.raises(NeedsPickleError, match=str(path)) as err:
         load_checkpoint_method(path)
-    method = load_checkpoint_method(path, trust=True)
-    assert_same(method.state_dict(), original.state_dict())
-    # upgraded once, it loads without trust, and equal
-    new = upgrade_checkpoint(path, tmp_path / "new.pt")
+    assert "Old checkpoints" in err.value.problem
+    # the conversion docs/running.md shows, run by the file's owner (not by lzbench)
+    new = tmp_path / "new.pt"
+    save_checkpoint(new, torch.load(path, map_location="cpu", weights_only=False))
     assert_same(load_checkpoint_method(new).state_dict(), original.state_dict())
     assert read_checkpoint(new)["fit"] == {"best_val_miou": 0.5}
 
@@ -422,21 +421,11 @@ def test_an_old_file_of_plain_tensors_loads_without_trust(tmp_path):
     assert load_checkpoint_method(tmp_path / "old.pt").state_dict() == method.state_dict()
 
 
-@pytest.mark.slow
-def test_export_with_trust_checkpoint_exports_an_old_file(tmp_path, capsys):
+def test_export_refuses_an_old_pickle_file(tmp_path, capsys):
     path, _ = legacy(tmp_path / "old.pt")
     out = tmp_path / "m.onnx"
     assert main(["export", "cenet-ortho", "--checkpoint", str(path), "--out", str(out)]) == 2
-    assert "--trust-checkpoint" in capsys.readouterr().err and not out.exists()
-    assert main(["export", "cenet-ortho", "--checkpoint", str(path), "--out", str(out), "--trust-checkpoint"]) == 0
-    assert out.exists()
-
-
-def test_trust_still_refuses_a_foreign_pickle_that_is_no_checkpoint(tmp_path):
-    path = tmp_path / "foreign.pt"
-    torch.save({"weights": np.zeros(3)}, path)
-    with pytest.raises(DataError, match="not an lzbench checkpoint"):
-        read_checkpoint(path, trust=True)
+    assert "never unpickles" in capsys.readouterr().err and not out.exists()
 
 
 def test_load_weights_only_reads_a_bare_state_dict_and_refuses_pickle(tmp_path):

@@ -4,8 +4,8 @@ Writes MODEL.onnx (checked with onnx.checker), MODEL.onnx.json (method, config, 
 with --frames-from, MODEL.inputs.npz: real projected validation frames for `lzbench time` to run
 on the target machine. The checkpoint is one `lzbench run` cached (its path is in results.json,
 runs[].fit.checkpoint). Checkpoints load without pickle, so a file from elsewhere cannot run code;
-one that needs pickle (written by lzbench before checkpoint format 2, or crafted) is refused unless
---trust-checkpoint is given.
+one that needs pickle (written by lzbench before checkpoint format 2, or crafted) is refused
+(docs/running.md, "Old checkpoints").
 
 example:
   lzbench export cenet-ortho --checkpoint ~/.cache/lzbench/checkpoints/cenet-ortho-....pt \\
@@ -24,12 +24,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("method", help="registered method name (must match the checkpoint)")
     p.add_argument("--checkpoint", type=Path, required=True, help="checkpoint written by `lzbench run`")
     p.add_argument("--out", type=Path, required=True, help="ONNX file to write")
-    p.add_argument(
-        "--trust-checkpoint",
-        action="store_true",
-        help="also load a checkpoint that needs pickle (older lzbench); unpickling runs any code the file "
-        "holds, so only for a file whose origin you trust",
-    )
     p.add_argument(
         "--frames-from",
         default=None,
@@ -69,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.out.exists() and not args.force:
         raise OutputExistsError(f"{args.out} exists; pass --force to overwrite it")
-    method = load_checkpoint_method(args.checkpoint, trust=args.trust_checkpoint)
+    method = load_checkpoint_method(args.checkpoint)
     if method.name != args.method:
         raise DataError(args.checkpoint, f"holds method {method.name!r}, not {args.method!r}")
     network = method.network()

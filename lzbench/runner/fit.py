@@ -160,17 +160,17 @@ class FitRunner:
         return dict(saved["fit"])
 
 
-def load_checkpoint_method(path: str | Path, device: str = "cpu", trust: bool = False) -> Method:
+def load_checkpoint_method(path: str | Path, device: str = "cpu") -> Method:
     """Rebuild a fitted method from a checkpoint FitRunner wrote (for `lzbench export`).
 
-    Reads without pickle; `trust=True` (`--trust-checkpoint`) also loads old pickle checkpoints.
+    Reads without pickle; a file that needs pickle is refused (lzbench.checkpoints).
     Every problem with the file, including a method or options this lzbench does not know, is a
     DataError naming it.
     """
     from lzbench.registry import create_method
 
     path = Path(path)
-    saved = read_checkpoint(path, trust=trust)
+    saved = read_checkpoint(path)
     init = saved["init"]
     try:
         method: Method = create_method(
