@@ -231,8 +231,10 @@ def checkpoint_digest(meta: str, tensors: Mapping[str, Any]) -> str:
     return h.hexdigest()
 
 
-def load_weights_only(path: str | Path) -> Any:
+def load_weights_only(path: str | Path, mmap: bool = False) -> Any:
     """`torch.load(path, weights_only=True)` on CPU; every failure is a DataError naming the file.
+
+    mmap=True maps the tensor data instead of reading it (a listing that needs only the metadata).
 
     A file whose unpickling needs more than tensors and plain containers is refused (the unpickler
     stops at the first foreign callable, before calling anything), with TRUST_HINT.
@@ -250,7 +252,9 @@ def load_weights_only(path: str | Path) -> Any:
         with warnings.catch_warnings():
             # torch warns about the pickle protocol of foreign files; the refusal below says more
             warnings.simplefilter("ignore", UserWarning)
-            return torch.load(path, map_location="cpu", weights_only=True)
+            # torch maps only its zip format; a bare pickle (foreign, legacy) is read, and refused below
+            mapped = mmap and zipfile.is_zipfile(path)
+            return torch.load(path, map_location="cpu", weights_only=True, mmap=mapped)
     except pickle.UnpicklingError as exc:
         # the restricted unpickler says "Weights only load failed" both for a foreign callable and for
         # bytes that are no pickle at all; only a parse of the stream (never executed) tells them apart
@@ -383,3 +387,98 @@ def _checked(path: Path, blob: dict[str, Any]) -> dict[str, Any]:
     ):
         raise DataError(path, "lzbench checkpoint's 'init' needs scale (text), seed (integer) and options (object)")
     return blob
+
+
+# ---- the catalogue: what a checkpoint says about itself, without its state ----------------------------
+_METRIC_HINTS = ("miou", "accuracy", "acc", "score")
+
+
+def read_checkpoint_meta(path: str | Path) -> dict[str, Any]:
+    """A checkpoint's metadata (method, config, init, key, dataset, fit, ...), without its state.
+
+    Never unpickles (weights_only, as `read_checkpoint`) and maps rather than reads the tensors, so
+    listing a cache of large networks is fast; the SHA-256 is not checked (that needs every byte:
+    `read_checkpoint` checks it when the model is used). DataError naming the file if it is not one.
+    """
+    path = Path(path)
+    saved = load_weights_only(path, mmap=True)
+    if isinstance(saved, dict) and saved.get("format") == LEGACY_FORMAT:
+        blob = {k: v for k, v in saved.items() if k != "state"}
+    elif isinstance(saved, dict) and saved.get("format") == FORMAT and isinstance(saved.get("meta"), str):
+        try:
+            meta = json.loads(saved["meta"])
+            if not isinstance(meta, dict):
+                raise ValueError("not an object")
+            # decoded without the tensor table: metadata other than the state refers to none
+            blob = {"format": FORMAT, **{k: _Decoder({}).decode(v) for k, v in meta.items() if k != "state"}}
+        except (ValueError, TypeError, RecursionError) as exc:
+            raise DataError(path, f"corrupt checkpoint metadata: {exc}") from exc
+    else:
+        found = saved.get("format") if isinstance(saved, dict) else type(saved).__name__
+        raise DataError(path, f"not an lzbench checkpoint (format {found!r}, expected {FORMAT!r})")
+    for key in ("method", "init", "fit", "key"):
+        if key not in blob:
+            raise DataError(path, f"lzbench checkpoint lacks {key!r}")
+    return blob
+
+
+def catalogue_entry(path: str | Path) -> dict[str, Any]:
+    """One row of `lzbench checkpoints`: method, dataset, scale, seed, options, fit metrics, size, path.
+
+    A file that cannot be read gives a row with "error" (the catalogue lists it rather than failing).
+    """
+    path = Path(path)
+    row: dict[str, Any] = {"path": str(path), "size_bytes": path.stat().st_size if path.exists() else 0}
+    try:
+        meta = read_checkpoint_meta(path)
+    except DataError as exc:
+        return {**row, "method": None, "error": exc.problem}
+    init, fit = meta.get("init") or {}, meta.get("fit") or {}
+    config = meta.get("config") or {}
+    options = {k: v for k, v in config.items() if k not in ("method", "scale", "seed")} if config else {}
+    metrics = {
+        k: v
+        for k, v in fit.items()
+        if isinstance(v, int | float) and not isinstance(v, bool) and any(h in k.lower() for h in _METRIC_HINTS)
+    }
+    return {
+        **row,
+        "method": meta.get("method"),
+        "dataset": meta.get("dataset"),
+        "scale": init.get("scale"),
+        "seed": init.get("seed"),
+        "key": meta.get("key"),
+        "format": meta.get("format"),
+        "options": options,
+        "given_options": init.get("options") or {},
+        "metrics": metrics,
+        "fit_seconds": fit.get("seconds"),
+        "train_crops": fit.get("train_crops"),
+        "val_crops": fit.get("val_crops"),
+    }
+
+
+def list_checkpoints(folder: str | Path) -> list[dict[str, Any]]:
+    """`catalogue_entry` of every *.pt directly in `folder` (not its subfolders), sorted by
+    method, dataset, scale, seed and path; [] when the folder does not exist."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    rows = [catalogue_entry(p) for p in sorted(folder.glob("*.pt")) if p.is_file()]
+    return sorted(
+        rows, key=lambda r: tuple(str(r.get(k) or "") for k in ("method", "dataset", "scale", "seed", "path"))
+    )
+
+
+def find_checkpoints(
+    rows: list[dict[str, Any]], method: str, dataset: str, scale: str | None = None, seed: int | None = None
+) -> list[dict[str, Any]]:
+    """The catalogue rows of `method` trained on `dataset` (and at `scale` / `seed` when given)."""
+    return [
+        r
+        for r in rows
+        if r.get("method") == method
+        and r.get("dataset") == dataset
+        and (scale is None or r.get("scale") == scale)
+        and (seed is None or r.get("seed") == seed)
+    ]

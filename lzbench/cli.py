@@ -26,6 +26,7 @@ import re
 import sys
 from pathlib import Path
 
+import lzbench
 from lzbench.errors import LzbenchError
 
 DEBUG_HELP = "show the full traceback of an error (also LZBENCH_DEBUG=1)"
@@ -45,6 +46,9 @@ COMMANDS = {
     "import": "lzbench.commands.importer",
     "prelabel": "lzbench.commands.prelabel",
     "sites": "lzbench.commands.sites",
+    "predict": "lzbench.commands.predict",
+    "checkpoints": "lzbench.commands.catalogue",
+    "profile": "lzbench.commands.profile",
 }
 
 
@@ -56,6 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Run 'lzbench COMMAND --help' for the options of one command.",
     )
     parser.add_argument("--debug", action="store_true", default=False, help=DEBUG_HELP)
+    parser.add_argument("--version", action="version", version=f"lzbench {lzbench.__version__}")
     # also accepted after the command name; SUPPRESS keeps the top-level value when it is absent there
     debug = argparse.ArgumentParser(add_help=False)
     debug.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=DEBUG_HELP)
@@ -63,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     for name, module_name in COMMANDS.items():
         module = importlib.import_module(module_name)
         doc = (module.__doc__ or "").strip()
-        summary = getattr(module, "SUMMARY", {}).get(name) or doc.splitlines()[0] if doc else name
+        summary = getattr(module, "SUMMARY", {}).get(name) or first_sentence(doc) or name
         p = sub.add_parser(
             name,
             help=summary,
@@ -75,6 +80,18 @@ def build_parser() -> argparse.ArgumentParser:
         adder(p)
         p.set_defaults(_run=getattr(module, f"run_{name}", None) or module.run)
     return parser
+
+
+# a sentence ends at . ! or ? followed by white space and a capital, a backquote or a digit
+# (so "e.g. on a Jetson" and "report.md, ..." do not end one)
+_SENTENCE_END = re.compile(r"(?<=[.!?])\s+(?=[A-Z`0-9])")
+
+
+def first_sentence(doc: str) -> str:
+    """The summary `lzbench --help` shows: the first sentence of the docstring's first paragraph,
+    joined across line breaks (a docstring's first line may stop mid-sentence)."""
+    paragraph = " ".join(doc.strip().split("\n\n", 1)[0].split())
+    return _SENTENCE_END.split(paragraph, 1)[0] if paragraph else ""
 
 
 def os_error_message(exc: OSError) -> str:

@@ -79,7 +79,19 @@ class Dataset:
             raise DataError(p, f"unreadable dataset card: {exc}") from exc
         if not isinstance(info, dict):
             raise DataError(p, f"top level is a {type(info).__name__}, not an object")
+        self._check_scale(p, info)
         return {"name": self.name, "kind": self.kind, "scale": self.scale, "seed": self.seed, **info}
+
+    def _check_scale(self, card_path: Path, info: dict[str, Any]) -> None:
+        """Generated data records the scale it was made at; run at another scale, it would be scored
+        (and recorded in results.json) as that other scale's data. Imported data records none."""
+        made_at = info.get("scale")
+        if made_at is not None and str(made_at) != self.scale:
+            raise DataError(
+                card_path,
+                f"this dataset was generated at scale {made_at!r} but --scale is {self.scale!r}; "
+                f"run with --scale {made_at} or generate the folder again with --scale {self.scale}",
+            )
 
     @property
     def schema(self) -> LabelSchema:

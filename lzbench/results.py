@@ -2,10 +2,14 @@
 
 A run folder (docs/contracts.md) holds
 
-    results.json                                   the document: schema, env, runs, failures, skipped
+    results.json                                   the document: schema, env, config, runs, failures, skipped
     eval/<dataset>/<input>/sequences/00/           the clouds a method was scored on (SemanticKITTI)
     predictions/<method>/<dataset>/<backend>/sequences/00/predictions/   its labels
     timings/<method>__<dataset>__<backend>.csv     per-frame timings
+
+Seed 0 (the default) has exactly these paths; another seed N puts its files under a `seed-N`
+folder after the dataset (`eval/<dataset>/seed-N/<input>`, `predictions/<method>/<dataset>/seed-N/<backend>`)
+and `__seedN` at the end of its timing file's stem, so the seeds of one cell never share a file.
 
 `RunFolder` spells every one of those paths; `read_results`, `write_results`, `load_results` and
 `new_document` are the only code that knows the schema. The runner writes through them, and the
@@ -120,6 +124,14 @@ def rel_path_problem(rel: Any) -> str | None:
     return None
 
 
+def _seed_dir(seed: int) -> str:
+    """The folder level a seed adds: none for seed 0, so single-seed run folders keep their layout.
+
+    `seed-N` can be neither an input kind nor a backend name, so it never meets a seed-0 path.
+    """
+    return f"seed-{int(seed)}/" if seed else ""
+
+
 @dataclass(frozen=True)
 class RunFolder:
     """Every path inside a run folder. Relative paths (`*_rel`) are what results.json stores."""
@@ -134,20 +146,21 @@ class RunFolder:
         return self.root / RESULTS_FILE
 
     @staticmethod
-    def cell_stem(method: str, dataset: str, backend: str) -> str:
-        return f"{method}__{slug(dataset)}__{backend}"
+    def cell_stem(method: str, dataset: str, backend: str, seed: int = 0) -> str:
+        return f"{method}__{slug(dataset)}__{backend}" + (f"__seed{int(seed)}" if seed else "")
 
     @staticmethod
-    def eval_rel(dataset: str, input_kind: str) -> str:
-        return f"eval/{slug(dataset)}/{input_kind}"
+    def eval_rel(dataset: str, input_kind: str, seed: int = 0) -> str:
+        # the data itself depends on the seed (a synthetic preset is generated per seed)
+        return f"eval/{slug(dataset)}/{_seed_dir(seed)}{input_kind}"
 
     @staticmethod
-    def predictions_rel(method: str, dataset: str, backend: str) -> str:
-        return f"predictions/{method}/{slug(dataset)}/{backend}"
+    def predictions_rel(method: str, dataset: str, backend: str, seed: int = 0) -> str:
+        return f"predictions/{method}/{slug(dataset)}/{_seed_dir(seed)}{backend}"
 
     @classmethod
-    def timing_rel(cls, method: str, dataset: str, backend: str) -> str:
-        return f"timings/{cls.cell_stem(method, dataset, backend)}.csv"
+    def timing_rel(cls, method: str, dataset: str, backend: str, seed: int = 0) -> str:
+        return f"timings/{cls.cell_stem(method, dataset, backend, seed)}.csv"
 
     def path(self, rel: str) -> Path:
         """`rel` (as results.json stores it) inside this folder; a path that leaves it is refused.
@@ -180,9 +193,18 @@ class RunFolder:
 
 
 # ---- records ----------------------------------------------------------------------------------------
-def cell_key(rec: dict[str, Any]) -> tuple[str, str, str]:
-    """(method, dataset, backend) of a record, a failure or a skipped cell."""
-    return (rec["method"], rec.get("dataset") or "", rec["backend"])
+def record_seed(rec: dict[str, Any]) -> int:
+    """The seed of a record, a failure or a skipped cell (0 where none is written: the default)."""
+    seed = rec.get("seed")
+    return 0 if seed is None else int(seed)
+
+
+def cell_key(rec: dict[str, Any]) -> tuple[str, str, str, int]:
+    """(method, dataset, backend, seed) of a record, a failure or a skipped cell.
+
+    The seed is part of it: three seeds of one cell are three records, resumed and merged apart.
+    """
+    return (rec["method"], rec.get("dataset") or "", rec["backend"], record_seed(rec))
 
 
 def _backend_rank(name: str) -> tuple[int, int, str]:
@@ -192,8 +214,9 @@ def _backend_rank(name: str) -> tuple[int, int, str]:
     return (0, 0, "") if name == NO_NETWORK else (1, *backend_rank(name))
 
 
-def cell_sort_key(method: str, dataset: str, backend: str) -> tuple:
-    return (method, dataset, _backend_rank(backend))
+def cell_sort_key(method: str, dataset: str, backend: str, seed: int = 0) -> tuple:
+    # a seed's backends stay together (one fit per method, dataset and seed)
+    return (method, dataset, int(seed), _backend_rank(backend))
 
 
 def record_sort_key(rec: dict[str, Any]) -> tuple:
@@ -228,6 +251,10 @@ class RunRecord:
     @property
     def scale(self) -> str:
         return str(self.raw.get("scale") or "—")
+
+    @property
+    def seed(self) -> int:
+        return record_seed(self.raw)
 
     @property
     def input(self) -> str:
@@ -289,7 +316,7 @@ class RunRecord:
             self.dataset,
             self.backend,
             self.raw.get("scale"),
-            self.raw.get("seed"),
+            self.seed,
             self.hardware if self.timing_only else "",
         )
 
@@ -329,6 +356,9 @@ def _check_record(path: Path, i: int, rec: Any) -> None:
         if not isinstance(rec.get(key), str) or not rec.get(key):
             raise DataError(path, f"runs[{i}] has no {key!r} (a non-empty string)")
     where = f"runs[{i}] ({rec['method']}/{rec.get('dataset', '—')}/{rec['backend']})"
+    seed = rec.get("seed")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
+        raise DataError(path, f"{where}: seed is {seed!r}, not a whole number >= 0")
     timing_only = rec.get("kind") == TIMING_ONLY or "metrics" not in rec
     if timing_only:
         if not isinstance(rec.get("timing"), dict):
@@ -406,6 +436,9 @@ def read_results(path: str | Path) -> tuple[dict[str, Any], list[RunRecord]]:
             for e in entries
         ):
             raise DataError(p, f"'{key}' is not a list of cells (objects with method, dataset, backend)")
+    config = doc.get("config")
+    if config is not None and not isinstance(config, dict):
+        raise DataError(p, "'config' (the resolved experiment config) is not an object")
     records: list[RunRecord] = []
     seen: dict[tuple, RunRecord] = {}
     for i, rec in enumerate(runs):
@@ -420,7 +453,21 @@ def read_results(path: str | Path) -> tuple[dict[str, Any], list[RunRecord]]:
             )
         seen[record.identity] = record
         records.append(record)
+    _fill_cell_seeds(doc)
     return doc, records
+
+
+def _fill_cell_seeds(doc: dict[str, Any]) -> None:
+    """Give the failures and skipped cells of an older file the seed of its records.
+
+    Files written before `--seeds` held one seed and wrote it on the records only; without this
+    a skipped cell of a `--seed 1` run would read as seed 0 and be run again on resume.
+    """
+    seeds = {record_seed(r) for r in doc["runs"] if r.get("kind") != TIMING_ONLY}
+    seed = next(iter(seeds)) if len(seeds) == 1 else 0
+    for key in ("failures", "skipped"):
+        for entry in doc.get(key, []):
+            entry.setdefault("seed", seed)
 
 
 @dataclass
@@ -496,14 +543,20 @@ def new_document(
     updated: str | None = None,
     failures: Sequence[dict[str, Any]] = (),
     skipped: Sequence[dict[str, Any]] = (),
+    config: dict[str, Any] | None = None,
     **extra: Any,
 ) -> dict[str, Any]:
-    """A results document in canonical form: records sorted, empty failure/skip lists left out."""
+    """A results document in canonical form: records sorted, empty failure/skip lists left out.
+
+    `config` is the resolved experiment config of the run that wrote the file (`lzbench.experiment`,
+    what `--dump-config` prints); files without one (older, or merged from runs that disagree) read too.
+    """
     doc: dict[str, Any] = {
         "schema": SCHEMA,
         "created": created or now(),
         "updated": updated or now(),
         "env": env,
+        **({"config": config} if config is not None else {}),
         **extra,
     }
     doc["runs"] = sorted(runs, key=record_sort_key)

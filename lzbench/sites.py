@@ -583,3 +583,50 @@ def draw_sites(
         ]
         artists.append(ax.legend(handles=handles, loc="upper right", fontsize=8))
     return artists
+
+
+def sites_geojson(
+    sites: Sequence[Site],
+    offset: Sequence[float] = (0.0, 0.0),
+    crs_urn: str | None = None,
+    segments: int = 64,
+    properties: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """A GeoJSON FeatureCollection of the sites' clear areas: one Polygon per site, best first.
+
+    Each circle of `radius` is a regular `segments`-gon inscribed in it (counter-clockwise, closed
+    ring), its centre shifted by `offset` (x, y) into the survey's coordinates (sites are found in a
+    local frame). Properties: rank, score, radius_m, clearance_m, slope_deg, distance_m, area_m2,
+    vehicle, centre_x, centre_y, plus `properties`. With `crs_urn` (urn:ogc:def:crs:EPSG::CODE)
+    the collection carries the named-CRS "crs" member (GeoJSON 2008) that QGIS and GDAL read;
+    RFC 7946 drops that member and assumes WGS 84, so without a known CRS it is left out.
+    """
+    if segments < 3:
+        raise DataError(None, f"a site polygon needs at least 3 segments, got {segments}")
+    angle = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)
+    ox, oy = float(offset[0]), float(offset[1])
+    features = []
+    for s in sites:
+        cx, cy = s.centre[0] + ox, s.centre[1] + oy
+        ring = np.column_stack([cx + s.radius * np.cos(angle), cy + s.radius * np.sin(angle)])
+        coords = [[float(x), float(y)] for x, y in ring] + [[float(ring[0, 0]), float(ring[0, 1])]]
+        props = {
+            "rank": s.rank,
+            "score": s.score,
+            "radius_m": s.radius,
+            "clearance_m": s.clearance_m,
+            "slope_deg": s.slope_deg,
+            "distance_m": s.distance_m,
+            "area_m2": s.area_m2,
+            "vehicle": s.vehicle,
+            "centre_x": float(cx),
+            "centre_y": float(cy),
+            **(properties or {}),
+        }
+        features.append(
+            {"type": "Feature", "geometry": {"type": "Polygon", "coordinates": [coords]}, "properties": props}
+        )
+    out: dict[str, Any] = {"type": "FeatureCollection", "features": features}
+    if crs_urn:
+        out["crs"] = {"type": "name", "properties": {"name": crs_urn}}
+    return out

@@ -15,6 +15,10 @@ and the figures of results.json are built from them (paper eqs. 6-8, docs/contra
     throughput     = mean_i(points_i / inference_i)  (eq. 6)
     rate_hz        = 1 / mean runtime                (eq. 8)
 
+A method without a network (the heuristic) runs its `prepare` inside the network step
+(`runner.evaluate.whole_method_stages`), so its inference covers all of its per-crop work; which
+steps each method's figures cover: docs/running.md, "Which steps each method's figures cover".
+
 This module imports neither torch nor onnxruntime at import time, so `lzbench time` runs on a
 machine that has only onnxruntime.
 """

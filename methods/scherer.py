@@ -30,13 +30,19 @@ fine-tuned"): per-cell statistics are computed once, every cell is reduced to th
 which it passes each rule on a threshold grid, and one 4-D histogram of ground-truth LZ / non-LZ
 points per index tuple, cumulated along the four axes, gives the confusion of every threshold
 combination at once; the best training mIoU wins. tune=False keeps the preset. Fully vectorised:
-per-cell moment sums with np.bincount and closed-form plane fits, no loop over cells or points.
+per-cell moment sums in one blocked pass (ten np.bincount reductions per cache-sized block of
+points, moments taken about each cell's corner so the raw sums lose almost nothing) and
+closed-form plane fits, no loop over cells or points. The labels are those of the former two-pass
+formulation (tests/test_scherer.py checks them on simulated crops).
+
+Timing: all of this is per-crop work, so the runner times `prepare` (the plane fits) inside the
+heuristic's inference (`runner.evaluate.whole_method_stages`; docs/running.md).
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, ClassVar, Literal
@@ -46,6 +52,7 @@ import numpy as np
 from lzbench.errors import DataError, OptionError, UnknownNameError
 from lzbench.method import Method, MethodOptions, option
 from lzbench.pipeline.grids import check_span, dense_cell_limit
+from lzbench.pipeline.ortho import column_extrema
 from lzbench.registry import register_method
 from lzbench.types import LZ, NON_LZ, PointCloud
 
@@ -136,38 +143,109 @@ class CellStats:
         return len(self.n)
 
 
+_BLOCK = 1 << 15  # points per block: every temporary of a block stays in the L2 cache
+
+
+def _moment_sums(
+    xyz: np.ndarray, lo: np.ndarray, cell: float, nx: int, size: int, ids: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(10, size) float64 per-cell sums of 1, u, v, w, uu, vv, uv, uw, vw, ww, and (N,) int64 cell ids.
+
+    One blocked pass over the points. u, v are the offsets from the point's cell corner (in [0, cell))
+    and w = z - z_min, so the raw second moments carry almost no cancellation. The cell id is
+    ``floor((y - y_min) / cell) * nx + floor((x - x_min) / cell)`` in float64 (the grid's own
+    definition, bit for bit); `ids` given: those ids are used instead (the sparse path's compacted ids).
+    """
+    n = len(xyz)
+    # a block's ten bincounts each add a `size`-long row: blocks stay long against the grid
+    step = max(_BLOCK, 4 * size)
+    m = min(n, step)
+    c = np.empty((3, m), np.float64)  # the block's coordinates, one contiguous row per axis
+    f = np.empty((3, m), np.float64)
+    prod = np.empty((6, m), np.float64)
+    flat = np.empty(n, np.int64) if ids is None else ids
+    sums = np.zeros((10, size), np.float64)
+    for s in range(0, n, step):
+        k = min(n - s, step)
+        blk = xyz[s : s + k]
+        u, v, w = c[:, :k]
+        for axis, out in enumerate((u, v, w)):  # the float64 cast and the shift in one strided pass
+            np.subtract(blk[:, axis], lo[axis], out=out, dtype=np.float64)
+        fx, fy = f[0, :k], f[1, :k]
+        np.divide(u, cell, out=fx)
+        np.floor(fx, out=fx)  # floor((x - x_min) / cell): the cell column
+        np.divide(v, cell, out=fy)
+        np.floor(fy, out=fy)
+        fl = flat[s : s + k]
+        if ids is None:  # iy * nx + ix, exact in float64: a dense grid holds far fewer than 2^53 cells
+            g = f[2, :k]
+            np.multiply(fy, nx, out=g)
+            g += fx
+            np.copyto(fl, g, casting="unsafe")
+        fx *= cell  # u, v: offsets from the cell corner
+        u -= fx
+        fy *= cell
+        v -= fy
+        p = prod[:, :k]
+        for j, (a, b) in enumerate(((u, u), (v, v), (u, v), (u, w), (v, w), (w, w))):
+            np.multiply(a, b, out=p[j])
+        sums[0] += np.bincount(fl, minlength=size)
+        for j, weights in enumerate((u, v, w, *p)):
+            sums[1 + j] += np.bincount(fl, weights, size)
+    return sums, flat
+
+
 def cell_statistics(
     xyz: np.ndarray, cell: float = 3.0, residual: str = "ssr", fit_success: str = "lstsq", source: str | None = None
 ) -> CellStats:
-    """The five rules' statistics for every occupied cell (two passes: cell means, then central sums)."""
+    """The five rules' statistics for every occupied cell.
+
+    Per-cell moment sums in one blocked pass over the points (`_moment_sums`: ten bincounts per
+    cache-sized block, no Python per cell or point), then the closed-form plane fit per cell from
+    the central moments. Cell numbering: the occupied cells in order of their flat grid index.
+    """
     if residual not in RESIDUALS:
         raise UnknownNameError("residual definition", residual, list(RESIDUALS))
     if fit_success not in FIT_SUCCESS:
         raise UnknownNameError("fit-success definition", fit_success, list(FIT_SUCCESS))
-    xyz = np.asarray(xyz, dtype=np.float64)
+    xyz = np.asarray(xyz)
     if xyz.ndim != 2 or xyz.shape[1] < 3 or len(xyz) == 0:
         raise DataError(source, f"need a non-empty (N, 3) cloud, got shape {xyz.shape}")
-    cols = [np.ascontiguousarray(xyz[:, i]) for i in range(3)]  # bincount weighs these faster
-    # before the int casts: a far outlier must not wrap a cell coordinate or the flat key
-    for name, col in (("x", cols[0]), ("y", cols[1])):
-        check_span(col.min(), col.max(), cell, name, source, "Scherer cell grid")
-    ix = np.floor((cols[0] - cols[0].min()) / cell).astype(np.int64)
-    iy = np.floor((cols[1] - cols[1].min()) / cell).astype(np.int64)
-    nx = int(ix.max()) + 1
-    flat = iy * nx + ix
-    n_cells = nx * (int(iy.max()) + 1)
-    if n_cells > dense_cell_limit(len(xyz)):  # a sparse, wide cloud: number only the occupied cells
-        _, flat = np.unique(flat, return_inverse=True)
-    else:  # dense: bincount over the full grid, then drop empty cells
-        occupied = np.bincount(flat, minlength=n_cells) > 0
-        flat = (np.cumsum(occupied) - 1)[flat]
-    flat = flat.astype(np.int64, copy=False)
-    size = int(flat.max()) + 1
-    n = np.bincount(flat, minlength=size).astype(np.float64)
-    # centre each point on its cell's mean: the second moments then need no large cancellations
-    dx, dy, dz = (c - (np.bincount(flat, c, size) / n)[flat] for c in cols)
-    sxx, syy, sxy = (np.bincount(flat, w, size) for w in (dx * dx, dy * dy, dx * dy))
-    sxz, syz, szz = (np.bincount(flat, w, size) for w in (dx * dz, dy * dz, dz * dz))
+    if xyz.dtype not in (np.float32, np.float64):
+        xyz = xyz.astype(np.float64)
+    cell = float(cell)
+    pts = np.ascontiguousarray(xyz[:, :3])
+    lo, hi = (e.astype(np.float64) for e in column_extrema(pts))  # (N, 3).min(axis=0) is ~10x slower
+    # before the int casts: a far outlier (or NaN) must not wrap a cell coordinate or the flat key
+    for axis, name in ((0, "x"), (1, "y")):
+        check_span(lo[axis], hi[axis], cell, name, source, "Scherer cell grid")
+    if not np.isfinite(lo[2]):  # NaN / inf z spoil only their own cells, as they always did
+        lo[2] = 0.0
+    # floor((x - x_min) / cell) is monotonic in x, so its maximum is the extreme point's
+    nx = int(np.floor((hi[0] - lo[0]) / cell)) + 1
+    n_cells = nx * (int(np.floor((hi[1] - lo[1]) / cell)) + 1)
+    if n_cells <= dense_cell_limit(len(xyz)):  # dense: sums over the full grid, then drop empty cells
+        sums, flat = _moment_sums(pts, lo, cell, nx, n_cells)
+        occupied = sums[0] > 0
+        flat = (np.cumsum(occupied) - 1).take(flat)
+        sums = sums[:, occupied]
+    else:  # a sparse, wide cloud: number only the occupied cells, then sum over those
+        ids = np.empty(len(xyz), np.int64)
+        for s in range(0, len(xyz), _BLOCK):
+            b = pts[s : s + _BLOCK, :2].astype(np.float64) - lo[:2]
+            np.floor(b / cell, out=b)
+            ids[s : s + len(b)] = b[:, 1].astype(np.int64) * nx + b[:, 0].astype(np.int64)
+        _, flat = np.unique(ids, return_inverse=True)
+        flat = flat.astype(np.int64, copy=False).reshape(-1)
+        sums, _ = _moment_sums(pts, lo, cell, nx, int(flat.max()) + 1, ids=flat)
+    n, su, sv, sw, suu, svv, suv, suw, svw, sww = sums
+    # central moments from the raw ones (cell-corner offsets, so no large cancellations)
+    sxx = np.maximum(suu - su * su / n, 0.0)
+    syy = np.maximum(svv - sv * sv / n, 0.0)
+    sxy = suv - su * sv / n
+    sxz = suw - su * sw / n
+    syz = svw - sv * sw / n
+    szz = np.maximum(sww - sw * sw / n, 0.0)
     det = sxx * syy - sxy * sxy
     # full rank of [x y 1] <=> the centred x-y points are not collinear (scale-free tolerance)
     full_rank = (sxx + syy > 0) & (det > 1e-10 * np.square(sxx + syy))
@@ -209,7 +287,7 @@ def _score(tp_lz: np.ndarray, fp_lz: np.ndarray, total_lz: float, total_non: flo
 
 
 def grid_search(
-    stats: CellStats, n_lz: np.ndarray, n_non: np.ndarray, grid: dict[str, Sequence[float]], metric: str = "miou"
+    stats: CellStats, n_lz: np.ndarray, n_non: np.ndarray, grid: Mapping[str, Sequence[float]], metric: str = "miou"
 ) -> tuple[Thresholds, float]:
     """Best thresholds on the grid and their score, from per-cell gt point counts.
 

@@ -384,25 +384,25 @@ def test_import_warns_when_the_lz_share_is_below_one_percent(tmp_path, capsys, l
 
 
 @pytest.mark.parametrize(
-    "argv",
-    [
-        ["--tile-size", "-1"],
-        ["--tile-size", "nan"],
-        ["--min-tile-points", "0"],
-        ["--intensity-max", "0"],
-        ["--low-vegetation", "-0.5"],
-        ["--chunk-size", "0"],
-        ["--every", "0"],
-        ["--max-frames", "-3"],
-        ["--min-range", "-1"],
-        ["--pose-tolerance", "inf"],
-        ["--origin", "0", "nan", "0"],
-        ["--extrinsic", "0", "0", "0", "0", "0", "inf"],
+    "fmt, argv",
+    [  # each format's sub-command has its own options (`lzbench import las --help` lists LAS's only)
+        ("ply", ["--tile-size", "-1"]),
+        ("ply", ["--tile-size", "nan"]),
+        ("ply", ["--min-tile-points", "0"]),
+        ("ply", ["--intensity-max", "0"]),
+        ("ply", ["--low-vegetation", "-0.5"]),
+        ("las", ["--chunk-size", "0"]),
+        ("bag", ["--every", "0"]),
+        ("bag", ["--max-frames", "-3"]),
+        ("bag", ["--min-range", "-1"]),
+        ("bag", ["--pose-tolerance", "inf"]),
+        ("ply", ["--origin", "0", "nan", "0"]),
+        ("bag", ["--extrinsic", "0", "0", "0", "0", "0", "inf"]),
     ],
 )
-def test_import_numeric_arguments_are_range_checked(tmp_path, capsys, argv):
+def test_import_numeric_arguments_are_range_checked(tmp_path, capsys, fmt, argv):
     with pytest.raises(SystemExit) as exc:
-        _cli("import", "ply", str(tmp_path / "x.ply"), "--out", str(tmp_path / "o"), *argv)
+        _cli("import", fmt, str(tmp_path / f"x.{fmt}"), "--out", str(tmp_path / "o"), *argv)
     err = capsys.readouterr().err
     assert exc.value.code == 2 and f"argument {argv[0]}: expected a" in err, err
 

@@ -229,3 +229,72 @@ def test_float64_world_coordinates_keep_pixels():
     proj = project_ortho(world, inten, winner="highest")
     local = project_ortho(xyz, inten, winner="highest")
     assert (proj.px == local.px).mean() > 0.999 and np.isfinite(proj.image).all()
+
+
+# ---- the fused metric pass (quick scale's projection) is bit-identical to the general path ----------
+
+
+def _general_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Send project_ortho down its general (unfused) path: extrema that hold NaN refuse the fast path."""
+    from lzbench.pipeline import ortho
+
+    monkeypatch.setattr(ortho, "column_extrema", lambda a: (np.full(3, np.nan, a.dtype),) * 2)
+
+
+def crop_like_cloud(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A 100 m crop: uneven ground, boxes, exact duplicates (ties) and points beyond the image."""
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform(-55, 55, (n, 2))
+    z = 0.3 * np.sin(xy[:, 0] / 7) + 0.01 * rng.normal(size=n) + 4.0 * ((np.abs(xy[:, 1] - 10) < 6) & (xy[:, 0] > 5))
+    xyz = np.c_[xy, z - 1.0].astype(np.float32)  # negative z too: the signed key packing
+    xyz[: n // 50] = xyz[n // 50 : 2 * (n // 50)]  # exact ties: the larger index wins
+    return xyz, rng.random(n).astype(np.float32)
+
+
+METRIC_CASES = [
+    dict(size=128, scale="metric", pixel_m=100.0 / 128),  # the quick preset
+    dict(size=128, scale="metric", pixel_m=100.0 / 128, winner="nearest"),
+    dict(size=(40, 96), scale="metric", pixel_m=0.5, centre=(3.0, -2.0), winner="lowest"),
+    dict(size=64, scale="metric"),  # pixel_m from the extent
+    dict(size=300),  # minmax, the paper preset
+]
+
+
+def assert_same_projection(a, b) -> None:
+    np.testing.assert_array_equal(a.image.view(np.uint32), b.image.view(np.uint32))  # bit for bit
+    np.testing.assert_array_equal(a.idx, b.idx)
+    np.testing.assert_array_equal(a.mask, b.mask)
+    np.testing.assert_array_equal(a.px, b.px)
+    np.testing.assert_array_equal(a.py, b.py)
+    assert (a.outside, a.pixel_m, a.bounds) == (b.outside, b.pixel_m, b.bounds)
+    labels = np.random.default_rng(0).integers(0, 3, a.mask.shape).astype(np.uint8)
+    np.testing.assert_array_equal(backproject_ortho(labels, a), backproject_ortho(labels, b))
+
+
+@pytest.mark.parametrize("case", METRIC_CASES, ids=lambda c: "-".join(f"{k}={v}" for k, v in c.items()))
+def test_fused_metric_pass_equals_the_general_path(case, monkeypatch):
+    xyz, intensity = crop_like_cloud(150_000)  # over two blocks of the fused pass
+    fast = project_ortho(xyz, intensity, **case)
+    assert fast.outside > 0 or case.get("scale") != "metric" or case.get("pixel_m") is None
+    with monkeypatch.context() as m:
+        _general_path(m)
+        slow = project_ortho(xyz, intensity, **case)
+    assert_same_projection(fast, slow)
+
+
+@pytest.mark.slow
+def test_fused_projection_is_bit_identical_on_simulated_crops(monkeypatch):
+    """Real Algorithm-1 crops of a simulated preset (smoke scale): the fused passes give today's image."""
+    from lzbench.pipeline import splits
+    from lzbench.registry import create_dataset
+    from lzbench.scales import get_scale
+
+    crops = splits.map_crops(create_dataset("holyrood-paradise-sim", scale="smoke"), "val", get_scale("smoke"))
+    assert crops
+    for crop in crops:
+        for case in METRIC_CASES:
+            fast = project_ortho(crop.cloud.xyz, crop.cloud.intensity, **case)
+            with monkeypatch.context() as m:
+                _general_path(m)
+                slow = project_ortho(crop.cloud.xyz, crop.cloud.intensity, **case)
+            assert_same_projection(fast, slow)

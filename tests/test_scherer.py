@@ -212,3 +212,91 @@ def test_fit_needs_labels_and_predict_checks_input():
     bad[0, 2] = np.nan
     with pytest.raises(DataError, match="NaN"):
         Scherer().predict(cloud(bad))
+
+
+# ---- the blocked moment pass gives today's labels -----------------------------------------------
+
+
+def reference_cell_statistics(xyz: np.ndarray, cell: float = 3.0, residual: str = "ssr") -> dict[str, np.ndarray]:
+    """The statistics as computed before the blocked pass (two passes of whole-cloud bincounts,
+    centred on each cell's mean), kept here as the reference the fast code must agree with."""
+    cols = [np.ascontiguousarray(np.asarray(xyz, np.float64)[:, i]) for i in range(3)]
+    ix = np.floor((cols[0] - cols[0].min()) / cell).astype(np.int64)
+    iy = np.floor((cols[1] - cols[1].min()) / cell).astype(np.int64)
+    flat = iy * (int(ix.max()) + 1) + ix
+    _, flat = np.unique(flat, return_inverse=True)
+    flat = flat.reshape(-1)
+    size = int(flat.max()) + 1
+    n = np.bincount(flat, minlength=size).astype(np.float64)
+    dx, dy, dz = (c - (np.bincount(flat, c, size) / n)[flat] for c in cols)
+    sxx, syy, sxy = (np.bincount(flat, w, size) for w in (dx * dx, dy * dy, dx * dy))
+    sxz, syz, szz = (np.bincount(flat, w, size) for w in (dx * dz, dy * dz, dz * dz))
+    det = sxx * syy - sxy * sxy
+    full_rank = (sxx + syy > 0) & (det > 1e-10 * np.square(sxx + syy))
+    fit_ok = full_rank & (n > 3)
+    safe_det = np.where(full_rank, det, 1.0)
+    a = np.where(full_rank, (syy * sxz - sxy * syz) / safe_det, 0.0)
+    b = np.where(full_rank, (sxx * syz - sxy * sxz) / safe_det, 0.0)
+    ssr = np.maximum(szz - a * sxz - b * syz, 0.0)
+    res = ssr if residual == "ssr" else np.sqrt(ssr / n)
+    return {
+        "cell_of_point": flat,
+        "n": n,
+        "std_z": np.sqrt(szz / n),
+        "fit_ok": fit_ok,
+        "residual": np.where(fit_ok, res, np.inf),
+        "slope_deg": np.where(fit_ok, np.degrees(np.arctan(np.hypot(a, b))), 90.0),
+    }
+
+
+def terrain(n: int, seed: int = 0) -> np.ndarray:
+    """A 100 m crop-like cloud: gentle slopes, a ramp, a building, noise, 30 m above the map minimum."""
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform(-50, 50, (n, 2))
+    z = 30 + 0.02 * xy[:, 0] + 0.4 * np.sin(xy[:, 1] / 9) + rng.normal(0, 0.03, n)
+    z += np.where((xy[:, 0] > 10) & (xy[:, 0] < 25) & (xy[:, 1] > -5), 8.0, 0.0)  # a roof
+    z += np.where(xy[:, 1] < -30, 0.15 * (xy[:, 1] + 30), 0.0)  # a steep ramp
+    return np.c_[xy, z].astype(np.float32)
+
+
+def assert_same_labels(xyz: np.ndarray) -> None:
+    for residual in ("ssr", "rms"):
+        ref = reference_cell_statistics(xyz, residual=residual)
+        new = cell_statistics(xyz, residual=residual)
+        np.testing.assert_array_equal(new.cell_of_point, ref["cell_of_point"])
+        np.testing.assert_array_equal(new.n, ref["n"])
+        np.testing.assert_array_equal(new.fit_ok, ref["fit_ok"])
+        for key in ("std_z", "residual", "slope_deg"):
+            np.testing.assert_allclose(getattr(new, key), ref[key], rtol=1e-7, atol=1e-9)
+        for t in [*PRESETS.values(), Thresholds(10, 0.2, 0.3, 3.0)]:
+            ref_pass = (
+                (ref["n"] > t.n_min)
+                & (ref["std_z"] < t.sigma_max)
+                & ref["fit_ok"]
+                & (ref["residual"] < t.rho_max)
+                & (ref["slope_deg"] < t.theta_max_deg)
+            )
+            np.testing.assert_array_equal(evaluate_rules(new, t), ref_pass)
+
+
+def test_blocked_statistics_give_the_reference_labels():
+    assert_same_labels(terrain(100_000))  # three blocks of the moment pass
+
+
+def test_sparse_wide_clouds_number_the_occupied_cells_like_the_dense_path():
+    xyz = terrain(5_000, seed=3).astype(np.float64)
+    xyz[-1, :2] = [4e6, -3e6]  # far outlier: the grid is too large to be dense
+    assert_same_labels(xyz)
+
+
+@pytest.mark.slow
+def test_blocked_statistics_give_the_reference_labels_on_simulated_crops():
+    """Real Algorithm-1 crops of a simulated preset (smoke scale): same cells, same labels."""
+    from lzbench.pipeline import splits
+    from lzbench.registry import create_dataset
+    from lzbench.scales import get_scale
+
+    crops = splits.map_crops(create_dataset("holyrood-paradise-sim", scale="smoke"), "val", get_scale("smoke"))
+    assert crops
+    for crop in crops:
+        assert_same_labels(crop.cloud.xyz)

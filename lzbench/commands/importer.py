@@ -1,13 +1,16 @@
 """Import real data (LAS/LAZ, PLY/PCD, ROS bags) into a SemanticKITTI-layout dataset.
 
   lzbench import las tile1.laz tile2.laz --out data/suburb     classified airborne LiDAR
+  lzbench import las tile.laz --out data/suburb --val-fraction 0.3   ... with a spatial train/val split
   lzbench import pcd Holyrood_original.pcd --out data/holyrood    a pre-built map (labels kept)
   lzbench import bag lighthouse.bag --out data/mun-frl --cloud-topic /velodyne_points --pose-topic /odom
+
+Each format is a sub-command with its own options: `lzbench import las --help` lists the LAS ones.
 
 What is written (DIR/):
   sequences/NN/velodyne/*.bin, labels/*.label, materials/*.bin (LAS: ASPRS class), times/ and rings/
   (bags), poses.txt; dataset.json (kind "real", source files, origin offset, label rule, per-sequence
-  counts); labels.yaml (the LZ label schema, ids 0 / 44 / 70).
+  counts); labels.yaml (the LZ label schema, ids 0 / 44 / 70, and `split:` for semantic-kitti-api).
 
 LAS/LAZ and PLY/PCD clouds are maps, not scans: they are cut into --tile-size squares (100 m, the
 paper's crop size; 0 = one scan holding everything), ordered boustrophedon like a survey flight.
@@ -17,6 +20,13 @@ dataset.json. LAS ground truth comes from the ASPRS-class rule (lzbench.io.las):
 geometrically safe -> LZ; water, buildings, tall vegetation, structures, unclassified -> non-LZ;
 noise ignored. Bag scans stay in the sensor frame with interpolated poses (lzbench.io.rosbag) and
 no labels (label them with `lzbench prelabel`).
+
+Honest splits (maps): --val-fraction F puts whole blocks of --val-block x --val-block tiles into a
+validation sequence (--val-sequence, default the next number: 00 -> 01) and the rest into the
+training sequence (--sequence), with scikit-learn's GroupShuffleSplit seeded by --val-seed, and
+records train/val in dataset.json. Neighbouring tiles look alike, so a split of single tiles would
+score a method on near-copies of its training data (lzbench.pipeline.tilesplit). Without it, name
+the splits with --splits; one sequence in both train and val is warned about.
 
 DIR is never overwritten without --force, and a failed import leaves nothing behind: the tree is
 built in a hidden sibling folder and renamed into place at the end. --append adds one sequence to an
@@ -32,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from lzbench.cliargs import finite_float, non_negative_float, non_negative_int, positive_float, positive_int
 from lzbench.errors import DataError, OutputExistsError
 from lzbench.types import LZ, NON_LZ
 
@@ -61,20 +72,67 @@ def _splits(text: str) -> tuple[str, list[str]]:
     return name, list(dict.fromkeys(_sequence(s) for s in seqs.split(",") if s))
 
 
+def _fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number between 0 and 1, got {text!r}") from None
+    if not 0.0 < value < 1.0:  # also refuses nan
+        raise argparse.ArgumentTypeError(f"expected a number strictly between 0 and 1, got {text!r}")
+    return value
+
+
 # Below this share of LZ among the labelled points, LZ metrics rest on a handful of points
 LOW_LZ_SHARE = 0.01
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    from lzbench.cliargs import finite_float, non_negative_float, positive_float, positive_int
+FORMAT_HELP = {
+    "las": "classified airborne LiDAR tiles (.las/.laz); several tiles make one map",
+    "laz": "the same as las",
+    "ply": "one pre-built map as PLY (labels kept from a point attribute or a text file)",
+    "pcd": "one pre-built map as PCD (labels kept from a point attribute or a text file)",
+    "bag": "one ROS1 .bag or ROS2 bag folder: scans with interpolated poses, no labels",
+}
+MAP_FORMATS = ("las", "laz", "ply", "pcd")
 
-    p.add_argument("format", choices=FORMATS, help="input format (laz = las)")
-    p.add_argument(
-        "inputs",
-        nargs="+",
-        metavar="INPUT",
-        help="input file(s): several LAS/LAZ tiles make one map; one PLY/PCD file; one ROS1 .bag or ROS2 bag folder",
-    )
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    # one sub-command per format, so `import las --help` lists the LAS options only
+    sub = p.add_subparsers(dest="format", metavar="FORMAT", required=True)
+    for fmt in FORMATS:
+        sp = sub.add_parser(
+            fmt,
+            help=FORMAT_HELP[fmt],
+            description=f"lzbench import {fmt}: {FORMAT_HELP[fmt]}. See `lzbench import --help` for what is written.",
+        )
+        # also accepted after the format (the top-level parser reads it before the command name)
+        sp.add_argument(
+            "--debug", action="store_true", default=argparse.SUPPRESS, help="show the full traceback of an error"
+        )
+        _add_common(sp, fmt)
+        if fmt in MAP_FORMATS:
+            _add_map_options(sp)
+        if fmt in ("las", "laz"):
+            _add_asprs_rule(sp, "LAS/LAZ ASPRS label rule")
+            g = sp.add_argument_group("LAS/LAZ reading")
+            g.add_argument("--chunk-size", type=positive_int, default=2_000_000, help="points per LAZ read chunk")
+            g.add_argument("--keep-withheld", action="store_true", help="keep points flagged withheld")
+        elif fmt in ("ply", "pcd"):
+            _add_pointfile_options(sp)
+            _add_asprs_rule(sp, "ASPRS label rule (with --label-ids asprs)")
+        else:
+            _add_bag_options(sp)
+
+
+def _add_common(p: argparse.ArgumentParser, fmt: str) -> None:
+    what = {
+        "las": "LAS/LAZ tile(s); several make one map",
+        "laz": "LAS/LAZ tile(s); several make one map",
+        "ply": "one PLY file",
+        "pcd": "one PCD file",
+        "bag": "one ROS1 .bag or ROS2 bag folder",
+    }[fmt]
+    p.add_argument("inputs", nargs="+", metavar="INPUT", help=f"input: {what}")
     p.add_argument("--out", required=True, type=Path, help="dataset folder to create")
     p.add_argument("--force", action="store_true", help="replace DIR (or, with --append, the sequence)")
     p.add_argument("--append", action="store_true", help="add a sequence to an existing dataset DIR")
@@ -90,7 +148,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="record a split in dataset.json, e.g. --splits train=00 --splits val=01 "
         "(readers default to train 00 / val 01)",
     )
-    g = p.add_argument_group("maps (las, ply, pcd)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def _add_map_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("maps: tiles")
     g.add_argument(
         "--tile-size", type=non_negative_float, default=100.0, help="tile edge in metres; 0 = one scan (100)"
     )
@@ -107,9 +169,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--intensity-max",
         type=positive_float,
         default=None,
-        help="intensity divisor (LAS 65535; PLY/PCD auto: 1, 255 or 65535; bags 255)",
+        help="intensity divisor (LAS 65535; PLY/PCD auto: 1, 255 or 65535)",
     )
-    g = p.add_argument_group("LAS/LAZ ASPRS label rule")
+    g = p.add_argument_group("maps: spatial train/val split")
+    g.add_argument(
+        "--val-fraction",
+        type=_fraction,
+        default=None,
+        metavar="F",
+        help="put this share of the tile blocks into a val sequence, the rest into the train one (0 < F < 1)",
+    )
+    g.add_argument("--val-block", type=positive_int, default=2, help="block edge in tiles (2: 200 m blocks)")
+    g.add_argument("--val-seed", type=non_negative_int, default=0, help="seed of the block draw (0)")
+    g.add_argument(
+        "--val-sequence", type=_sequence, default=None, help="val sequence name (default: --sequence + 1, 00 -> 01)"
+    )
+
+
+def _add_asprs_rule(p: argparse.ArgumentParser, title: str) -> None:
+    g = p.add_argument_group(title)
     g.add_argument("--landable-classes", type=_ints, default=(2, 11), help="LZ candidates (2,11)")
     g.add_argument("--vegetation-classes", type=_ints, default=(3, 4, 5), help="vegetation (3,4,5)")
     g.add_argument(
@@ -127,10 +205,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="non-lz",
         help="candidate points in empty/sparse patches (non-lz)",
     )
-    g.add_argument("--no-labels", action="store_true", help="write no labels (LAS: skip the rule)")
-    g.add_argument("--chunk-size", type=positive_int, default=2_000_000, help="points per LAZ read chunk")
-    g.add_argument("--keep-withheld", action="store_true", help="keep points flagged withheld")
-    g = p.add_argument_group("PLY/PCD")
+    g.add_argument("--no-labels", action="store_true", help="write no labels (skip the rule)")
+
+
+def _add_pointfile_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("PLY/PCD fields")
     g.add_argument("--intensity-field", help="intensity attribute (default: intensity, reflectivity, ...)")
     g.add_argument("--label-field", help="label attribute (default: label, labels, class, ...)")
     g.add_argument(
@@ -138,15 +217,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         choices=("auto", "internal", "semantickitti", "binary", "asprs"),
         default="auto",
         help="how labels are coded: 0/1/2, 0/44/70, 0 unlandable / 1 landable, "
-        "or ASPRS classes (then the LAS label rule applies) (auto)",
+        "or ASPRS classes (then the ASPRS label rule applies) (auto)",
     )
     g.add_argument("--labels-txt", type=Path, help="labels from a text file, one per line (ConvPoint-ROS)")
-    g.add_argument(
-        "--nan",
-        choices=("error", "drop"),
-        default=None,
-        help="NaN points: error (PLY/PCD default) or drop (bag default)",
-    )
+    g.add_argument("--nan", choices=("error", "drop"), default="error", help="NaN points: error or drop (error)")
+
+
+def _add_bag_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("ROS bags")
     g.add_argument(
         "--cloud-topic",
@@ -169,6 +246,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar=("X", "Y", "Z", "ROLL", "PITCH", "YAW"),
         help="LiDAR pose in the odometry body frame (metres, degrees)",
     )
+    g.add_argument("--intensity-max", type=positive_float, default=None, help="intensity divisor (255)")
+    g.add_argument("--nan", choices=("error", "drop"), default="drop", help="NaN points: error or drop (drop)")
 
 
 def extrinsic_matrix(values: list[float] | None) -> np.ndarray | None:
@@ -193,14 +272,52 @@ def _label_counts(labels: np.ndarray | None) -> dict[str, Any]:
     }
 
 
-def _write_tiles(seq_dir: Path, tiles: list, schema) -> np.ndarray:
+def _write_tiles(seq_dir: Path, tiles: list, schema, progress: bool = False) -> np.ndarray:
     from lzbench.io.semantickitti import write_frame, write_poses
+    from lzbench.progress import progress_bar
 
-    for i, tile in enumerate(tiles):
+    bar = progress_bar(tiles, enabled=progress, total=len(tiles), desc=f"write {seq_dir.name}", unit="tile")
+    for i, tile in enumerate(bar):
         write_frame(seq_dir, i, tile.cloud, schema)
     poses = np.array([t.pose for t in tiles])
     write_poses(seq_dir / "poses.txt", poses)
     return poses
+
+
+def val_sequence_name(train: str) -> str:
+    """The default val sequence beside `train`: the next number (00 -> 01), else NAME-val."""
+    return f"{int(train) + 1:02d}" if train.isdigit() else f"{train}-val"
+
+
+def _write_map(args: argparse.Namespace, seq_dir: Path, tiles: list, schema) -> dict[str, Any]:
+    """Write the tiles as one sequence, or (--val-fraction) as a train and a val sequence side by side.
+
+    Returns what dataset.json records of the split ({} without one); tiles keep their survey order."""
+    progress = not args.no_progress
+    if getattr(args, "val_fraction", None) is None:
+        _write_tiles(seq_dir, tiles, schema, progress)
+        return {}
+    from lzbench.pipeline.tilesplit import split_tiles_spatially
+
+    split = split_tiles_spatially(
+        np.array([t.ij for t in tiles]).reshape(-1, 2), args.val_fraction, args.val_block, args.val_seed, args.inputs[0]
+    )
+    val_name = args.val_sequence or val_sequence_name(args.sequence)
+    per_sequence = {}
+    for name, index in ((args.sequence, split.train), (val_name, split.val)):
+        part = [tiles[i] for i in index]
+        _write_tiles(seq_dir.parent / name, part, schema, progress)
+        labels = [t.cloud.labels for t in part if t.cloud.labels is not None]
+        per_sequence[name] = {
+            "frames": len(part),
+            "points": int(sum(len(t.cloud) for t in part)),
+            **_label_counts(np.concatenate(labels) if labels else None),
+        }
+    return {
+        "val_split": split.describe(args.val_fraction, args.val_block, args.val_seed),
+        "split_sequences": {"train": args.sequence, "val": val_name},
+        "per_sequence": per_sequence,
+    }
 
 
 def _asprs_rule(args: argparse.Namespace):
@@ -242,7 +359,7 @@ def import_las(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any
     tiles = split_tiles(cloud, args.tile_size, args.min_tile_points)
     if not tiles:
         raise DataError(args.inputs[0], f"no tile has {args.min_tile_points} points or more")
-    _write_tiles(seq_dir, tiles, schema)
+    split = _write_map(args, seq_dir, tiles, schema)
     materials, classes = _materials(cloud.materials, rule, args.inputs[0])
     return {
         "origin": cloud.origin,
@@ -254,6 +371,7 @@ def import_las(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any
         "label_rule": {"rule": "none"} if args.no_labels else rule.to_dict(),
         "materials": materials,
         **_label_counts(cloud.labels),
+        **split,
     }
 
 
@@ -289,7 +407,7 @@ def import_pointfile(args: argparse.Namespace, seq_dir: Path, schema) -> dict[st
     tiles = split_tiles(cloud, args.tile_size, args.min_tile_points)
     if not tiles:
         raise DataError(args.inputs[0], f"no tile has {args.min_tile_points} points or more")
-    _write_tiles(seq_dir, tiles, schema)
+    split = _write_map(args, seq_dir, tiles, schema)
     return {
         "origin": cloud.origin,
         "frames": len(tiles),
@@ -299,6 +417,7 @@ def import_pointfile(args: argparse.Namespace, seq_dir: Path, schema) -> dict[st
         "label_rule": rule,
         **extra,
         **_label_counts(cloud.labels),
+        **split,
     }
 
 
@@ -319,8 +438,10 @@ def import_bag(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any
         extrinsic=extrinsic_matrix(args.extrinsic),
         sequence=args.sequence,
     )
+    from lzbench.progress import progress_bar
+
     poses, stamps = [], []
-    for frame in scans.frames():
+    for frame in progress_bar(scans.frames(), enabled=not args.no_progress, desc="import scans", unit="scan"):
         write_frame(seq_dir, frame.index, frame.cloud, schema)
         poses.append(frame.pose)
         stamps.append(frame.stamp)
@@ -348,18 +469,22 @@ def _dataset_json(args: argparse.Namespace, seq_info: dict[str, Any], existing: 
 
     info = dict(existing or {})
     seqs = dict(info.get("sequences", {}))
-    seqs[args.sequence] = {
-        "format": args.format,
-        "source": [str(Path(p).resolve()) for p in args.inputs],
-        **{k: v for k, v in seq_info.items() if k not in ("materials",)},
-    }
+    source = [str(Path(p).resolve()) for p in args.inputs]
+    common = {k: v for k, v in seq_info.items() if k not in _NOT_PER_SEQUENCE}
+    per_sequence = seq_info.get("per_sequence") or {args.sequence: {}}
+    for name, counts in per_sequence.items():
+        # a split map: each sequence has its own counts (a value the whole map had is dropped)
+        own = {k: v for k, v in common.items() if not counts or k not in ("labels", "lz_share")}
+        seqs[name] = {"format": args.format, "source": source, **own, **counts}
+        if "split_sequences" in seq_info:
+            seqs[name]["split"] = "train" if name == seq_info["split_sequences"]["train"] else "val"
     info.update(
         {
             "kind": "real",
             "created_by": "lzbench import",
             "lzbench": getattr(lzbench, "__version__", "0"),
             "format": args.format,
-            "source": seqs[args.sequence]["source"],
+            "source": source,
             "origin": seq_info["origin"],
             "label_rule": seq_info["label_rule"],
             "sequences": seqs,
@@ -376,7 +501,20 @@ def _dataset_json(args: argparse.Namespace, seq_info: dict[str, Any], existing: 
         for name, seq_list in args.splits:
             splits[name] = seq_list
         info["splits"] = splits
+    if "split_sequences" in seq_info:
+        info["splits"] = {k: [v] for k, v in seq_info["split_sequences"].items()}
+        info["val_split"] = seq_info["val_split"]
     return info
+
+
+# what dataset.json keeps once, at the top level, rather than in each sequence's entry
+_NOT_PER_SEQUENCE = ("materials", "per_sequence", "split_sequences", "val_split")
+
+
+def _label_config_split(card: dict[str, Any]) -> dict[str, list[str]]:
+    """The split labels.yaml records: the card's, else what the readers default to (train 00, val 01)."""
+    splits = card.get("splits") or {}
+    return {"train": list(splits.get("train", ["00"])), "val": list(splits.get("val", ["01"]))}
 
 
 def _check_splits(args: argparse.Namespace) -> None:
@@ -418,7 +556,8 @@ def _warn_about(out: Path, info: dict[str, Any], dataset: dict[str, Any]) -> Non
 
 
 def run(args: argparse.Namespace) -> int:
-    from lzbench.fsutil import atomic_dir, write_json, write_text
+    from lzbench.fsutil import atomic_dir, write_json
+    from lzbench.io.semantickitti import write_label_config
     from lzbench.labels import LabelSchema
 
     fmt = "las" if args.format == "laz" else args.format
@@ -429,6 +568,15 @@ def run(args: argparse.Namespace) -> int:
         if not Path(p).exists():
             raise DataError(p, "no such file or folder")
     _check_splits(args)
+    if getattr(args, "val_fraction", None) is not None:
+        if args.append:
+            raise DataError(args.out, "--val-fraction writes a new dataset (a train and a val sequence), not --append")
+        if args.splits:
+            raise DataError(None, "--val-fraction makes the train/val split itself; drop --splits")
+        if args.tile_size <= 0:
+            raise DataError(args.inputs[0], "--val-fraction splits tiles: it needs --tile-size > 0")
+        if (args.val_sequence or val_sequence_name(args.sequence)) == args.sequence:
+            raise DataError(None, f"--val-sequence must differ from --sequence ({args.sequence})")
     out: Path = args.out
     schema = LabelSchema.default()
     importer = {"las": import_las, "ply": import_pointfile, "pcd": import_pointfile, "bag": import_bag}[fmt]
@@ -446,6 +594,7 @@ def run(args: argparse.Namespace) -> int:
             info = importer(args, tmp, schema)
         card = _dataset_json(args, info, existing)
         write_json(out / "dataset.json", card)
+        write_label_config(out, schema, _label_config_split(card))
     else:
         if out.exists() and not args.force:
             raise OutputExistsError(f"{out} exists; use --force to replace it")
@@ -453,12 +602,16 @@ def run(args: argparse.Namespace) -> int:
             info = importer(args, tmp / "sequences" / seq, schema)
             card = _dataset_json(args, info, {"name": out.name})
             write_json(tmp / "dataset.json", card)
-            write_text(tmp / "labels.yaml", schema.to_yaml())
-    _warn_about(out, info, card)
-    share = info.get("lz_share")
-    scans = f"{info['frames']} scan" + ("" if info["frames"] == 1 else "s")
-    print(
-        f"imported {info['points']:,} points as {scans} into {out}/sequences/{seq}"
-        + (f" (LZ share {share:.3f})" if share is not None else "")
-    )
+            write_label_config(tmp, schema, _label_config_split(card))
+    per_sequence = info.get("per_sequence") or {seq: info}
+    for name, counts in per_sequence.items():
+        _warn_about(out, counts, card if name == seq else {})
+    for name, counts in per_sequence.items():
+        share = counts.get("lz_share")
+        scans = f"{counts['frames']} scan" + ("" if counts["frames"] == 1 else "s")
+        role = f" ({card['sequences'][name]['split']})" if "split" in card["sequences"].get(name, {}) else ""
+        print(
+            f"imported {counts['points']:,} points as {scans} into {out}/sequences/{name}{role}"
+            + (f" (LZ share {share:.3f})" if share is not None else "")
+        )
     return 0

@@ -8,9 +8,9 @@ import inspect
 import json
 
 SUMMARY = {
-    "methods": "list registered methods (name, input, parameter count)",
-    "datasets": "list registered datasets (name, kind)",
-    "backends": "list inference backends in run order (name, available here or why not)",
+    "methods": "List the registered methods (name, input, parameter count).",
+    "datasets": "List the registered datasets (name, kind).",
+    "backends": "List the inference backends in run order (name, available here or why not).",
 }
 
 

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from lzbench.cliargs import finite_float, non_negative_int, positive_float
 
-SUMMARY = {"prelabel": "geometric LZ pre-labels (3 x 3 m patches) as SemanticKITTI labels to correct by hand"}
+SUMMARY = {"prelabel": "Pre-label landing zones geometrically (3 x 3 m patches) as SemanticKITTI labels to correct."}
 
 _IDENTITY_CALIB = "P0: 1 0 0 0 0 1 0 0 0 0 1 0\nTr: 1 0 0 0 0 1 0 0 0 0 1 0\n"
 
@@ -49,6 +49,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="patch grid origin in the labelling frame (default: the cloud's minimum x, y)",
     )
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -59,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
     from lzbench.io.semantickitti import SequenceDir, read_bin, write_label, write_poses
     from lzbench.labels import LabelSchema
     from lzbench.pipeline.prelabel import prelabel
+    from lzbench.progress import progress_bar
 
     src, out = Path(args.input), Path(args.out)
     if src.is_file():
@@ -99,16 +101,21 @@ def run(args: argparse.Namespace) -> int:
         deviation=args.deviation,
         origin=args.origin,
     )
-    clouds = [read_bin(p, mmap=False)[:, :3] for p in scans]
+    bars = not args.no_progress
+    clouds = [read_bin(p, mmap=False)[:, :3] for p in progress_bar(scans, enabled=bars, desc="read", unit="scan")]
     if args.per_scan or len(clouds) == 1 and src.is_file():
-        per_scan = [prelabel(c.astype(np.float64), **params) for c in clouds]
+        per_scan = [
+            prelabel(c.astype(np.float64), **params)
+            for c in progress_bar(clouds, enabled=bars and len(clouds) > 1, desc="label", unit="scan")
+        ]
     else:
         world = np.concatenate([c.astype(np.float64) @ pose[:3, :3].T + pose[:3, 3] for c, pose in zip(clouds, poses)])
         labels = prelabel(world, **params)
         per_scan = np.split(labels, np.cumsum([len(c) for c in clouds])[:-1])
 
     schema = LabelSchema.default()
-    for i, (scan, labels) in enumerate(zip(scans, per_scan)):
+    written = progress_bar(zip(scans, per_scan), enabled=bars, total=len(scans), desc="write", unit="scan")
+    for i, (scan, labels) in enumerate(written):
         stem = f"{i:06d}"
         target = out / "velodyne" / f"{stem}.bin"
         if not target.exists() or target.resolve() != scan.resolve():

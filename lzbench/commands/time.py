@@ -87,7 +87,14 @@ def time_onnx_model(
         device="cuda" if prov != "CPUExecutionProvider" else "cpu",
         providers=[prov, "CPUExecutionProvider"] if prov != "CPUExecutionProvider" else [prov],
     )
-    backend.open(model)
+    try:
+        backend.open(model)
+    except Exception as exc:  # onnxruntime's errors (InvalidProtobuf, Fail, ...) derive from Exception only
+        from onnxruntime.capi import onnxruntime_pybind11_state as ort_state
+
+        if type(exc).__module__ != ort_state.__name__:
+            raise
+        raise DataError(model, f"not a model onnxruntime can load ({type(exc).__name__}: {exc})") from exc
     active = backend.session.get_providers()
     if prov not in active:
         raise DataError(model, f"onnxruntime did not start {prov} (session runs on {', '.join(active)})")

@@ -31,6 +31,7 @@ real object in it does.
 
 from __future__ import annotations
 
+import re
 import struct
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -369,12 +370,15 @@ def read_las(
     origin: np.ndarray | Sequence[float] | None = None,
     intensity_max: float = LAS_INTENSITY_MAX,
     drop_withheld: bool = True,
+    withheld_out: list[np.ndarray] | None = None,
 ) -> PointCloud:
     """Read one or more LAS/LAZ files into one float32 cloud in a shared local frame.
 
     Returns a PointCloud with xyz (float32, world = xyz + origin), intensity (float32, `intensity /
     intensity_max` clipped to [0, 1]), materials (uint8 ASPRS class) and origin (float64). Points
     flagged withheld ("should not be used", LAS spec) are dropped unless `drop_withheld=False`.
+    `withheld_out`, a list, receives each file's (N,) withheld flags as read (`lzbench predict`
+    keeps every point but gives the withheld ones to no method, without decoding the file twice).
     Raises DataError on an unreadable, truncated or empty file.
     """
     import laspy
@@ -415,7 +419,7 @@ def read_las(
                             xyz[sl, axis] = np.asarray(chunk[name], np.float64) * scale[axis] + shift[axis]
                     inten[sl] = np.asarray(chunk["intensity"], np.float32)
                     cls[sl] = np.asarray(chunk["classification"], np.uint8)
-                    if drop_withheld:
+                    if drop_withheld or withheld_out is not None:
                         keep[sl] = ~np.asarray(chunk["withheld"], bool)
                     at += m
             except DataError:
@@ -424,7 +428,9 @@ def read_las(
                 raise DataError(path, f"corrupt or truncated after {at} of {n} points: {exc}") from exc
             if at != n:
                 raise DataError(path, f"truncated: {at} points read, the header says {n}")
-        if not keep.all():
+        if withheld_out is not None:
+            withheld_out.append(~keep[:at])
+        if drop_withheld and not keep.all():
             xyz, inten, cls = xyz[keep], inten[keep], cls[keep]
         parts.append((xyz, inten, cls))
     total = sum(len(p[0]) for p in parts)
@@ -538,3 +544,112 @@ def _make_tile(ij: tuple[int, int], cloud: PointCloud, index: np.ndarray, centre
     pose = np.eye(4)
     pose[:3, 3] = centre
     return Tile(ij=ij, cloud=sub, pose=pose)
+
+
+# ---- predictions: CRS, withheld flags, and a copy of the input with lz_label / lz_score -------------
+# GeoTIFF keys of the LAS GeoKeyDirectory that name a CRS by EPSG code (projected first)
+_GEOKEY_PROJECTED, _GEOKEY_GEOGRAPHIC = 3072, 2048
+_EPSG_AT_END = re.compile(r'(?:AUTHORITY|ID)\[\s*"EPSG"\s*,\s*"?(\d+)"?\s*\]\s*\]\s*$')
+# LAS extra-bytes descriptions hold at most 32 bytes
+PREDICTION_DIMS = (
+    ("lz_label", "uint8", "0 unlabeled, 1 LZ, 2 non-LZ"),
+    ("lz_score", "float32", "LZ score 0..1, NaN: not scored"),
+)
+
+
+@dataclass(frozen=True)
+class LasCrs:
+    """The CRS a LAS file declares: its EPSG code when one is named, and the WKT when it has one."""
+
+    epsg: int | None = None
+    wkt: str | None = None
+    name: str | None = None
+
+    def urn(self) -> str | None:
+        """The OGC URN GeoJSON's (2008) "crs" member and QGIS read, e.g. urn:ogc:def:crs:EPSG::2154."""
+        return None if self.epsg is None else f"urn:ogc:def:crs:EPSG::{self.epsg}"
+
+
+def crs_from_text(text: str) -> LasCrs:
+    """A CRS given by the user: 'EPSG:2154' (or a bare code '2154')."""
+    found = re.fullmatch(r"\s*(?:EPSG:)?(\d+)\s*", text, flags=re.IGNORECASE)
+    if not found:
+        raise DataError(None, f"--crs {text!r}: expected EPSG:CODE, e.g. EPSG:2154")
+    return LasCrs(epsg=int(found.group(1)))
+
+
+def las_crs(path: str | Path) -> LasCrs | None:
+    """The file's CRS from its WKT VLR (the outermost EPSG id) or GeoKeyDirectory; None if it has none.
+
+    Read without pyproj: only the EPSG code and the WKT text are needed to write them out again.
+    """
+    path = Path(path)
+    with _open(path) as f:
+        vlrs = list(f.header.vlrs) + list(f.header.evlrs or [])
+    wkt = next((str(v.string) for v in vlrs if type(v).__name__ == "WktCoordinateSystemVlr"), None)
+    if wkt:
+        text = wkt.strip().rstrip("\x00").strip()
+        found = _EPSG_AT_END.search(text)
+        name = re.match(r'\s*\w+\[\s*"([^"]*)"', text)
+        return LasCrs(int(found.group(1)) if found else None, text, name.group(1) if name else None)
+    for v in vlrs:
+        keys = getattr(v, "geo_keys", None)
+        if type(v).__name__ != "GeoKeyDirectoryVlr" or not keys:
+            continue
+        by_id = {int(k.id): k for k in keys}
+        for key_id in (_GEOKEY_PROJECTED, _GEOKEY_GEOGRAPHIC):
+            k = by_id.get(key_id)
+            if k is not None and int(k.tiff_tag_location) == 0 and 0 < int(k.value_offset) < 32767:
+                return LasCrs(epsg=int(k.value_offset))
+    return None
+
+
+def write_las_predictions(
+    src: str | Path, dst: str | Path, labels: np.ndarray, scores: np.ndarray, chunk_size: int = 2_000_000
+) -> None:
+    """Copy LAS/LAZ `src` to `dst` point by point, adding extra dimensions lz_label and lz_score.
+
+    Every dimension, the header's scales and offsets, the version, the point format and every VLR
+    (the CRS among them) are kept; laspy writes the extra bytes description (ExtraBytesVlr). A file
+    that already holds the two dimensions (a previous prediction) has them overwritten. Written in
+    chunks (memory: one chunk), atomically; LAZ when `dst` ends in .laz.
+    """
+    import copy
+
+    import laspy
+
+    from lzbench.fsutil import atomic_path
+
+    src, dst = Path(src), Path(dst)
+    labels = np.asarray(labels, np.uint8)
+    scores = np.asarray(scores, np.float32)
+    with _open(src) as reader:
+        n = int(reader.header.point_count)
+        if len(labels) != n or len(scores) != n:
+            raise DataError(src, f"{len(labels)} labels and {len(scores)} scores for {n} points")
+        header = copy.deepcopy(reader.header)
+        have = set(header.point_format.extra_dimension_names)
+        new = [laspy.ExtraBytesParams(name, kind, description=doc) for name, kind, doc in PREDICTION_DIMS]
+        header.add_extra_dims([p for p in new if p.name not in have])
+        with atomic_path(dst) as tmp:
+            real_tmp = tmp.with_name(tmp.name + dst.suffix)  # laspy picks LAZ from the suffix
+            try:
+                with laspy.open(str(real_tmp), mode="w", header=header, do_compress=dst.suffix.lower() == ".laz") as w:
+                    at = 0
+                    for chunk in reader.chunk_iterator(chunk_size):
+                        m = len(chunk)
+                        rec = laspy.ScaleAwarePointRecord.zeros(m, header=header)
+                        for name in chunk.point_format.dimension_names:
+                            rec[name] = chunk[name]
+                        rec["lz_label"] = labels[at : at + m]
+                        rec["lz_score"] = scores[at : at + m]
+                        w.write_points(rec)
+                        at += m
+                if at != n:
+                    raise DataError(src, f"truncated: {at} points read, the header says {n}")
+                real_tmp.replace(tmp)
+            except (laspy.errors.LaspyException, *_READ_ERRORS) as exc:
+                raise DataError(src, f"cannot copy it with predictions to {dst}: {exc}") from exc
+            finally:
+                if real_tmp.exists():
+                    real_tmp.unlink()

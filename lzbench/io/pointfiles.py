@@ -618,3 +618,39 @@ def write_point_file(
         finally:
             if real_tmp.exists():
                 real_tmp.unlink()
+
+
+def write_ply_predictions(
+    path: str | Path,
+    xyz_world: np.ndarray,
+    labels: np.ndarray,
+    scores: np.ndarray,
+    rgb: np.ndarray,
+    intensity: np.ndarray | None = None,
+) -> None:
+    """Binary PLY of predictions, atomically: float64 x y z (world), uchar red green blue (`rgb`,
+    (N, 3) uint8: the label colours), uchar lz_label, float lz_score and float intensity if given.
+
+    CloudCompare shows the colours and offers lz_label / lz_score as scalar fields; float64
+    coordinates keep survey (UTM/Lambert) positions exact.
+    """
+    import plyfile
+
+    from lzbench.fsutil import atomic_path
+
+    path = Path(path)
+    n = len(xyz_world)
+    fields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    fields += [("lz_label", "u1"), ("lz_score", "<f4")] + ([("intensity", "<f4")] if intensity is not None else [])
+    rows = np.empty(n, dtype=fields)
+    xyz = np.asarray(xyz_world, np.float64)
+    rows["x"], rows["y"], rows["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    colours = np.asarray(rgb, np.uint8).reshape(n, 3)
+    rows["red"], rows["green"], rows["blue"] = colours[:, 0], colours[:, 1], colours[:, 2]
+    rows["lz_label"] = np.asarray(labels, np.uint8)
+    rows["lz_score"] = np.asarray(scores, np.float32)
+    if intensity is not None:
+        rows["intensity"] = np.asarray(intensity, np.float32)
+    element = plyfile.PlyElement.describe(rows, "vertex")
+    with atomic_path(path) as tmp:
+        plyfile.PlyData([element], text=False, byte_order="<").write(str(tmp))

@@ -2,18 +2,28 @@
 
 lzbench adds optional per-point folders beside velodyne/: `times/*.bin` (float64 seconds from the
 scan start), `rings/*.bin` (uint16 ring or line id) and `materials/*.bin` (uint8 material id).
+
+A tree's labels.yaml (`write_label_config`) is both lzbench's label schema and a data config that
+semantic-kitti-api's evaluate_semantics.py and visualize.py read (`-dc` / `-c`): the schema's maps
+plus `split:` (train / valid / test sequence lists), which evaluate_semantics.py needs.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from lzbench.errors import DataError
 from lzbench.fsutil import write_bytes, write_text
 from lzbench.labels import LabelSchema
 from lzbench.types import Frame, PointCloud
+
+LABEL_CONFIG = "labels.yaml"
+# semantic-kitti-api's split names; lzbench's "val" is its "valid"
+SPLIT_NAMES = {"train": "train", "val": "valid", "valid": "valid", "test": "test"}
 
 EXTRA_FIELDS = {"times": ("time", np.float64), "rings": ("ring", np.uint16), "materials": ("materials", np.uint8)}
 
@@ -192,3 +202,35 @@ def write_frame(
 
 def write_predictions(seq_dir: str | Path, index: int, labels: np.ndarray, schema: LabelSchema | None = None) -> None:
     write_label(Path(seq_dir) / "predictions" / f"{index:06d}.label", labels, schema)
+
+
+def _split_entry(name: object) -> int | str:
+    # semantic-kitti-api formats a sequence as '{0:02d}'.format(int(s)): digits are written as the
+    # numbers its own config holds; other names stay strings (that tool cannot read them anyway)
+    text = str(name)
+    return int(text) if text.isdigit() else text
+
+
+def label_config_split(split: Mapping[str, Sequence[object]] | None) -> dict[str, list[int | str]]:
+    """`split:` as semantic-kitti-api's config has it: train, valid and test lists, always all three."""
+    out: dict[str, list[int | str]] = {"train": [], "valid": [], "test": []}
+    for key, seqs in (split or {}).items():
+        if key not in SPLIT_NAMES:
+            raise ValueError(f"unknown split {key!r}; known: {', '.join(SPLIT_NAMES)}")
+        out[SPLIT_NAMES[key]] = [_split_entry(s) for s in seqs]
+    return out
+
+
+def write_label_config(
+    folder: str | Path, schema: LabelSchema | None = None, split: Mapping[str, Sequence[object]] | None = None
+) -> Path:
+    """Write FOLDER/labels.yaml: the schema (labels, color_map, learning maps) plus `split:`.
+
+    `split` maps lzbench's split names (train, val; test and valid are accepted too) to sequence
+    names. LabelSchema.from_yaml ignores the `split:` key, so the file stays lzbench's schema file.
+    """
+    data = yaml.safe_load((schema or LabelSchema.default()).to_yaml())
+    data["split"] = label_config_split(split)
+    path = Path(folder) / LABEL_CONFIG
+    write_text(path, yaml.safe_dump(data, sort_keys=False))
+    return path

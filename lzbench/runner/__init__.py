@@ -2,7 +2,7 @@
 
 In the style of timm's benchmark.py, one job per module, each producing a flat block of the record:
 
-    plan.py       the cells (method x dataset x backend), their order, shards, name resolution
+    plan.py       the cells (method x dataset x seed x backend), their order, shards, name resolution
     sources.py    the clouds a method sees (map crops or raw scans, from the pipeline)
     fit.py        build a method for a dataset; fit it, or load the checkpoint cached under a hash
                   of (method config, dataset card, seed, scale)                          -> "fit"

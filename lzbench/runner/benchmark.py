@@ -1,13 +1,15 @@
-"""The benchmark: plan the cells, fit each method once per dataset, evaluate it under each backend.
+"""The benchmark: plan the cells, fit each method once per dataset and seed, evaluate it under each backend.
 
 Writes OUT/ after every finished cell (the layout is `lzbench.results.RunFolder`'s): a killed run
-keeps what it finished, and `--resume` continues it. Deterministic by seed.
+keeps what it finished, and `--resume` continues it. Deterministic by seed; each seed of `seeds`
+is its own data, fit, checkpoint and records. Per-method option overrides (`options`, from an
+experiment config or `--set`) reach `build_method`, so they key the checkpoints as `lzbench train`
+keys them.
 """
 
 from __future__ import annotations
 
 import shutil
-import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,10 +21,11 @@ from lzbench.backends import REFERENCE_BACKEND, backend_rank, get_backend_class,
 from lzbench.backends.base import BackendUnavailableError
 from lzbench.errors import DataError, UnknownNameError
 from lzbench.fsutil import cache_dir, folder_lock
-from lzbench.io.semantickitti import read_label, write_frame, write_poses, write_predictions
+from lzbench.io.semantickitti import read_label, write_frame, write_label_config, write_poses, write_predictions
 from lzbench.method import Method
 from lzbench.metrics import MODES
-from lzbench.results import FINISHED, NO_NETWORK, RunFolder, check_dataset_slugs
+from lzbench.progress import progress_bar, progress_write
+from lzbench.results import EVAL_SEQUENCE, FINISHED, NO_NETWORK, RunFolder, check_dataset_slugs
 from lzbench.runner.evaluate import (
     PARITY_MAX_MIOU_DELTA,
     PARITY_MIN_AGREEMENT,
@@ -61,12 +64,16 @@ class RunConfig:
     device: str = "cpu"
     progress: bool = True
     checkpoint_dir: Path | None = None
+    # several seeds: each cell once per seed; None runs `seed` alone
+    seeds: list[int] | None = None
+    # per-method option overrides over the scale's presets: {"cenet-ortho": {"width": 0.5}}
+    options: dict[str, dict[str, Any]] = field(default_factory=dict)
+    # the resolved experiment config (lzbench.experiment), stored in results.json as "config"
+    experiment: dict[str, Any] | None = None
 
-
-def _tqdm_log(msg: str) -> None:
-    from tqdm import tqdm
-
-    tqdm.write(msg, file=sys.stderr)
+    @property
+    def run_seeds(self) -> list[int]:
+        return [int(s) for s in self.seeds] if self.seeds else [int(self.seed)]
 
 
 class Benchmark:
@@ -92,13 +99,14 @@ class Benchmark:
         check_dataset_slugs(config.datasets)  # again in run(), with the datasets a resumed OUT holds
         self.source: DataSource = source or PipelineSource()
         self.site_fn: SiteFn | None = default_site_fn() if site_fn == "auto" else site_fn
-        self.log: Callable[[str], None] = log or _tqdm_log
+        self.log: Callable[[str], None] = log or progress_write
         self.folder = RunFolder(config.out)
         self.fitter = FitRunner(
             config.checkpoint_dir or cache_dir() / "checkpoints", config.retrain, config.progress, self.log
         )
         self.cells = shard_cells(
-            plan_cells(config.methods, config.datasets, config.backends, self.uses_backends), *config.shard
+            plan_cells(config.methods, config.datasets, config.backends, self.uses_backends, config.run_seeds),
+            *config.shard,
         )
         self._check_backends(self.cells)
         self.threads = fix_threads(config.threads)
@@ -116,7 +124,15 @@ class Benchmark:
     def _open_store(self) -> ResultsStore:
         c = self.config
         store = ResultsStore(
-            self.folder, c.scale, c.seed, self.env, c.resume, c.force, self.log, metric_mode=c.metric_mode
+            self.folder,
+            c.scale,
+            c.run_seeds,
+            self.env,
+            c.resume,
+            c.force,
+            self.log,
+            metric_mode=c.metric_mode,
+            config=c.experiment,
         )
         # this run's datasets and those a resumed results.json holds must not share a folder name
         check_dataset_slugs([*store.datasets, *c.datasets], store.path if store.datasets else None)
@@ -137,13 +153,13 @@ class Benchmark:
             if reason:
                 raise BackendUnavailableError(name, reason)
 
-    def _build(self, mname: str, dname: str) -> tuple[Any, BuiltMethod]:
+    def _build(self, mname: str, dname: str, seed: int) -> tuple[Any, BuiltMethod]:
         from lzbench.registry import create_dataset
 
         c = self.config
-        dataset = create_dataset(dname, scale=c.scale, seed=c.seed)
+        dataset = create_dataset(dname, scale=c.scale, seed=seed)
         dataset.ensure_ready(progress=c.progress)
-        return dataset, build_method(mname, dataset, self.scale, c.seed, c.device)
+        return dataset, build_method(mname, dataset, self.scale, seed, c.device, c.options.get(mname))
 
     # -- running
     def run(self) -> dict[str, Any]:
@@ -156,8 +172,6 @@ class Benchmark:
             return self._run()
 
     def _run(self) -> dict[str, Any]:
-        from tqdm import tqdm
-
         c, store, cells = self.config, self.store, self.cells
         todo = [cell for cell in cells if c.force or not store.finished(cell)]
         if not c.force:
@@ -165,13 +179,13 @@ class Benchmark:
             todo.sort(key=lambda cell: cells.index(cell))
         if len(todo) < len(cells):
             self.log(f"resume: {len(cells) - len(todo)} of {len(cells)} cells already finished in {c.out}")
-        groups: dict[tuple[str, str], list[Cell]] = {}
+        groups: dict[tuple[str, str, int], list[Cell]] = {}
         for cell in todo:
-            groups.setdefault((cell.method, cell.dataset), []).append(cell)
-        bar = tqdm(total=len(todo), desc="cells", unit="cell", disable=not c.progress)
+            groups.setdefault(cell.group, []).append(cell)
+        bar = progress_bar(total=len(todo), enabled=c.progress, desc="cells", unit="cell")
         try:
-            for (mname, dname), group in groups.items():
-                self._run_group(mname, dname, group, bar)
+            for (mname, dname, seed), group in groups.items():
+                self._run_group(mname, dname, seed, group, bar)
         finally:
             bar.close()
         if not store.path.exists():
@@ -186,14 +200,14 @@ class Benchmark:
         generator): those cells are recomputed, and the log says why.
         """
         stale: list[Cell] = []
-        current: dict[tuple[str, str], BuiltMethod] = {}
+        current: dict[tuple[str, str, int], BuiltMethod] = {}
         for cell in done:
             rec = self.store.get(cell)
             if rec is None or "config" not in rec:
                 continue  # a skipped cell: nothing stored to compare
-            key = (cell.method, cell.dataset)
+            key = cell.group
             if key not in current:
-                current[key] = self._build(cell.method, cell.dataset)[1]
+                current[key] = self._build(cell.method, cell.dataset, cell.seed)[1]
             built, theirs = current[key], rec["config"]
             ours = built.config
             if ours != theirs:
@@ -210,24 +224,27 @@ class Benchmark:
                 stale.append(cell)
         return stale
 
-    def _run_group(self, mname: str, dname: str, group: list[Cell], bar: Any) -> None:
+    def _run_group(self, mname: str, dname: str, seed: int, group: list[Cell], bar: Any) -> None:
         c = self.config
-        dataset, built = self._build(mname, dname)
+        dataset, built = self._build(mname, dname, seed)
         method = built.method
         kind = method.input
-        train = self.source.items(dataset, kind, "train", self.scale, c.seed)
-        val = self.source.items(dataset, kind, "val", self.scale, c.seed)
+        self.log(f"{mname} / {dname} / seed {seed}: data {dataset.root}")
+        train = self.source.items(dataset, kind, "train", self.scale, seed)
+        val = self.source.items(dataset, kind, "val", self.scale, seed)
         if not train or not val:
             raise DataError(None, f"dataset {dname} gave {len(train)} train and {len(val)} val clouds for {kind}")
         fit = self.fitter.run(built, [i.cloud for i in train], [i.cloud for i in val])
-        eval_rel = self._write_eval(dname, kind, val)
+        how = "cached" if fit.get("cached") else "fitted now"
+        self.log(f"{mname} / {dname} / seed {seed}: checkpoint {fit.get('checkpoint')} ({how})")
+        eval_rel = self._write_eval(dname, kind, val, seed)
         runner = EvalRunner(self.scale.warmup_frames, c.metric_mode, dataset.material_names, self.site_fn, c.progress)
         reference: EvalResult | None = None
         common = {
             "dataset": dname,
             "data": dataset.kind,
             "scale": c.scale,
-            "seed": c.seed,
+            "seed": seed,
             "input": kind,
             "config": method.config(),
             "params": int(method.num_params()),
@@ -254,7 +271,7 @@ class Benchmark:
                 reference = result
                 par = reference_parity(result)
             elif cell.backend != NO_NETWORK:
-                reference = reference or self._reference(method, dname, runner, val)
+                reference = reference or self._reference(method, dname, seed, runner, val)
                 par = parity(
                     result.predictions, reference.predictions, result.metrics["miou"], reference.metrics["miou"]
                 )
@@ -277,12 +294,16 @@ class Benchmark:
         self._write_cell_files(cell, result)
         return result, info
 
-    def _reference(self, method: Method, dname: str, runner: EvalRunner, val: Sequence[EvalItem]) -> EvalResult:
+    def _reference(
+        self, method: Method, dname: str, seed: int, runner: EvalRunner, val: Sequence[EvalItem]
+    ) -> EvalResult:
         """Eager fp32 labels to check another backend against: from this OUT if the torch cell is
         finished there, else computed now (not recorded)."""
-        cell = Cell(method.name, dname, REFERENCE_BACKEND)
+        cell = Cell(method.name, dname, REFERENCE_BACKEND, seed)
         rec = self.store.get(cell)
-        pred_dir = self.folder.prediction_dir(self.folder.predictions_rel(*cell.key))
+        # the folder the record names: an older single-seed file keeps its files where it wrote them
+        pred_rel = str((rec or {}).get("predictions") or self._predictions_rel(cell))
+        pred_dir = self.folder.prediction_dir(pred_rel)
         if rec is not None and rec.get("status", "ok") in FINISHED and pred_dir.is_dir():
             preds = [read_label(pred_dir / f"{i:06d}.label", len(item.cloud)) for i, item in enumerate(val)]
             return score(preds, val, self.config.metric_mode)
@@ -292,8 +313,16 @@ class Benchmark:
         return quiet.run(method.name, stages, val, desc=f"{method.name}/reference", with_sites=False)
 
     # -- files
-    def _write_eval(self, dname: str, kind: str, val: Sequence[EvalItem]) -> str:
-        rel = self.folder.eval_rel(dname, kind)
+    def _predictions_rel(self, cell: Cell) -> str:
+        return self.folder.predictions_rel(cell.method, cell.dataset, cell.backend, cell.seed)
+
+    def _timing_rel(self, cell: Cell) -> str:
+        return self.folder.timing_rel(cell.method, cell.dataset, cell.backend, cell.seed)
+
+    def _write_eval(self, dname: str, kind: str, val: Sequence[EvalItem], seed: int) -> str:
+        rel = self.folder.eval_rel(dname, kind, seed)
+        # semantic-kitti-api's tools read labels.yaml (with `split:`) from the folder they are pointed at
+        write_label_config(self.folder.path(rel), None, {"val": [EVAL_SEQUENCE]})
         if self.folder.eval_complete(rel, len(val)) and not self.config.force:
             return rel
         seq = self.folder.sequence(rel)
@@ -304,13 +333,14 @@ class Benchmark:
         return rel
 
     def _write_cell_files(self, cell: Cell, result: EvalResult) -> None:
-        pred_root = self.folder.path(self.folder.predictions_rel(*cell.key))
+        pred_root = self.folder.path(self._predictions_rel(cell))
         if pred_root.exists():
             shutil.rmtree(pred_root)  # a recomputed cell (--force, or an interrupted one) starts clean
-        seq = self.folder.sequence(self.folder.predictions_rel(*cell.key))
+        seq = self.folder.sequence(self._predictions_rel(cell))
         for i, labels in enumerate(result.predictions):
             write_predictions(seq, i, labels)
-        write_timing_csv(self.folder.path(self.folder.timing_rel(*cell.key)), result.timings)
+        write_label_config(pred_root, None, {"val": [EVAL_SEQUENCE]})
+        write_timing_csv(self.folder.path(self._timing_rel(cell)), result.timings)
 
     def _record(
         self,
@@ -333,8 +363,8 @@ class Benchmark:
             "timing": timing,
             "parity": par,
             "backend_info": info,
-            "timing_csv": self.folder.timing_rel(*cell.key),
-            "predictions": self.folder.predictions_rel(*cell.key),
+            "timing_csv": self._timing_rel(cell),
+            "predictions": self._predictions_rel(cell),
         }
 
     def _fail(self, cell: Cell, error: str) -> None:

@@ -58,6 +58,28 @@ def method_stages(method: Method) -> Stages:
     return Stages(prepare=prepare, network=method.forward, finish=method.finish)
 
 
+def whole_method_stages(method: Method) -> Stages:
+    """A method without a network (the heuristic): all of its per-crop work in the timed inference.
+
+    Its `prepare` (Scherer's plane fits) is real per-crop computation, not a projection for a
+    network, so it runs inside the network stage: projection_ms is ~0 and inference_ms
+    (network + re-projection) covers prepare + forward + finish (issue 15 item 5, docs/running.md).
+    """
+
+    def prepare(cloud: PointCloud) -> tuple[dict[str, Any], Any]:
+        return {}, cloud
+
+    def network(cloud: PointCloud) -> tuple[dict[str, Any], Any]:
+        inputs = method.prepare(cloud)
+        return inputs, method.forward(inputs)
+
+    def finish(outputs: tuple[dict[str, Any], Any], _: dict[str, Any], cloud: PointCloud) -> np.ndarray:
+        inputs, raw = outputs
+        return method.finish(raw, inputs, cloud)
+
+    return Stages(prepare=prepare, network=network, finish=finish)
+
+
 def backend_stages(method: Method, backend: Any) -> Stages:
     """network_inputs is part of the projection step: the backend times the network alone."""
 
@@ -82,7 +104,7 @@ def deploy(
     run as their own code; any other backend then raises NotDeployable.
     """
     if backend_name == NO_NETWORK:
-        return method_stages(method), {"backend": NO_NETWORK, "threads": threads}
+        return whole_method_stages(method), {"backend": NO_NETWORK, "threads": threads}
     network = method.network()
     if network is None:
         if backend_name != REFERENCE_BACKEND:
@@ -161,8 +183,7 @@ class EvalRunner:
         desc: str = "",
         with_sites: bool = True,
     ) -> EvalResult:
-        from tqdm import tqdm
-
+        from lzbench.progress import progress_bar
         from lzbench.sites import aggregate_site_metrics
 
         for item in items:
@@ -178,7 +199,9 @@ class EvalRunner:
         conf = ConfusionMatrix(self.metric_mode)
         preds: list[np.ndarray] = []
         per_frame_sites = []
-        for item in tqdm(items, desc=desc or "evaluate", unit="frame", leave=False, disable=not self.progress):
+        for item in progress_bar(
+            items, enabled=self.progress, total=len(items), desc=desc or "evaluate", unit="frame", leave=False
+        ):
             labels, t = self._frame(stages, timer, item, False, method_name)
             bad = ~np.isin(labels, (1, 2))
             if bad.any():

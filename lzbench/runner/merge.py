@@ -67,11 +67,16 @@ def merge_runs(inputs: Sequence[str | Path], out: str | Path, force: bool = Fals
 
 
 def _check_compatible(records: Sequence[RunRecord]) -> None:
-    """Refuse inputs whose records cannot stand in one table: other scales or seeds, metric modes,
-    or two datasets that share a folder name."""
-    scales = {(r.raw.get("scale"), r.raw.get("seed")) for r in records}
+    """Refuse inputs whose records cannot stand in one table: other scales, metric modes, or two
+    datasets that share a folder name.
+
+    Other seeds are welcome: a seed is part of a record's identity (`RunRecord.identity`), so runs
+    of seeds 0, 1 and 2 merge into three records per cell, with their files in separate folders;
+    the same cell and seed in two inputs is refused by `load_results`.
+    """
+    scales = {r.raw.get("scale") for r in records}
     if len(scales) > 1:
-        raise LzbenchError(f"inputs mix scales/seeds {sorted(map(str, scales))}; merge runs of one scale and seed")
+        raise LzbenchError(f"inputs mix scales {sorted(map(str, scales))}; merge runs of one scale")
     modes: dict[str, RunRecord] = {}
     for r in records:
         mode = record_mode(r.raw)
@@ -103,8 +108,17 @@ def _merge_into(rs: ResultSet, target: RunFolder) -> dict[str, Any]:
         failures += [f for f in doc.get("failures", []) if cell_key(f) not in finished]
         skipped += doc.get("skipped", [])
     created = min((str(d.get("created") or now())) for d in docs.values())
+    # shards of one run share its config; inputs of different runs have none in common to keep
+    configs = [d["config"] for d in docs.values() if d.get("config") is not None]
+    config = configs[0] if configs and all(c == configs[0] for c in configs) else None
     merged = new_document(
-        env or {}, runs, created=created, failures=failures, skipped=skipped, merged_from=[str(p) for p in rs.sources]
+        env or {},
+        runs,
+        created=created,
+        failures=failures,
+        skipped=skipped,
+        config=config,
+        merged_from=[str(p) for p in rs.sources],
     )
     write_results(target.results, merged)
     return merged

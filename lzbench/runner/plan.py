@@ -1,4 +1,4 @@
-"""What a run computes: its cells (method x dataset x backend), their order, shards and names."""
+"""What a run computes: its cells (method x dataset x seed x backend), their order, shards and names."""
 
 from __future__ import annotations
 
@@ -18,13 +18,20 @@ class Cell:
     method: str
     dataset: str
     backend: str
+    seed: int = 0
 
     @property
-    def key(self) -> tuple[str, str, str]:
-        return (self.method, self.dataset, self.backend)
+    def key(self) -> tuple[str, str, str, int]:
+        """The cell's identity, as `lzbench.results.cell_key` gives it for a record."""
+        return (self.method, self.dataset, self.backend, self.seed)
+
+    @property
+    def group(self) -> tuple[str, str, int]:
+        """The cells that share one fit (and one checkpoint): every backend of a method, dataset and seed."""
+        return (self.method, self.dataset, self.seed)
 
     def __str__(self) -> str:
-        return f"{self.method} / {self.dataset} / {self.backend}"
+        return f"{self.method} / {self.dataset} / {self.backend} / seed {self.seed}"
 
 
 def plan_cells(
@@ -32,13 +39,16 @@ def plan_cells(
     datasets: Sequence[str],
     backends: Sequence[str],
     uses_backends: Callable[[str], bool],
+    seeds: Sequence[int] = (0,),
 ) -> list[Cell]:
-    """Every (method, dataset, backend) cell, in canonical order; a method that uses no backend gets one cell."""
+    """Every (method, dataset, seed, backend) cell, in canonical order; a method that uses no
+    backend gets one cell per seed."""
     cells = set()
     for m in methods:
         for d in datasets:
-            for b in backends if uses_backends(m) else [NO_NETWORK]:
-                cells.add(Cell(m, d, b))
+            for s in seeds:
+                for b in backends if uses_backends(m) else [NO_NETWORK]:
+                    cells.add(Cell(m, d, b, int(s)))
     return sorted(cells, key=lambda c: cell_sort_key(*c.key))
 
 
@@ -51,14 +61,15 @@ def parse_shard(text: str) -> tuple[int, int]:
 
 
 def shard_cells(cells: Sequence[Cell], index: int, count: int) -> list[Cell]:
-    """A deterministic share: (method, dataset) groups dealt round-robin in canonical order.
+    """A deterministic share: (method, dataset, seed) groups dealt round-robin in canonical order.
 
     Sharding by group, not by cell, keeps a method's training and all its backends on one shard,
-    so no two shards train the same checkpoint.
+    so no two shards train the same checkpoint (a seed is its own checkpoint). With one seed the
+    groups, and so the shares, are those of the (method, dataset) groups before seeds.
     """
-    groups = sorted({(c.method, c.dataset) for c in cells})
+    groups = sorted({c.group for c in cells})
     mine = {g for i, g in enumerate(groups) if i % count == index}
-    return [c for c in cells if (c.method, c.dataset) in mine]
+    return [c for c in cells if c.group in mine]
 
 
 def resolve_names(kind: str, requested: Iterable[str] | None, known: list[str], default: Sequence[str]) -> list[str]:

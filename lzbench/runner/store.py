@@ -1,8 +1,12 @@
-"""The results document of a run in progress: refuses to overwrite, resumes, saves after every cell."""
+"""The results document of a run in progress: refuses to overwrite, resumes, saves after every cell.
+
+A cell is (method, dataset, backend, seed): a folder may hold several seeds of one cell (`--seeds`,
+or a later `--resume --seed N` adding one), never two scales or two metric modes.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -36,17 +40,20 @@ class ResultsStore:
         self,
         folder: RunFolder,
         scale: str,
-        seed: int,
+        seeds: int | Sequence[int],
         env: dict[str, Any],
         resume: bool = False,
         force: bool = False,
         log: Callable[[str], None] = print,
         metric_mode: str | None = None,
+        config: dict[str, Any] | None = None,
     ):
         self.folder = folder
-        self.scale, self.seed = scale, int(seed)
+        self.scale = scale
+        self.seeds = [int(seeds)] if isinstance(seeds, int) else [int(s) for s in seeds]  # this run's
         self.metric_mode = metric_mode
         self.env = env
+        self.config = config  # the resolved experiment config, stored as the document's "config"
         self.records: list[dict[str, Any]] = []
         self.failures: list[dict[str, Any]] = []
         self.skipped: list[dict[str, Any]] = []  # cells a backend cannot run (no fixed network)
@@ -74,15 +81,15 @@ class ResultsStore:
     def _load(self, force: bool, log: Callable[[str], None]) -> None:
         doc, records = read_results(self.path)
         runs = [r.raw for r in records if r.raw.get("kind") != TIMING_ONLY]
-        other = {(r.get("scale"), r.get("seed")) for r in runs} - {(self.scale, self.seed)}
+        # other seeds may join a folder (their records are other cells); another scale may not
+        other = sorted({str(r.get("scale")) for r in runs} - {self.scale})
         if other:
-            s, sd = next(iter(other))
             if not force:
                 raise OutputExistsError(
-                    f"{self.path} holds results at scale {s!r} seed {sd}, not {self.scale!r} "
-                    f"seed {self.seed}; choose another --out or pass --force"
+                    f"{self.path} holds results at scale {other[0]!r}, not {self.scale!r}; "
+                    "choose another --out or pass --force"
                 )
-            log(f"--force: dropping {len(runs)} earlier records of another scale/seed from {self.path}")
+            log(f"--force: dropping {len(runs)} earlier records of another scale from {self.path}")
             return
         modes = sorted({record_mode(r) for r in runs} - {self.metric_mode or record_mode({})})
         if self.metric_mode is not None and modes:
@@ -96,6 +103,8 @@ class ResultsStore:
         self.records = [r.raw for r in records]
         self.skipped = list(doc.get("skipped", []))
         self.created = doc.get("created", self.created)
+        if self.config is None:
+            self.config = doc.get("config")
 
     @property
     def datasets(self) -> list[str]:
@@ -119,16 +128,27 @@ class ResultsStore:
 
     def skip(self, cell: Cell, reason: str) -> None:
         self.skipped = [f for f in self.skipped if cell_key(f) != cell.key]
-        self.skipped.append({"method": cell.method, "dataset": cell.dataset, "backend": cell.backend, "reason": reason})
+        self.skipped.append({**_cell_fields(cell), "reason": reason})
         self.save()
 
     def fail(self, cell: Cell, error: str) -> None:
         self.failures = [f for f in self.failures if cell_key(f) != cell.key]
-        self.failures.append({"method": cell.method, "dataset": cell.dataset, "backend": cell.backend, "error": error})
+        self.failures.append({**_cell_fields(cell), "error": error})
         self.save()
 
     def document(self) -> dict[str, Any]:
-        return new_document(self.env, self.records, created=self.created, failures=self.failures, skipped=self.skipped)
+        return new_document(
+            self.env,
+            self.records,
+            created=self.created,
+            failures=self.failures,
+            skipped=self.skipped,
+            config=self.config,
+        )
 
     def save(self) -> None:
         write_results(self.path, self.document())
+
+
+def _cell_fields(cell: Cell) -> dict[str, Any]:
+    return {"method": cell.method, "dataset": cell.dataset, "backend": cell.backend, "seed": cell.seed}

@@ -34,8 +34,9 @@ import numpy as np
 
 from lzbench.errors import DataError, OutputExistsError, UnknownNameError
 from lzbench.fsutil import atomic_dir, write_json, write_text
-from lzbench.io.semantickitti import write_frame, write_poses
+from lzbench.io.semantickitti import write_frame, write_label_config, write_poses
 from lzbench.labels import LabelSchema
+from lzbench.progress import progress_bar
 from lzbench.scales import get_scale
 from lzbench.sim import flight as fl
 from lzbench.sim.groundtruth import LabelRule, label_points, lz_grid
@@ -170,11 +171,7 @@ def simulate(world: World, seed_key: tuple[int, ...], progress: bool = False) ->
     poses = traj.sensor_poses(mount, lever)
     template = sensor.firings(0.0) if sensor.name == "vlp16" else None
     per_batch = max(1, RAYS_PER_BATCH // (len(template) if template is not None else 24_000))
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=n_scans, desc=f"  {scene.name}", unit="scan", leave=False)
+    bar = progress_bar(total=n_scans, desc=f"  {scene.name}", unit="scan", leave=False, enabled=progress)
     for b0 in range(0, n_scans, per_batch):
         scans = range(b0, min(b0 + per_batch, n_scans))
         firings = [template if template is not None else sensor.firings(traj.times[s]) for s in scans]
@@ -205,11 +202,9 @@ def simulate(world: World, seed_key: tuple[int, ...], progress: bool = False) ->
             world_xyz = ret.world + scene.origin
             pose = poses[s].copy()
             pose[:3, 3] += scene.origin
-            if bar is not None:
-                bar.update(1)
+            bar.update(1)
             yield SimScan(cloud=cloud, world=world_xyz, pose=pose)
-    if bar is not None:
-        bar.close()
+    bar.close()
 
 
 def generate(
@@ -318,7 +313,7 @@ def _write_tree(
         "sequences": sequences,
     }
     write_json(root / "dataset.json", info)
-    write_text(root / "labels.yaml", schema.to_yaml())
+    write_label_config(root, schema, splits)  # with split:, for semantic-kitti-api
     if preview_data is not None:
         from lzbench.sim.preview import preview_png
 

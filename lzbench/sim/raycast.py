@@ -45,9 +45,10 @@ _T, _TMAX, _OX, _OY, _OZ, _DX, _DY, _DZ, _SH, _INV = range(10)
 class Heightfield:
     """A vertex grid `height` (ny, nx) with spacing `res`, x along columns and y along rows.
 
-    `radii`: the skip radii in cells (ascending, the first 1). Each costs one gather per ray and
-    step and 4 bytes per cell; a ratio of 3 between radii walked about as fast as ratios 2 and 4
-    (measured on the paradise and hkairport scenes), with fewer levels than 2."""
+    `radii`: the skip radii in cells (ascending, the first 1). All of a cell's bounds sit in one
+    row, read by one gather per ray and step; each radius costs 4 bytes per cell; a ratio of 3
+    between radii walked about as fast as ratios 2 and 4 (measured on the paradise and hkairport
+    scenes), with fewer levels than 2."""
 
     def __init__(self, height: np.ndarray, res: float, radii: tuple[int, ...] = (1, 3, 9, 27, 81)):
         self.h = np.ascontiguousarray(height, dtype=np.float64)
@@ -76,7 +77,9 @@ class Heightfield:
             b32 = b.astype(np.float32)
             # round up to float32 so the float32 march stays conservative
             table[:, :, k] = np.where(b32 < b, np.nextafter(b32, np.float32(np.inf)), b32)
-        self.bounds = np.ascontiguousarray(table.reshape(-1, self.levels).T)
+        # (cells, L): a cell's bounds for every radius side by side (20 bytes, one cache line), so a
+        # ray step costs one random gather of a row instead of L gathers from L separate tables
+        self.bounds = np.ascontiguousarray(table.reshape(-1, self.levels))
 
     # ------------------------------------------------------------------------------------------
     def cast(
@@ -151,6 +154,7 @@ class Heightfield:
         ray_steps = 0
         alive = np.ones(len(rows), bool)
         n_alive = len(rows)
+        work = np.empty((2, L, len(rows)), np.float32)
         while n_alive and it < max_iterations:
             it += 1
             m = len(rows)
@@ -158,20 +162,21 @@ class Heightfield:
             t = state[_T]
             ix = (state[_OX] + t * state[_DX]).astype(np.int32)
             iy = (state[_OY] + t * state[_DY]).astype(np.int32)
-            np.clip(ix, 0, cx_hi, out=ix)
-            np.clip(iy, 0, cy_hi, out=iy)
+            for a, hi in ((ix, cx_hi), (iy, cy_hi)):  # clip, as two ufuncs: np.clip is ~3x slower on int32
+                np.maximum(a, 0, out=a)
+                np.minimum(a, hi, out=a)
             iy *= width
             iy += ix
             z = state[_OZ] + t * state[_DZ]
             z -= tol
-            c = np.empty((L, m), np.float32)
-            for k in range(L):  # the cell's bound for every radius (L gathers)
-                bounds[k].take(iy, out=c[k])
+            c, win = work[0, :, :m], work[1, :, :m]  # (L, m) scratch, reused by every iteration
+            np.copyto(c, bounds.take(iy, axis=0).T)  # the cell's bound for every radius: one gather
             np.subtract(z, c, out=c)  # clearance above each bound, less tol
             fine = c[0] <= tol  # within 2 tol of the surface's local maximum: exact test in this cell
             fine &= alive
             c *= state[_INV]  # t to descend to tol above each bound ...
-            np.minimum(c, radius[:, None] * state[_SH], out=c)  # ... or to leave its window
+            np.multiply(radius[:, None], state[_SH], out=win)
+            np.minimum(c, win, out=c)  # ... or to leave its window
             best = c.max(axis=0)  # the longest safe step
             f = np.flatnonzero(fine)
             tf = t.take(f).astype(np.float64) * self.res
