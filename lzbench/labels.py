@@ -1,6 +1,9 @@
 """Label YAML (SemanticKITTI style) and the mapping between on-disk ids and internal ids.
 
 Internally 0 = unlabeled (ignored), 1 = LZ, 2 = non-LZ. On disk the paper's data uses 0 / 44 / 70.
+`color_map` (BGR, as semantic-kitti-api stores it) is the one colour scheme of every figure and
+coloured export (`rgb`); an optional `materials:` mapping (material id -> name) names the
+materials/ ids of a dataset for the figures' legends.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ class LabelSchema:
     learning_ignore: dict[int, bool]
     content: dict[int, float] | None = None
     name: str = "lzdm-landing-zones"
+    materials: dict[int, str] | None = None  # material id -> name (optional)
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> LabelSchema:
@@ -47,6 +51,7 @@ class LabelSchema:
             learning_ignore={int(k): bool(v) for k, v in data["learning_ignore"].items()},
             content=as_int(data["content"]) if data.get("content") else None,
             name=str(data.get("name", Path(path).stem)),
+            materials=_material_names(data.get("materials"), path),
         )
 
     @classmethod
@@ -58,7 +63,19 @@ class LabelSchema:
         data = {k: getattr(self, k) for k in ("name", *REQUIRED_KEYS)}
         if self.content:
             data["content"] = self.content
+        if self.materials:
+            data["materials"] = self.materials
         return yaml.safe_dump(data, sort_keys=False)
+
+    def rgb(self, internal: int) -> tuple[float, float, float]:
+        """The colour (RGB, 0-1) of an internal label (0 unlabeled, 1 LZ, 2 non-LZ): color_map's
+        entry for its on-disk id, which is stored BGR; black when the map has none."""
+        disk = self.learning_map_inv.get(int(internal), int(internal))
+        bgr = self.color_map.get(disk, [0, 0, 0])
+        if len(bgr) != 3:
+            raise DataError(None, f"color_map entry of label {disk} is {bgr!r}, not three 0-255 values")
+        b, g, r = (min(max(float(v), 0.0), 255.0) / 255.0 for v in bgr)
+        return (r, g, b)
 
     def _lut(self, mapping: dict[int, int]) -> np.ndarray:
         lut = np.zeros(max(mapping) + 1, dtype=np.int64)
@@ -83,3 +100,19 @@ class LabelSchema:
     @property
     def ignore_ids(self) -> list[int]:
         return [k for k, v in self.learning_ignore.items() if v]
+
+
+def _material_names(raw: object, path: str | Path) -> dict[int, str] | None:
+    """`materials:` as {id: name}; an entry may be a name or a mapping with `name` (dataset.json's form)."""
+    if raw is None:
+        return None
+    if not isinstance(raw, dict):
+        raise DataError(path, f"materials: is a {type(raw).__name__}, not a mapping of id to name")
+    out = {}
+    for k, v in raw.items():
+        try:
+            mid = int(k)
+        except (TypeError, ValueError) as exc:
+            raise DataError(path, f"materials: id {k!r} is not an integer") from exc
+        out[mid] = str(v.get("name", mid)) if isinstance(v, dict) else str(v)
+    return out

@@ -231,9 +231,10 @@ def test_report_writes_tables_figures_and_pages(run_dir, timing_file, tmp_path):
     out = tmp_path / "report"
     result = build_report([run_dir, timing_file], out, crops=[1])
     kinds = {f.section for f in result.figures}
-    assert kinds == {"radar", "qualitative"}
-    # one radar per dataset; one qualitative figure per dataset and input kind for crop 1
+    assert kinds == {"radar", "pareto", "qualitative"}
+    # one radar per dataset; one Pareto plot; one qualitative figure per dataset and input kind for crop 1
     assert sum(f.section == "radar" for f in result.figures) == 2
+    assert sum(f.section == "pareto" for f in result.figures) == 1
     assert sum(f.section == "qualitative" for f in result.figures) == 4
     for f in result.figures:
         data = f.path.read_bytes()
@@ -293,7 +294,7 @@ def test_merging_results_files(tmp_path):
     assert str(a.resolve()) in err.value.problem and err.value.path == str(again.resolve())
     with pytest.raises(DataError, match="given twice"):
         load_results([a, a])
-    assert len(all_tables(rs)) == 11
+    assert len(all_tables(rs)) == 12
 
 
 def test_report_refuses_to_overwrite_another_runs_report(tmp_path):

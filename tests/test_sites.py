@@ -309,3 +309,63 @@ def test_sites_command_prints_json_and_draws(tmp_path, capsys):
     assert "no site" in capsys.readouterr().out
     assert main(["sites", str(tmp_path), "--vehicle", "m600"]) == 2  # not a sequence: one-line error
     assert "velodyne" in capsys.readouterr().err
+
+
+def test_report_site_markers_are_outlined_and_ranked():
+    """lzbench.report.style's markers (report and `sites` figures): a circle per site in the safe or
+    unsafe colour with a black outline, and the rank written beside it."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
+
+    from lzbench.report.style import SITE_COLOURS as REPORT_SITE_COLOURS
+    from lzbench.report.style import draw_site_markers
+
+    a = Site(centre=(10.0, 10.0), radius=2.0, clearance_m=3.0, slope_deg=0.0, score=1.5, rank=1)
+    b = Site(centre=(20.0, 5.0), radius=2.0, clearance_m=3.0, slope_deg=0.0, score=1.5, rank=2)
+    fig, ax = plt.subplots()
+    kinds = draw_site_markers(ax, [a, b], [True, False], offset=(5.0, 0.0))
+    circles = [p for p in ax.patches if isinstance(p, Circle)]
+    assert kinds == {"safe", "unsafe"}
+    assert [c.center for c in circles] == [(5.0, 10.0), (15.0, 5.0)]  # offset subtracted
+    assert np.allclose(circles[0].get_edgecolor()[:3], matplotlib.colors.to_rgb(REPORT_SITE_COLOURS["safe"]))
+    assert np.allclose(circles[1].get_edgecolor()[:3], matplotlib.colors.to_rgb(REPORT_SITE_COLOURS["unsafe"]))
+    assert all(c.get_path_effects() for c in circles)  # outlined
+    assert [t.get_text() for t in ax.texts] == ["1", "2"]
+    plt.close(fig)
+
+
+def test_sites_command_names_a_missing_file(tmp_path, capsys):
+    from lzbench.cli import main
+    from lzbench.io.semantickitti import write_bin
+
+    assert main(["sites", str(tmp_path / "nope.bin"), "--vehicle", "m600"]) == 2
+    err = capsys.readouterr().err
+    assert "nope.bin" in err and "no such file" in err and "beside" not in err
+    scan = tmp_path / "velodyne" / "000000.bin"
+    write_bin(scan, field(10, 10).astype(np.float32))
+    assert main(["sites", str(scan), "--vehicle", "m600", "--labels", str(tmp_path / "gone.label")]) == 2
+    err = capsys.readouterr().err
+    assert "gone.label" in err and "no such file" in err
+
+
+def test_sites_figure_uses_the_label_yaml_colours(tmp_path):
+    """LZ is drawn in color_map's LZ colour (blue), as in the report; no green LZ."""
+    import matplotlib.image as mpimg
+
+    from lzbench.cli import main
+    from lzbench.io.semantickitti import write_bin, write_label
+    from lzbench.report.style import Palette
+
+    xyz = field(20, 20).astype(np.float32)
+    seq = tmp_path / "sequences" / "00"
+    write_bin(seq / "velodyne" / "000000.bin", xyz)
+    write_label(seq / "predictions" / "000000.label", np.full(len(xyz), LZ, np.uint8))
+    out = tmp_path / "s.png"
+    assert main(["sites", str(seq / "velodyne" / "000000.bin"), "--vehicle", "m600", "--out", str(out)]) == 0
+    rgb = mpimg.imread(out)[..., :3].reshape(-1, 3)
+    near = lambda c: (np.abs(rgb - np.asarray(c)).max(axis=1) < 0.02).mean()  # noqa: E731
+    assert near(Palette.of().lz) > 0.1  # much of the picture is LZ blue
+    assert near((0.25, 0.65, 0.3)) == 0  # the old green LZ is gone

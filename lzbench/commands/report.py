@@ -1,18 +1,22 @@
-"""Write the report of one or several runs: the paper's Tables I-VI, safety tables, radar charts and
-top-down figures, as report.md, a self-contained report.html, tables/*.csv|*.tex and figures/*.png.
+"""Write the report of one or several runs: the paper's Tables I-VI, per-stage timings, safety tables,
+radar charts, an accuracy-against-throughput (Pareto) plot and top-down figures, as report.md, a
+self-contained report.html, tables/*.csv|*.tex and figures/*.png (or pdf, svg).
 
 Reads only results.json files (several are merged, timing-only records from `lzbench time` too) and,
-for the qualitative figures, each run folder's eval/ and predictions/ files. The report goes into
-the first RUN_DIR unless --out says otherwise; a folder holding the report of other results is not
-overwritten without --force.
+for the qualitative figures, each run folder's eval/ and predictions/ files. Records of several
+seeds of one cell are pooled (mean ± std). The report goes into the first RUN_DIR unless --out says
+otherwise; a folder holding the report of other results is not overwritten without --force.
 
   lzbench report reports/quick
   lzbench report reports/quick jetson/results.json --out reports/merged --format md,html
+  lzbench report reports/quick --out paper --fig-format pdf,png --dpi 300
 """
 
 from __future__ import annotations
 
 import argparse
+
+from lzbench.cliargs import positive_int
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -30,6 +34,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="vehicle whose landing sites the figures draw (default: the dataset's own: m600, bell412, m300)",
     )
     p.add_argument("--no-figures", action="store_true", help="tables only")
+    p.add_argument(
+        "--fig-format",
+        default="png",
+        help="comma-separated figure formats: png, pdf, svg (default png; pages embed the PNG, or the SVG)",
+    )
+    p.add_argument("--dpi", type=positive_int, default=150, help="resolution of raster figures (default 150)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar over the figures")
     p.add_argument("--force", action="store_true", help="overwrite a report of other results in --out")
 
 
@@ -51,6 +62,9 @@ def run(args: argparse.Namespace) -> int:
         crops=crops,
         vehicle=args.vehicle,
         figures=not args.no_figures,
+        fig_formats=args.fig_format,
+        dpi=args.dpi,
+        progress=not args.no_progress,
     )
     rs = out.results
     data = ", ".join(v for v in rs.values("data") if v != "—")

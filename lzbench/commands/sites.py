@@ -50,6 +50,8 @@ def _scan_inputs(args: argparse.Namespace) -> list[tuple[str, Path, Path]]:
     from lzbench.errors import DataError
 
     src: Path = args.input
+    if not src.exists():
+        raise DataError(src, "no such file or folder")
     if src.is_dir():
         velodyne = src / "velodyne"
         if not velodyne.is_dir():
@@ -72,6 +74,8 @@ def _scan_inputs(args: argparse.Namespace) -> list[tuple[str, Path, Path]]:
         raise DataError(src, "INPUT must be a .bin scan or a sequence folder")
     if args.labels is not None:
         label = args.labels / f"{src.stem}.label" if args.labels.is_dir() else args.labels
+        if not label.exists():
+            raise DataError(label, "no such file (given with --labels)")
     else:
         candidates = [src.parent.parent / d / f"{src.stem}.label" for d in ("predictions", "labels")]
         label = next((c for c in candidates if c.exists()), None)
@@ -80,29 +84,51 @@ def _scan_inputs(args: argparse.Namespace) -> list[tuple[str, Path, Path]]:
     return [(src.stem, src, label)]
 
 
-def _draw(path: Path, xyz: Any, labels: Any, sites: list, lg: Any, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def _draw(path: Path, xyz: Any, labels: Any, sites: list, title: str, vehicle: str) -> Path:
+    """Top-down view in the report's colours (lzbench.report.style): points coloured by label from
+    the label YAML's color_map, the sites as outlined circles with their rank, metre axes."""
     import numpy as np
+    from matplotlib.patches import Patch
 
-    from lzbench.fsutil import atomic_path
-    from lzbench.sites import draw_sites
+    from lzbench.report.figures import top_down
+    from lzbench.report.style import (
+        DEFAULT_DPI,
+        NO_POINTS,
+        FigureOutput,
+        Palette,
+        draw_site_markers,
+        pyplot,
+        site_handles,
+    )
 
-    fig, ax = plt.subplots(figsize=(6.5, 6.5), dpi=120)
-    colours = np.array([[0.6, 0.6, 0.6], [0.25, 0.65, 0.3], [0.8, 0.3, 0.25]])
-    step = max(1, len(xyz) // 200_000)  # a figure needs no more points than pixels
-    ax.scatter(xyz[::step, 0], xyz[::step, 1], c=colours[labels[::step]], s=0.3, linewidths=0, rasterized=True)
-    draw_sites(ax, sites, lg)
+    plt = pyplot()
+    pal = Palette.of()
+    width, height = (float(v) for v in np.ptp(xyz[:, :2], axis=0))
+    aspect = float(np.clip(height / max(width, 1e-9), 0.3, 3.0))
+    fig, ax = plt.subplots(
+        figsize=(6.5, 6.5 * aspect + 1.0) if aspect <= 1 else (6.5 / aspect + 1.0, 6.5), layout="constrained"
+    )
+    # the report's top-down raster (highest point per pixel), so both draw the same picture
+    td = top_down(xyz)
+    ax.set_facecolor(NO_POINTS)
+    ax.imshow(td.colours(pal.label_rgb(labels)), origin="lower", extent=td.extent, interpolation="nearest")
+    ax.set_xlim(td.extent[0], td.extent[0] + width)
+    ax.set_ylim(td.extent[2], td.extent[2] + height)
+    # no ground truth here: a site is drawn as chosen (unchecked), not as safe or unsafe
+    kinds = draw_site_markers(ax, sites, [s.safe for s in sites])
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_title(title, fontsize=9)
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+    handles = [
+        Patch(color=pal.lz, label="LZ"),
+        Patch(color=pal.non_lz, label="non-LZ"),
+        Patch(color=pal.unlabelled, label="unlabelled"),
+        *site_handles(kinds, vehicle),
+    ]
+    fig.legend(handles=handles, loc="outside lower center", ncol=4, fontsize=8, frameon=False)
+    # PATH.png: a name without the suffix gets it (the figure line printed names the file written)
+    return FigureOutput(("png",), DEFAULT_DPI).save(fig, path)[0]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -144,13 +170,13 @@ def run(args: argparse.Namespace) -> int:
         )
         if args.out is not None:
             out = args.out if len(inputs) == 1 else args.out.with_name(f"{args.out.stem}-{name}.png")
-            _draw(
+            out = _draw(
                 out,
                 xyz,
                 labels,
                 sites,
-                None,
                 f"{scan.name}: {len(sites)} site(s) for {vehicle.name} (clear {vehicle.clear_m:.1f} m)",
+                vehicle.name,
             )
             records[-1]["figure"] = str(out)
     if args.json:

@@ -5,10 +5,12 @@ labels:
   0: "unlabeled"
   44: "LZ"
   70: "Non-LZ"
-color_map:  # bgr, as in semantic-kitti-api
-  0: [0, 0, 0]
-  44: [255, 0, 0]
-  70: [0, 0, 255]
+# bgr, as in semantic-kitti-api. The one colour scheme of lzbench's figures (report, sites) and
+# coloured exports: LZ blue, non-LZ red, unlabelled mid grey (black is kept for "no points").
+color_map:
+  0: [128, 128, 128]
+  44: [242, 102, 33]
+  70: [26, 31, 230]
 content:  # Holyrood-Paradise class frequencies, from the paper's data config
   0: 0.0003
   44: 0.4489

@@ -17,13 +17,17 @@ import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from lzbench.errors import DataError, OutputExistsError
 from lzbench.fsutil import folder_lock, write_json, write_text
+from lzbench.progress import progress_bar
 from lzbench.report import figures as figs
 from lzbench.report import render
 from lzbench.report.compare import bad_values, lacks_metrics
-from lzbench.report.tables import Table, all_tables
+from lzbench.report.pareto import pareto_figure
+from lzbench.report.style import DEFAULT_DPI, FigureOutput
+from lzbench.report.tables import Table, all_tables, hardware_of
 from lzbench.results import ResultSet, load_results
 
 FORMATS = ("md", "csv", "tex", "html")
@@ -114,12 +118,39 @@ def context(rs: ResultSet, title: str) -> render.ReportContext:
         title=title,
         scales=[s for s in rs.values("scale") if s != "—"],
         data_kinds=[k for k in kinds if k != "—"],
-        hardware=rs.values("hardware"),
+        hardware=list(dict.fromkeys(hardware_of(r) for r in rs.records)),
         commits=rs.values("commit"),
         sources=list(rs.sources),
         created=list(rs.created.values()),
         notes=notes,
     )
+
+
+def _write_figures(
+    result: ReportOutput,
+    fig_dir: Path,
+    crops: Sequence[int] | None,
+    vehicle: str | None,
+    output: FigureOutput,
+    progress: bool,
+) -> None:
+    """Radar charts, the Pareto plot, then one qualitative figure per chosen crop (one bar step each)."""
+    rs = result.results
+    jobs, notes = figs.qualitative_jobs(rs, crops)
+    result.notes += notes
+    tasks: list[tuple[str, Any]] = [("radar", None), ("pareto", None), *(("qualitative", j) for j in jobs)]
+    for kind, job in progress_bar(tasks, enabled=progress, total=len(tasks), desc="figures", unit="fig", leave=False):
+        if kind == "radar":
+            result.figures += figs.radar_figures(rs, fig_dir, output)
+        elif kind == "pareto":
+            fig = pareto_figure(rs, fig_dir, output)
+            result.figures += [fig] if fig is not None else []
+        else:
+            q, seq, c = job
+            fig, more = figs.qualitative_one(q, seq, c, fig_dir, vehicle, output)
+            result.figures.append(fig)
+            result.notes += more
+    result.written += [p for f in result.figures for p in f.paths]
 
 
 def build_report(
@@ -132,19 +163,25 @@ def build_report(
     vehicle: str | None = None,
     figures: bool = True,
     title: str = "lzbench report",
+    fig_formats: str | Sequence[str] = "png",
+    dpi: int = DEFAULT_DPI,
+    progress: bool = False,
 ) -> ReportOutput:
     """Read results.json files (or run folders), write the report, return what was written.
 
     out defaults to the first run folder. Figures need matplotlib; qualitative ones need the run
     folder's eval/ and predictions/ files, and are left out (with a note) when those are absent.
+    fig_formats (png, pdf, svg) and dpi say how each figure is written; progress shows a bar over
+    the figures (on a terminal only, lzbench.progress).
     """
     if not paths:
         raise DataError(None, "no run folder or results.json given")
     formats = parse_formats(formats)
+    output = FigureOutput.parse(fig_formats, dpi)
     rs = load_results(paths)
     out_dir = Path(out) if out is not None else rs.sources[0].parent
     with folder_lock(out_dir):  # one process per folder: a run, merge or report there is refused
-        return _write_report(rs, out_dir, formats, force, crops, vehicle, figures, title)
+        return _write_report(rs, out_dir, formats, force, crops, vehicle, figures, title, output, progress)
 
 
 def _write_report(
@@ -156,17 +193,14 @@ def _write_report(
     vehicle: str | None,
     figures: bool,
     title: str,
+    output: FigureOutput,
+    progress: bool,
 ) -> ReportOutput:
     check_output(out_dir, rs.sources, force)
     tables = all_tables(rs)
     result = ReportOutput(out_dir, rs, tables, [], notes=untabulated(rs))
     if figures:
-        fig_dir = out_dir / "figures"
-        result.figures += figs.radar_figures(rs, fig_dir)
-        qual, notes = figs.qualitative_figures(rs, fig_dir, crops=crops, vehicle=vehicle)
-        result.figures += qual
-        result.notes += notes
-        result.written += [f.path for f in result.figures]
+        _write_figures(result, out_dir / "figures", crops, vehicle, output, progress)
     ctx = context(rs, title)
     ctx.notes += result.notes
     table_dir = out_dir / "tables"

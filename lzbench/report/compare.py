@@ -153,12 +153,15 @@ def _cells(path: Path, role: str, tol: Tolerances) -> dict[tuple[str, str, str],
     check_gateable(path, records, role, tol)
     out: dict[tuple[str, str, str], RunRecord] = {}
     for r in records:
-        key = r.cell if not r.timing_only else (r.method, r.dataset, f"{r.backend} @ {r.hardware} (timing-only)")
+        if r.timing_only:
+            key = (r.method, r.dataset, f"{r.backend} @ {r.hardware} (timing-only)")
+        else:  # seed 0 keeps the plain key, so single-seed baselines and runs compare as before
+            key = r.cell if r.seed == 0 else (r.method, r.dataset, f"{r.backend} (seed {r.seed})")
         if key in out:
             raise DataError(
                 path,
                 f"runs[{out[key].index}] and runs[{r.index}] are both {'/'.join(key)}: "
-                "a file to compare holds one record per (method, dataset, backend)",
+                "a file to compare holds one record per (method, dataset, backend, seed)",
             )
         out[key] = r
     return out

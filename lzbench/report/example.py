@@ -9,12 +9,15 @@ files with lzbench.metrics, so they agree with the pictures. It is example data,
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from lzbench.fsutil import write_text
 from lzbench.io.semantickitti import write_frame, write_predictions
+from lzbench.labels import LabelSchema
 from lzbench.metrics import ConfusionMatrix
 from lzbench.results import RunFolder, new_document, write_results
 from lzbench.types import LZ, NON_LZ, PointCloud
@@ -142,6 +145,9 @@ def write_example_run(
         inputs = {"map-crop": METHOD_ERRORS, "raw-scan": RAW_SCAN_METHODS}
         for input_kind, methods in inputs.items():
             eval_rel = folder.eval_rel(dataset, input_kind)
+            # the materials' names beside the clouds, where the figures' legends look for them
+            schema = replace(LabelSchema.default(), materials=dict(MATERIALS))
+            write_text(folder.path(eval_rel) / "labels.yaml", schema.to_yaml())
             clouds = []
             for c in range(crops):
                 n = points if input_kind == "map-crop" else points // 3

@@ -1,9 +1,11 @@
 """Radar charts (the paper's Fig. 5) and qualitative top-down figures (Figs. 6-8).
 
 Matplotlib with the Agg backend, imported inside the functions so importing lzbench.report stays
-light. Colours follow the paper: LZ blue, non-LZ red, no points black. The error map gives the
-dangerous error (predicted LZ where the ground truth is non-LZ) its own colour, yellow, which
-appears nowhere else.
+light. Colours, site markers and output formats are lzbench.report.style's (one scheme, from the
+label YAML's color_map): LZ blue, non-LZ red, unlabelled grey, no points black; the error map
+gives each outcome its own colour, the dangerous error (predicted LZ where the ground truth is
+non-LZ) yellow. Top-down panels are in metres from the crop's lower-left corner, with a scale bar,
+colourbars for height and intensity, and the materials by name.
 """
 
 from __future__ import annotations
@@ -19,28 +21,25 @@ from typing import Any
 import numpy as np
 
 from lzbench.errors import DataError
-from lzbench.fsutil import atomic_path
 from lzbench.report.render import Figure
-from lzbench.report.tables import PROPOSED, method_order, paper_dataset, primary_records
+from lzbench.report.style import (
+    ERROR_NAMES,
+    NO_POINTS,
+    FigureOutput,
+    Palette,
+    add_scale_bar,
+    draw_site_markers,
+    error_classes,
+    material_colours,
+    material_names,
+    pyplot,
+    site_handles,
+)
+from lzbench.report.tables import PROPOSED, hardware_of, method_order, paper_dataset, primary_records
 from lzbench.results import ResultSet, RunRecord
-from lzbench.types import LZ, NON_LZ, UNLABELED
+from lzbench.types import UNLABELED
 
-LABEL_COLOURS = {UNLABELED: (0.55, 0.55, 0.55), LZ: (0.13, 0.40, 0.95), NON_LZ: (0.90, 0.12, 0.10)}
-NO_POINTS = (0.0, 0.0, 0.0)
-ERROR_COLOURS = {
-    "correct": (0.42, 0.42, 0.42),
-    "unsafe": (1.0, 0.86, 0.0),  # predicted LZ on ground-truth non-LZ: the error that crashes aircraft
-    "missed": (0.0, 0.80, 0.85),  # predicted non-LZ on ground-truth LZ: safe ground thrown away
-    "unpredicted": (0.65, 0.25, 0.85),  # left unlabelled by the method (counted as an error, strict mode)
-    "ignored": (0.20, 0.20, 0.20),  # ground truth unlabelled: not scored
-}
-ERROR_NAMES = {
-    "correct": "correct",
-    "unsafe": "predicted LZ on non-LZ (unsafe)",
-    "missed": "missed LZ",
-    "unpredicted": "not labelled",
-    "ignored": "not scored (no ground truth)",
-}
+DEFAULT_OUTPUT = FigureOutput()
 # The vehicle each of the paper's datasets was flown with (lzbench.vehicles), for the drawn sites.
 DEFAULT_VEHICLES = {"Holyrood-Paradise": "m600", "Lighthouse-Bell412": "bell412", "HKairport-AMtown": "m300"}
 METHOD_COLOURS = ["#1b9e77", "#d95f02", "#7570b3", "#e7298a", "#66a61e", "#e6ab02", "#a6761d", "#666666"]
@@ -48,24 +47,6 @@ METHOD_COLOURS = ["#1b9e77", "#d95f02", "#7570b3", "#e7298a", "#66a61e", "#e6ab0
 
 def slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "-", text).strip("-") or "x"
-
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig: Any, path: Path) -> Path:
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
-    _pyplot().close(fig)
-    if path.stat().st_size == 0:  # pragma: no cover - matplotlib always writes something
-        raise DataError(path, "figure was written empty")
-    return path
 
 
 # ---- radar charts ----------------------------------------------------------------------------
@@ -106,8 +87,10 @@ def radar_radii(record: RunRecord, axes: RadarAxes) -> list[float]:
     return out
 
 
-def radar_chart(records: Sequence[RunRecord], path: Path, title: str) -> Path:
-    plt = _pyplot()
+def radar_chart(
+    records: Sequence[RunRecord], path: Path, title: str, output: FigureOutput = DEFAULT_OUTPUT
+) -> list[Path]:
+    plt = pyplot()
     axes = radar_axes(records)
     labels = ["mIoU", "Accuracy", "Throughput"]
     angles = np.linspace(0, 2 * np.pi, len(labels), endpoint=False) + np.pi / 2
@@ -141,10 +124,10 @@ def radar_chart(records: Sequence[RunRecord], path: Path, title: str) -> Path:
         f"centre is 1/{10**axes.decades:,} of it."
     )
     fig.text(0.5, -0.02, textwrap.fill(note, 90), ha="center", va="top", fontsize=8)
-    return _save(fig, path)
+    return output.save(fig, path)
 
 
-def radar_figures(rs: ResultSet, out_dir: Path) -> list[Figure]:
+def radar_figures(rs: ResultSet, out_dir: Path, output: FigureOutput = DEFAULT_OUTPUT) -> list[Figure]:
     groups: dict[tuple[str, str, str], list[RunRecord]] = {}
     for r in primary_records(rs):
         groups.setdefault((r.dataset, r.data, r.scale), []).append(r)
@@ -152,18 +135,19 @@ def radar_figures(rs: ResultSet, out_dir: Path) -> list[Figure]:
     for (dataset, data, scale), recs in groups.items():
         order = method_order([r.method for r in recs])
         recs = sorted(recs, key=lambda r: order.index(r.method))
-        hardware = ", ".join(dict.fromkeys(r.hardware for r in recs))
+        hardware = ", ".join(dict.fromkeys(hardware_of(r) for r in recs))
         paper = paper_dataset(dataset)
         title = f"{dataset} ({data}, scale {scale})" + (f"\nstands for the paper's {paper}" if paper else "")
-        path = radar_chart(recs, out_dir / f"radar_{slug(dataset)}_{slug(scale)}.png", title)
+        paths = radar_chart(recs, out_dir / f"radar_{slug(dataset)}_{slug(scale)}.png", title, output)
         figures.append(
             Figure(
-                path,
+                paths[0],
                 f"Radar chart: {dataset}",
                 f"As the paper's Fig. 5: mIoU, accuracy and throughput per method on {dataset} "
                 f"({data} data, scale {scale}, timed on {hardware}); throughput normalised to the "
                 "best method on a log scale.",
                 "radar",
+                paths[1:],
             )
         )
     return figures
@@ -178,6 +162,15 @@ class TopDown:
 
     extent: tuple[float, float, float, float]  # xmin, xmax, ymin, ymax (imshow, origin lower)
     index: np.ndarray  # (H, W) index of the pixel's top point, -1 where no point landed
+
+    @property
+    def origin(self) -> tuple[float, float]:
+        """The lower-left corner: figures draw metres from here."""
+        return (self.extent[0], self.extent[2])
+
+    @property
+    def span(self) -> float:
+        return self.extent[1] - self.extent[0]
 
     def values(self, per_point: np.ndarray, empty: float = np.nan) -> np.ndarray:
         out = np.full(self.index.shape, empty, dtype=np.float64)
@@ -213,29 +206,6 @@ def top_down(xyz: np.ndarray, pixels: int | None = None) -> TopDown:
     return TopDown((lo[0], lo[0] + span, lo[1], lo[1] + span), index.reshape(pixels, pixels))
 
 
-def _label_rgb(labels: np.ndarray) -> np.ndarray:
-    lut = np.array([LABEL_COLOURS[UNLABELED], LABEL_COLOURS[LZ], LABEL_COLOURS[NON_LZ]])
-    return lut[np.clip(labels.astype(np.int64), 0, 2)]
-
-
-def error_classes(pred: np.ndarray, gt: np.ndarray) -> dict[str, np.ndarray]:
-    """Boolean masks per error kind, in the order of ERROR_COLOURS."""
-    return {
-        "correct": (gt != UNLABELED) & (pred == gt),
-        "unsafe": (gt == NON_LZ) & (pred == LZ),
-        "missed": (gt == LZ) & (pred == NON_LZ),
-        "unpredicted": (gt != UNLABELED) & (pred == UNLABELED),
-        "ignored": gt == UNLABELED,
-    }
-
-
-def _error_rgb(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
-    rgb = np.zeros((len(gt), 3))
-    for kind, mask in error_classes(pred, gt).items():
-        rgb[mask] = ERROR_COLOURS[kind]
-    return rgb
-
-
 def _site_cell(n_points: int, extent: tuple[float, float, float, float]) -> float:
     """0.5 m (the site selector's default) unless the cloud is too sparse for it: empty cells are
     unknown, hence unsafe, so a sparse cloud would show no site at all."""
@@ -244,32 +214,43 @@ def _site_cell(n_points: int, extent: tuple[float, float, float, float]) -> floa
     return max(0.5, math.ceil(math.sqrt(8.0 / max(density, 1e-9)) * 2) / 2)
 
 
-def _draw_sites(ax: Any, xyz: np.ndarray, labels: np.ndarray, gt: np.ndarray, vehicle: str, cell: float) -> int | None:
-    """Draw the top sites chosen from `labels`, green when the ground truth agrees, red when not.
+@dataclass
+class SiteContext:
+    """What every panel's sites are checked against: the ground truth's label grid."""
 
-    Returns how many were drawn, or None when lzbench.sites is not available."""
+    xyz: np.ndarray
+    vehicle: str
+    cell: float
+    gt_grid: Any  # lzbench.sites.LabelGrid
+    origin: tuple[float, float]
+
+
+def _site_context(xyz: np.ndarray, gt: np.ndarray, vehicle: str, cell: float, td: TopDown) -> SiteContext | None:
     try:
-        from lzbench.sites import draw_sites, label_grid, select_sites
-    except ImportError:
+        from lzbench.sites import label_grid
+    except ImportError:  # pragma: no cover - lzbench.sites is part of the package
         return None
-    sites = select_sites(xyz, labels, vehicle, cell=cell, k=3)
-    draw_sites(ax, sites, label_grid(xyz, gt, cell=cell), annotate=True, legend=False, linewidth=1.6)
-    return len(sites)
+    return SiteContext(xyz, vehicle, cell, label_grid(xyz, gt, cell=cell), td.origin)
 
 
-def _mark_sites(ax: Any, xyz: np.ndarray, labels: np.ndarray, gt: np.ndarray, vehicle: str, cell: float) -> int | None:
-    n = _draw_sites(ax, xyz, labels, gt, vehicle, cell)
-    if n == 0:  # say so: an empty panel would read as "not computed"
+def _mark_sites(ax: Any, ctx: SiteContext, labels: np.ndarray) -> set[str]:
+    """The top 3 sites `labels` lead to, checked against the ground truth; says so when none."""
+    from lzbench.sites import disc_is_safe, select_sites
+
+    sites = select_sites(ctx.xyz, labels, ctx.vehicle, cell=ctx.cell, k=3)
+    safe: list[bool | None] = [disc_is_safe(ctx.gt_grid, s.centre, s.radius) for s in sites]
+    kinds = draw_site_markers(ax, sites, safe, offset=ctx.origin)
+    if not sites:  # say so: an empty panel would read as "not computed"
         ax.text(
             0.02,
             0.02,
-            f"no {vehicle} site",
+            f"no {ctx.vehicle} site",
             transform=ax.transAxes,
-            fontsize=8,
+            fontsize=7,
             color="white",
             bbox={"facecolor": "black", "alpha": 0.6, "pad": 2},
         )
-    return n
+    return kinds
 
 
 @dataclass
@@ -284,13 +265,63 @@ def _sequence_dirs(eval_dir: Path) -> list[Path]:
     return sorted(p for p in (eval_dir / "sequences").glob("*") if (p / "velodyne").is_dir())
 
 
+def _layout(plt: Any, ncols: int, width_m: float, height_m: float) -> tuple[Any, np.ndarray]:
+    """2 x ncols panels shaped like the crop's footprint (3.2 in on its long side, 1.9 in at least)."""
+    aspect = height_m / max(width_m, 1e-9)
+    panel_w = float(np.clip(3.2 / max(aspect, 1.0), 1.9, 3.2))
+    panel_h = float(np.clip(3.2 * min(aspect, 1.0), 1.9, 3.2))
+    fig, axs = plt.subplots(
+        2,
+        ncols,
+        figsize=(panel_w * ncols + 3.2, 2 * panel_h + 1.9),
+        squeeze=False,
+        layout="constrained",
+        sharex=True,
+        sharey=True,
+    )
+    for (i, j), ax in np.ndenumerate(axs):
+        ax.set_facecolor(NO_POINTS)
+        ax.set_aspect("equal")
+        ax.tick_params(labelsize=7, labelbottom=i == 1, labelleft=j == 0, length=2)
+        if i == 1:
+            ax.set_xlabel("x (m)", fontsize=8)
+        if j == 0:
+            ax.set_ylabel("y (m)", fontsize=8)
+    return fig, axs
+
+
+def _scalar_panel(
+    fig: Any, ax: Any, image: np.ndarray, cmap: str, label: str, pct: tuple[float, float], imshow: dict[str, Any]
+) -> None:
+    """A height or intensity raster with its colourbar (percentiles `pct`: outliers do not wash
+    out the scale; the bar's pointed ends say values lie beyond)."""
+    plt = pyplot()
+    finite = image[np.isfinite(image)]
+    lo, hi = (float(v) for v in np.percentile(finite, pct)) if len(finite) else (0.0, 1.0)
+    hi = max(hi, lo + 1e-6)
+    cm = plt.get_cmap(cmap).with_extremes(bad=NO_POINTS)
+    im = ax.imshow(np.ma.masked_invalid(image), cmap=cm, vmin=lo, vmax=hi, **imshow)
+    bar = fig.colorbar(im, ax=ax, location="right", shrink=0.85, aspect=22, pad=0.02, extend="both")
+    bar.set_label(label, fontsize=8)
+    bar.ax.tick_params(labelsize=7)
+
+
 def qualitative_figure(
-    q: QualitativeInput, seq: Path, index: int, path: Path, vehicle: str | None, title: str
-) -> tuple[Path, list[str]]:
-    """One crop: aerial views, ground truth, each method's prediction (with its sites) and error map."""
+    q: QualitativeInput,
+    seq: Path,
+    index: int,
+    path: Path,
+    vehicle: str | None,
+    title: str,
+    output: FigureOutput = DEFAULT_OUTPUT,
+    palette: Palette | None = None,
+) -> tuple[list[Path], list[str]]:
+    """One crop: aerial views, ground truth, materials, each method's prediction (with its sites)
+    and error map. Returns the files written and notes (predictions left out, the site grid)."""
     from lzbench.io.semantickitti import SequenceDir, read_label
 
-    plt = _pyplot()
+    plt = pyplot()
+    pal = palette or Palette.of()
     sd = SequenceDir(seq)
     if index >= len(sd):
         raise DataError(seq, f"crop {index} asked for, the sequence has {len(sd)}")
@@ -309,93 +340,96 @@ def qualitative_figure(
         preds.append((r, read_label(p, len(cloud))))
     td = top_down(cloud.xyz)
     cell = _site_cell(len(cloud), td.extent)
-    ncols = 2 + len(preds)
-    fig, axs = plt.subplots(2, ncols, figsize=(3.1 * ncols, 7.0), squeeze=False, layout="constrained")
-    for ax in axs.ravel():
-        ax.set_xticks([])
-        ax.set_yticks([])
-        ax.set_facecolor(NO_POINTS)
-    imshow = {"origin": "lower", "extent": td.extent, "interpolation": "nearest"}
-    height = td.values(cloud.xyz[:, 2].astype(np.float64))
-    finite = height[np.isfinite(height)]
-    vmin, vmax = np.percentile(finite, [2, 98]) if len(finite) else (0, 1)
-    cmap = plt.get_cmap("viridis").with_extremes(bad=NO_POINTS)
-    axs[0, 0].imshow(np.ma.masked_invalid(height), cmap=cmap, vmin=vmin, vmax=vmax, **imshow)
+    # the panels show the points' footprint (the raster is square, the crop may not be)
+    width_m, height_m = (float(v) for v in np.ptp(cloud.xyz[:, :2].astype(np.float64), axis=0))
+    fig, axs = _layout(plt, 2 + len(preds), width_m, height_m)
+    imshow = {"origin": "lower", "extent": (0.0, td.span, 0.0, td.span), "interpolation": "nearest"}
+    _scalar_panel(
+        fig, axs[0, 0], td.values(cloud.xyz[:, 2].astype(np.float64)), "viridis", "height (m)", (2, 98), imshow
+    )
     axs[0, 0].set_title("aerial view: height", fontsize=9)
-    inten = td.values(cloud.intensity_or_zero.astype(np.float64))
-    gcmap = plt.get_cmap("gray").with_extremes(bad=NO_POINTS)
-    axs[1, 0].imshow(
-        np.ma.masked_invalid(inten),
-        cmap=gcmap,
-        vmin=0,
-        vmax=max(float(np.nanmax(inten)), 1e-6) if np.isfinite(inten).any() else 1,
-        **imshow,
+    _scalar_panel(
+        fig, axs[1, 0], td.values(cloud.intensity_or_zero.astype(np.float64)), "gray", "intensity", (1, 99), imshow
     )
     axs[1, 0].set_title("aerial view: intensity", fontsize=9)
-    axs[0, 1].imshow(td.colours(_label_rgb(gt)), **imshow)
+    add_scale_bar(axs[0, 0], max(width_m, height_m))
+    axs[0, 1].imshow(td.colours(pal.label_rgb(gt)), **imshow)
     axs[0, 1].set_title("ground truth", fontsize=9)
-    sites_drawn = False
-    if vehicle:
-        sites_drawn = _mark_sites(axs[0, 1], cloud.xyz, gt, gt, vehicle, cell) is not None
-    _materials_panel(axs[1, 1], td, cloud, imshow)
+    ctx = _site_context(cloud.xyz, gt, vehicle, cell, td) if vehicle else None
+    kinds: set[str] = set()
+    if ctx is not None:
+        kinds |= _mark_sites(axs[0, 1], ctx, gt)
+    mat_handles = _materials_panel(axs[1, 1], td, cloud, q, imshow)
     for j, (r, pred) in enumerate(preds, start=2):
-        axs[0, j].imshow(td.colours(_label_rgb(pred)), **imshow)
-        unsafe = int(error_classes(pred, gt)["unsafe"].sum())
+        axs[0, j].imshow(td.colours(pal.label_rgb(pred)), **imshow)
         axs[0, j].set_title(f"{r.method} ({r.backend})", fontsize=9)
-        if vehicle:
-            _mark_sites(axs[0, j], cloud.xyz, pred, gt, vehicle, cell)
-        axs[1, j].imshow(td.colours(_error_rgb(pred, gt)), **imshow)
+        if ctx is not None:
+            kinds |= _mark_sites(axs[0, j], ctx, pred)
+        axs[1, j].imshow(td.colours(pal.error_rgb(pred, gt)), **imshow)
+        classes = error_classes(pred, gt)
         scored = int((gt != UNLABELED).sum())
-        acc = float(error_classes(pred, gt)["correct"].sum()) / max(scored, 1)
-        axs[1, j].set_title(f"errors: acc {acc:.3f}, {unsafe:,} unsafe pts", fontsize=9)
+        acc = float(classes["correct"].sum()) / max(scored, 1)
+        axs[1, j].set_title(f"errors: acc {acc:.3f}, {int(classes['unsafe'].sum()):,} unsafe pts", fontsize=9)
     for ax in axs.ravel():
-        ax.set_xlim(td.extent[0], td.extent[1])
-        ax.set_ylim(td.extent[2], td.extent[3])
-    from matplotlib.lines import Line2D
+        ax.set_xlim(0, max(width_m, 1e-6))
+        ax.set_ylim(0, max(height_m, 1e-6))
+    fig.legend(
+        handles=_legend_handles(pal, kinds, vehicle or ""),
+        loc="outside lower center",
+        ncol=5,
+        fontsize=8,
+        frameon=False,
+    )
+    if mat_handles:
+        fig.legend(
+            handles=mat_handles,
+            loc="outside right upper",
+            fontsize=7,
+            frameon=False,
+            title="materials",
+            title_fontsize=8,
+            ncol=1 if len(mat_handles) <= 22 else 2,
+            handlelength=1.2,
+        )
+    fig.suptitle(title, fontsize=10)
+    if ctx is not None:
+        notes.append(f"sites for {vehicle} on a {cell:g} m grid")
+    return output.save(fig, path), notes
+
+
+def _legend_handles(pal: Palette, kinds: set[str], vehicle: str) -> list[Any]:
     from matplotlib.patches import Patch
 
     handles = [
-        Patch(color=LABEL_COLOURS[LZ], label="LZ"),
-        Patch(color=LABEL_COLOURS[NON_LZ], label="non-LZ"),
-        Patch(color=LABEL_COLOURS[UNLABELED], label="unlabelled"),
+        Patch(color=pal.lz, label="LZ"),
+        Patch(color=pal.non_lz, label="non-LZ"),
+        Patch(color=pal.unlabelled, label="unlabelled"),
         Patch(facecolor=NO_POINTS, edgecolor="#888", label="no points"),
     ]
-    handles += [
-        Patch(color=ERROR_COLOURS[k], label=ERROR_NAMES[k]) for k in ("correct", "unsafe", "missed", "unpredicted")
-    ]
-    if sites_drawn:
-        handles += [
-            Line2D([], [], color="#1a9850", lw=1.6, label=f"{vehicle} site, safe in ground truth"),
-            Line2D([], [], color="#d73027", lw=1.6, label=f"{vehicle} site, unsafe in ground truth"),
-        ]
-    fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 5), fontsize=8, frameon=False)
-    fig.suptitle(title, fontsize=11)
-    if sites_drawn:
-        notes.append(f"sites for {vehicle} on a {cell:g} m grid")
-    return _save(fig, path), notes
+    errors = pal.errors
+    handles += [Patch(facecolor=errors[k], edgecolor="#888", label=f"error map: {ERROR_NAMES[k]}") for k in errors]
+    return handles + site_handles(kinds, vehicle)
 
 
-def _materials_panel(ax: Any, td: TopDown, cloud: Any, imshow: dict[str, Any]) -> None:
+def _materials_panel(ax: Any, td: TopDown, cloud: Any, q: QualitativeInput, imshow: dict[str, Any]) -> list[Any]:
+    """Materials by name, every one present; returns their legend entries (empty: no materials)."""
     if cloud.materials is None:
         ax.set_axis_off()
-        return
-    mats = cloud.materials.astype(np.int64)
-    ids = np.unique(mats)
-    palette = np.array(_pyplot().get_cmap("tab20").colors)
-    lut = np.zeros((int(ids.max()) + 1, 3))
-    for i, m in enumerate(ids):
-        lut[m] = palette[i % len(palette)]
-    ax.imshow(td.colours(lut[mats]), **imshow)
-    ax.set_title("materials (id)", fontsize=9)
+        return []
+    from matplotlib.colors import to_rgb
     from matplotlib.patches import Patch
 
-    ax.legend(
-        handles=[Patch(color=lut[m], label=str(m)) for m in ids[:10]],
-        fontsize=6,
-        loc="upper right",
-        framealpha=0.7,
-        handlelength=1,
-    )
+    mats = cloud.materials.astype(np.int64)
+    ids = [int(m) for m in np.unique(mats)]
+    synthetic = any(r.data == "synthetic" for r in q.records)
+    names = material_names([q.eval_dir, *q.eval_dir.parents][:4], synthetic=synthetic)
+    colours = material_colours(ids, names)
+    lut = np.zeros((max(ids) + 1, 3))
+    for m, c in colours.items():
+        lut[m] = to_rgb(c)
+    ax.imshow(td.colours(lut[mats]), **imshow)
+    ax.set_title("materials", fontsize=9)
+    return [Patch(color=colours[m], label=names.get(m, f"material {m}")) for m in ids]
 
 
 def qualitative_inputs(rs: ResultSet) -> list[QualitativeInput]:
@@ -417,11 +451,11 @@ def default_crops(n: int) -> list[int]:
     return sorted({0, n // 2}) if n else []
 
 
-def qualitative_figures(
-    rs: ResultSet, out_dir: Path, crops: Sequence[int] | None = None, vehicle: str | None = None
-) -> tuple[list[Figure], list[str]]:
-    """Figures for the chosen crops of every evaluated dataset; notes say what was left out."""
-    figures: list[Figure] = []
+def qualitative_jobs(
+    rs: ResultSet, crops: Sequence[int] | None = None
+) -> tuple[list[tuple[QualitativeInput, Path, int]], list[str]]:
+    """(input, sequence, crop) per figure to draw, and notes on the datasets left out."""
+    jobs = []
     notes: list[str] = []
     for q in qualitative_inputs(rs):
         seqs = _sequence_dirs(q.eval_dir)
@@ -432,32 +466,59 @@ def qualitative_figures(
             continue
         seq = seqs[0]
         n = len(list((seq / "velodyne").glob("*.bin")))
-        chosen = [c for c in (crops if crops is not None else default_crops(n)) if c < n]
-        v = vehicle or DEFAULT_VEHICLES.get(paper_dataset(q.dataset) or "", "m600")
-        r0 = q.records[0]
-        for c in chosen:
-            title = (
-                f"{q.dataset} ({r0.data}, scale {r0.scale}), {q.input} {seq.name}/{c:06d}: top-down, "
-                "highest point per pixel"
-            )
-            path = out_dir / f"qualitative_{slug(q.dataset)}_{slug(r0.scale)}_{q.input}_{seq.name}_{c:06d}.png"
-            fig_path, fig_notes = qualitative_figure(q, seq, c, path, v, title)
-            notes += [n_ for n_ in fig_notes if not n_.startswith("sites for")]
-            site_note = next((n_ for n_ in fig_notes if n_.startswith("sites for")), None)
-            figures.append(
-                Figure(
-                    fig_path,
-                    f"Qualitative: {q.dataset}, {q.input} {seq.name}/{c:06d}",
-                    "As the paper's Figs. 6-8: top-down views, ground truth and each method's "
-                    "prediction (LZ blue, non-LZ red, no points black); below each prediction its "
-                    "error map, with predicted-LZ-on-non-LZ (the dangerous error) in yellow."
-                    + (
-                        f" Circles: the top landing sites each labelling leads to ({site_note}; rank 1 "
-                        "solid), green where the ground truth agrees, red where not."
-                        if site_note
-                        else ""
-                    ),
-                    "qualitative",
-                )
-            )
+        jobs += [(q, seq, c) for c in (crops if crops is not None else default_crops(n)) if c < n]
+    return jobs, notes
+
+
+def qualitative_one(
+    q: QualitativeInput,
+    seq: Path,
+    c: int,
+    out_dir: Path,
+    vehicle: str | None = None,
+    output: FigureOutput = DEFAULT_OUTPUT,
+) -> tuple[Figure, list[str]]:
+    """The figure of one crop, with its caption, and notes on what it left out."""
+    v = vehicle or DEFAULT_VEHICLES.get(paper_dataset(q.dataset) or "", "m600")
+    r0 = q.records[0]
+    title = (
+        f"{q.dataset} ({r0.data}, scale {r0.scale}), {q.input} {seq.name}/{c:06d}: top-down, highest point per pixel"
+    )
+    path = out_dir / f"qualitative_{slug(q.dataset)}_{slug(r0.scale)}_{q.input}_{seq.name}_{c:06d}.png"
+    paths, fig_notes = qualitative_figure(q, seq, c, path, v, title, output)
+    notes = [n_ for n_ in fig_notes if not n_.startswith("sites for")]
+    site_note = next((n_ for n_ in fig_notes if n_.startswith("sites for")), None)
+    caption = (
+        "As the paper's Figs. 6-8: top-down views in metres from the crop's corner (height and "
+        "intensity with their colourbars, the materials by name), ground truth and each method's "
+        "prediction (LZ blue, non-LZ red, unlabelled grey, no points black); below each prediction "
+        "its error map: correct near-white, predicted LZ on non-LZ (the dangerous error) yellow, "
+        "missed LZ cyan, not labelled purple, not scored grey."
+        + (
+            f" Circles: the clear areas of the top 3 landing sites each labelling leads to ({site_note}; "
+            "rank 1 solid, others dashed, the rank beside each), green where the ground truth agrees, "
+            "magenta where not."
+            if site_note
+            else ""
+        )
+    )
+    return Figure(
+        paths[0], f"Qualitative: {q.dataset}, {q.input} {seq.name}/{c:06d}", caption, "qualitative", paths[1:]
+    ), notes
+
+
+def qualitative_figures(
+    rs: ResultSet,
+    out_dir: Path,
+    crops: Sequence[int] | None = None,
+    vehicle: str | None = None,
+    output: FigureOutput = DEFAULT_OUTPUT,
+) -> tuple[list[Figure], list[str]]:
+    """Figures for the chosen crops of every evaluated dataset; notes say what was left out."""
+    jobs, notes = qualitative_jobs(rs, crops)
+    figures = []
+    for q, seq, c in jobs:
+        fig, more = qualitative_one(q, seq, c, out_dir, vehicle, output)
+        figures.append(fig)
+        notes += more
     return figures, notes

@@ -15,7 +15,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from lzbench.report.tables import Table
+import pandas as pd
+
+from lzbench.report.table_base import Table
 
 MISSING = "—"
 
@@ -44,12 +46,20 @@ def format_cell(value: Any, spec: str | None = None) -> str:
     return str(value)
 
 
-def table_rows(table: Table) -> tuple[list[str], list[list[str]]]:
-    cols = [str(c) for c in table.df.columns]
-    rows = [
-        [format_cell(v, table.formats.get(c)) for c, v in zip(cols, rec)]
-        for rec in table.df.itertuples(index=False, name=None)
-    ]
+def table_rows(table: Table, columns: Sequence[str] | None = None) -> tuple[list[str], list[list[str]]]:
+    """Header and cells as text; a mean over several seeds reads "mean ± std" (Table.spread)."""
+    cols = [str(c) for c in (table.df.columns if columns is None else columns)]
+    spread = table.spread
+    rows = []
+    for i, rec in enumerate(table.df[cols].itertuples(index=False, name=None)):
+        row = []
+        for c, v in zip(cols, rec):
+            text = format_cell(v, table.formats.get(c))
+            sd = spread[c].iat[i] if spread is not None and c in spread.columns else math.nan
+            if text != MISSING and isinstance(sd, float) and math.isfinite(sd):
+                text += " ± " + format_cell(sd, table.formats.get(c))
+            row.append(text)
+        rows.append(row)
     return cols, rows
 
 
@@ -98,6 +108,7 @@ _TEX_SPECIAL = {
     "^": r"\textasciicircum{}",
     "—": "--",
     "²": r"\textsuperscript{2}",
+    "±": r"$\pm$",
 }
 
 
@@ -105,31 +116,97 @@ def tex_escape(text: str) -> str:
     return "".join(_TEX_SPECIAL.get(ch, ch) for ch in text)
 
 
-def latex_table(table: Table) -> str:
-    """A booktabs `table` environment (needs \\usepackage{booktabs})."""
-    cols, rows = table_rows(table)
-    numeric = [table.df[c].dtype.kind in "fiu" for c in table.df.columns]
-    spec = "".join("r" if n else "l" for n in numeric) or "l"
-    lines = [
-        r"\begin{table}[ht]",
-        r"\centering",
-        r"\small",
-        rf"\caption{{{tex_escape(table.title)}. {tex_escape(table.caption)}}}",
-        rf"\label{{tab:{table.key}}}",
-        rf"\begin{{tabular}}{{{spec}}}",
-        r"\toprule",
-        " & ".join(tex_escape(c) for c in cols) + r" \\",
-        r"\midrule",
-    ]
-    lines += [" & ".join(tex_escape(v) for v in row) + r" \\" for row in rows]
-    if not rows:
-        lines.append(rf"\multicolumn{{{len(cols)}}}{{l}}{{no records}} \\")
-    lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
-    return "\n".join(lines) + "\n"
+# A LaTeX table this wide or narrower fits one column of a two-column paper at \footnotesize.
+LATEX_MAX_COLUMNS = 6
+# Columns that name a row, repeated in every part of a split table (Table.keys overrides them).
+KEY_COLUMNS = ("Source", "Method", "Paper dataset", "Dataset", "Material", "Backend")
+
+
+def _latex_keys(table: Table, varying: list[str]) -> list[str]:
+    keys = [k for k in table.keys if k in varying] or [c for c in varying if c in KEY_COLUMNS]
+    return keys[:3] or varying[:1]
+
+
+def latex_parts(table: Table, max_columns: int = LATEX_MAX_COLUMNS) -> tuple[list[list[str]], dict[str, str]]:
+    """The column groups of the LaTeX parts, and the text columns with one value in every row.
+
+    Those constant columns (data kind, scale, hardware...) go into the caption instead of a column;
+    the rest is cut into parts of at most `max_columns`, each repeating the row's key columns."""
+    cols = [str(c) for c in table.df.columns]
+    constant: dict[str, str] = {}
+    if len(table.df) > 0:
+        for c in cols:
+            col = table.df[c]
+            if col.dtype.kind not in "fiu" and col.nunique(dropna=False) == 1:
+                constant[c] = format_cell(col.iat[0], table.formats.get(c))
+    varying = [c for c in cols if c not in constant] or cols[:1]
+    keys = _latex_keys(table, varying)
+    rest = [c for c in varying if c not in keys]
+    per = max(1, max_columns - len(keys))
+    groups = [keys + rest[i : i + per] for i in range(0, len(rest), per)] or [keys]
+    return groups, {c: v for c, v in constant.items() if c not in keys}
+
+
+def latex_table(table: Table, max_columns: int = LATEX_MAX_COLUMNS) -> str:
+    """booktabs `table` environments (needs \\usepackage{booktabs}) that each fit one column: a table
+    wider than `max_columns` is split into parts (labels tab:KEY-a, tab:KEY-b, ...)."""
+    groups, constant = latex_parts(table, max_columns)
+    common = "; ".join(f"{k}: {v}" for k, v in constant.items())
+    out = []
+    for n, group in enumerate(groups):
+        cols, rows = table_rows(table, group)
+        numeric = [table.df[c].dtype.kind in "fiu" for c in group]
+        spec = "".join("r" if num else "l" for num in numeric) or "l"
+        part = f" (part {n + 1} of {len(groups)})" if len(groups) > 1 else ""
+        label = f"tab:{table.key}" + (f"-{chr(ord('a') + n)}" if len(groups) > 1 else "")
+        caption = f"{table.title}{part}. {table.caption}" if n == 0 else f"{table.title}{part}."
+        if common and n == 0:
+            caption += f" All rows: {common}."
+        lines = [
+            r"\begin{table}[ht]",
+            r"\centering",
+            r"\footnotesize",
+            r"\setlength{\tabcolsep}{3pt}",
+            rf"\caption{{{tex_escape(caption)}}}",
+            rf"\label{{{label}}}",
+            rf"\begin{{tabular}}{{@{{}}{spec}@{{}}}}",
+            r"\toprule",
+            " & ".join(tex_escape(c) for c in cols) + r" \\",
+            r"\midrule",
+        ]
+        lines += [" & ".join(tex_escape(v) for v in row) + r" \\" for row in rows]
+        if not rows:
+            lines.append(rf"\multicolumn{{{len(cols)}}}{{l}}{{no records}} \\")
+        lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
+        out.append("\n".join(lines) + "\n")
+    return "\n".join(out)
+
+
+def _is_count(table: Table, column: str) -> bool:
+    """A column of whole numbers (counts, crops, epochs): its format prints no decimals."""
+    spec = table.formats.get(column, "")
+    return spec.endswith(".0f") or spec.endswith("d")
 
 
 def csv_table(table: Table) -> str:
-    return table.df.to_csv(index=False, lineterminator="\n")
+    """Full precision; counts as integers (225907, not 225907.0); with several seeds, a
+    "COLUMN (std)" column beside each column that pools them."""
+    df = table.df.copy()
+    for c in df.columns:
+        col = df[c]
+        if col.dtype.kind == "f" and _is_count(table, str(c)):
+            finite = col.dropna()
+            if len(finite) and (finite == finite.round()).all() and finite.abs().max() < 2**53:
+                df[c] = col.round().astype("Int64")
+    if table.spread is not None:
+        out = pd.DataFrame(index=df.index)
+        for c in df.columns:
+            out[c] = df[c]
+            sd = table.spread[c] if c in table.spread.columns else None
+            if sd is not None and sd.notna().any():
+                out[f"{c} (std)"] = sd
+        df = out
+    return df.to_csv(index=False, lineterminator="\n")
 
 
 # ---- the whole report ------------------------------------------------------------------------
@@ -137,10 +214,15 @@ def csv_table(table: Table) -> str:
 
 @dataclass
 class Figure:
-    path: Path  # the PNG on disk
+    path: Path  # the main file on disk (the PNG, when PNG is one of the figure formats)
     title: str
     caption: str = ""
-    section: str = "figures"  # "radar" or "qualitative"
+    section: str = "figures"  # "radar", "pareto" or "qualitative"
+    also: list[Path] = field(default_factory=list)  # the same figure in the other formats (pdf, svg)
+
+    @property
+    def paths(self) -> list[Path]:
+        return [self.path, *self.also]
 
 
 @dataclass
@@ -181,13 +263,14 @@ SECTIONS = (
         ),
     ),
     ("Safety (not in the paper)", ("safety_points", "safety_sites", "safety_materials")),
-    ("All timings", ("timing_all",)),
+    ("All timings", ("timing_stages", "timing_all")),
 )
 
 
 def _ordered(tables: Sequence[Table]) -> list[tuple[str, list[Table]]]:
     by_key = {t.key: t for t in tables}
-    out, used = [], set()
+    out: list[tuple[str, list[Table]]] = []
+    used: set[str] = set()
     for name, keys in SECTIONS:
         group = [by_key[k] for k in keys if k in by_key]
         used.update(t.key for t in group)
@@ -209,18 +292,33 @@ def render_markdown(ctx: ReportContext, tables: Sequence[Table], figures: Sequen
         lines += [f"## {section}", ""]
         for t in group:
             lines += [f"### {t.title}", "", t.caption, "", markdown_table(t)]
-    for section, kind in (
-        ("Radar charts (Fig. 5)", "radar"),
-        ("Qualitative results (Figs. 6-8)", "qualitative"),
-    ):
+    for section, kind in FIGURE_SECTIONS:
         figs = [f for f in figures if f.section == kind]
         if not figs:
             continue
         lines += [f"## {section}", ""]
         for f in figs:
-            rel = Path(f.path).resolve().relative_to(base.resolve()) if _inside(f.path, base) else f.path
-            lines += [f"### {f.title}", "", f"![{f.title}]({Path(rel).as_posix()})", "", f.caption, ""]
+            rel = [_rel(p, base) for p in f.paths]
+            other = ", ".join(f"[{p.suffix[1:].upper()}]({p.as_posix()})" for p in rel[1:])
+            shown = (
+                f"![{f.title}]({rel[0].as_posix()})"
+                if f.path.suffix in EMBEDDABLE
+                else f"[{f.title}]({rel[0].as_posix()})"
+            )
+            lines += [f"### {f.title}", "", shown, "", f.caption + (f" Also as {other}." if other else ""), ""]
     return "\n".join(lines).rstrip() + "\n"
+
+
+FIGURE_SECTIONS = (
+    ("Radar charts (Fig. 5)", "radar"),
+    ("Accuracy against throughput", "pareto"),
+    ("Qualitative results (Figs. 6-8)", "qualitative"),
+)
+EMBEDDABLE = {".png": "image/png", ".svg": "image/svg+xml"}
+
+
+def _rel(path: Path, base: Path) -> Path:
+    return Path(path).resolve().relative_to(base.resolve()) if _inside(path, base) else Path(path)
 
 
 def _inside(path: Path, base: Path) -> bool:
@@ -274,19 +372,20 @@ def render_html(ctx: ReportContext, tables: Sequence[Table], figures: Sequence[F
                 f'<p class="caption">{e(t.caption)}</p>',
                 f'<div class="scroll">{html_table(t)}</div>',
             ]
-    for section, kind in (
-        ("Radar charts (Fig. 5)", "radar"),
-        ("Qualitative results (Figs. 6-8)", "qualitative"),
-    ):
+    for section, kind in FIGURE_SECTIONS:
         figs = [f for f in figures if f.section == kind]
         if not figs:
             continue
         parts.append(f"<h2>{e(section)}</h2>")
         for f in figs:
-            data = base64.b64encode(Path(f.path).read_bytes()).decode("ascii")
+            embed = next((p for p in f.paths if p.suffix in EMBEDDABLE), None)
+            if embed is None:  # PDF only: a page cannot embed it, so it names the file
+                body = f"<p>{e(str(f.path))}</p>"
+            else:
+                data = base64.b64encode(Path(embed).read_bytes()).decode("ascii")
+                body = f'<img alt="{e(f.title)}" src="data:{EMBEDDABLE[embed.suffix]};base64,{data}">'
             parts.append(
-                f'<figure><img alt="{e(f.title)}" src="data:image/png;base64,{data}">'
-                f"<figcaption><strong>{e(f.title)}</strong>. {e(f.caption)}</figcaption></figure>"
+                f"<figure>{body}<figcaption><strong>{e(f.title)}</strong>. {e(f.caption)}</figcaption></figure>"
             )
     parts.append("</body></html>")
     return "\n".join(parts) + "\n"

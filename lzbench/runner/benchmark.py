@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import shutil
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -19,6 +19,7 @@ import numpy as np
 
 from lzbench.backends import REFERENCE_BACKEND, backend_rank, get_backend_class, list_backends
 from lzbench.backends.base import BackendUnavailableError
+from lzbench.dataset import Dataset
 from lzbench.errors import DataError, UnknownNameError
 from lzbench.fsutil import cache_dir, folder_lock
 from lzbench.io.semantickitti import read_label, write_frame, write_label_config, write_poses, write_predictions
@@ -237,7 +238,7 @@ class Benchmark:
         fit = self.fitter.run(built, [i.cloud for i in train], [i.cloud for i in val])
         how = "cached" if fit.get("cached") else "fitted now"
         self.log(f"{mname} / {dname} / seed {seed}: checkpoint {fit.get('checkpoint')} ({how})")
-        eval_rel = self._write_eval(dname, kind, val, seed)
+        eval_rel = self._write_eval(dataset, dname, kind, val, seed)
         runner = EvalRunner(self.scale.warmup_frames, c.metric_mode, dataset.material_names, self.site_fn, c.progress)
         reference: EvalResult | None = None
         common = {
@@ -319,10 +320,12 @@ class Benchmark:
     def _timing_rel(self, cell: Cell) -> str:
         return self.folder.timing_rel(cell.method, cell.dataset, cell.backend, cell.seed)
 
-    def _write_eval(self, dname: str, kind: str, val: Sequence[EvalItem], seed: int) -> str:
+    def _write_eval(self, dataset: Dataset, dname: str, kind: str, val: Sequence[EvalItem], seed: int) -> str:
         rel = self.folder.eval_rel(dname, kind, seed)
-        # semantic-kitti-api's tools read labels.yaml (with `split:`) from the folder they are pointed at
-        write_label_config(self.folder.path(rel), None, {"val": [EVAL_SEQUENCE]})
+        # semantic-kitti-api's tools read labels.yaml (with `split:`) from the folder they are pointed at;
+        # its `materials:` names the materials/ ids in the report's legends
+        schema = replace(dataset.schema, materials=dataset.material_names or None)
+        write_label_config(self.folder.path(rel), schema, {"val": [EVAL_SEQUENCE]})
         if self.folder.eval_complete(rel, len(val)) and not self.config.force:
             return rel
         seq = self.folder.sequence(rel)

@@ -1,0 +1,245 @@
+"""What every report table shares: the Table type, the paper's numbers, record choice and seed groups.
+
+Every number in a table is copied from a results.json record (or from paper_numbers.json, in
+columns and rows labelled "paper"): nothing is recomputed but the mean and sample standard
+deviation over seeds, where one (method, dataset, backend) was run with several seeds
+(`lzbench run --seeds`). Missing and undefined values (absent, or null in results.json:
+lzbench.metrics) are NaN in the DataFrames, print as "—" and are empty cells in the CSV files.
+
+Where one method and dataset were run on several backends, the accuracy tables use one record:
+the backend the run's parity check used as reference, else `torch`, else the first.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from functools import lru_cache
+from importlib import resources
+from typing import Any
+
+import pandas as pd
+
+from lzbench.results import ResultSet, RunRecord
+
+PROPOSED = "cenet-ortho"
+HEURISTIC = "scherer"
+UNOPTIMISED_BACKEND = "torch"
+NAN = math.nan
+SEEDS_COLUMN = "Seeds"
+
+
+@dataclass
+class Table:
+    """A table ready for rendering: `formats` maps a column to a format spec (".3f", ",.0f").
+
+    `spread` (same shape as `df`, or None) holds the sample standard deviation over seeds of the
+    cells that are means over several seeds; `keys` are the columns that name a row, repeated in
+    every part when a wide table is split for LaTeX."""
+
+    key: str  # file stem under tables/
+    title: str
+    df: pd.DataFrame
+    caption: str = ""
+    formats: dict[str, str] = field(default_factory=dict)
+    spread: pd.DataFrame | None = None
+    keys: list[str] = field(default_factory=list)
+
+    @property
+    def empty(self) -> bool:
+        return self.df.empty
+
+    @property
+    def max_seeds(self) -> int:
+        if SEEDS_COLUMN not in self.df.columns or self.df.empty:
+            return 1
+        return int(pd.to_numeric(self.df[SEEDS_COLUMN], errors="coerce").fillna(1).max())
+
+
+@dataclass(frozen=True)
+class Stat:
+    """A mean over `n` seeds with its sample standard deviation (NaN when n < 2)."""
+
+    mean: float
+    std: float
+    n: int
+
+
+def make_table(
+    key: str,
+    title: str,
+    rows: Sequence[dict[str, Any]],
+    cols: Sequence[str],
+    caption: str = "",
+    formats: dict[str, str] | None = None,
+    keys: Sequence[str] = (),
+) -> Table:
+    """A Table from row dicts whose cells may be `Stat`s: the mean goes to `df`, the deviation to
+    `spread`; a "Seeds" column and a caption note appear only when some row pools several seeds,
+    so single-seed reports are exactly as before."""
+    cols = list(cols)
+    seeds = [max((v.n for v in row.values() if isinstance(v, Stat)), default=1) for row in rows]
+    pooled = any(n > 1 for n in seeds)
+    means = [{c: (v.mean if isinstance(v, Stat) else v) for c, v in row.items()} for row in rows]
+    if pooled:
+        cols.append(SEEDS_COLUMN)
+        for row, n in zip(means, seeds):
+            row[SEEDS_COLUMN] = n
+    df = pd.DataFrame(means, columns=cols)
+    spread = None
+    if pooled:
+        spread = pd.DataFrame(
+            [{c: (v.std if isinstance(v, Stat) and v.n > 1 else NAN) for c, v in row.items()} for row in rows],
+            columns=cols,
+            dtype=float,
+        )
+        caption = (caption + " " if caption else "") + (
+            f"Where a row pools several seeds (column {SEEDS_COLUMN}, up to {max(seeds)}), a cell is the "
+            "mean ± the sample standard deviation over them."
+        )
+    fmts = dict(formats or {})
+    if pooled:
+        fmts.setdefault(SEEDS_COLUMN, ".0f")
+    return Table(key, title, df, caption, fmts, spread, [k for k in keys if k in cols])
+
+
+@lru_cache(maxsize=1)
+def paper_numbers() -> dict[str, Any]:
+    """The paper's published figures (lzbench/report/paper_numbers.json)."""
+    with resources.files("lzbench.report").joinpath("paper_numbers.json").open() as f:
+        return json.load(f)
+
+
+def method_order(names: list[str]) -> list[str]:
+    """The paper's order (heuristic, point-based, projection-based, proposed), then any others."""
+    known = list(paper_numbers()["methods"])
+    return [m for m in known if m in names] + sorted(m for m in names if m not in known)
+
+
+def method_category(name: str) -> str:
+    entry = paper_numbers()["methods"].get(name)
+    return entry["category"] if entry else "Other"
+
+
+def paper_dataset(name: str) -> str | None:
+    """The paper's dataset a (synthetic or real) dataset name stands for, by its name, or None."""
+    low = name.lower()
+    for paper_name, info in paper_numbers()["datasets"].items():
+        if any(m in low for m in info["match"]):
+            return paper_name
+    return None
+
+
+def table_sort_key(r: RunRecord) -> tuple:
+    order = {m: i for i, m in enumerate(paper_numbers()["methods"])}
+    return (r.dataset, order.get(r.method, len(order)), r.method, r.data, r.scale, r.backend)
+
+
+def num(value: Any) -> float:
+    return NAN if value is None else float(value)
+
+
+def paper_value(entry: dict[str, Any] | None, key: str) -> float:
+    return NAN if entry is None else num(entry.get(key))
+
+
+def hardware_of(r: RunRecord) -> str:
+    """The hardware line: env["hardware"]["summary"] (CPU model, cores, flags, memory, GPU) when the
+    run recorded it, else the record's own note (RunRecord.hardware: timing, GPU or CPU name)."""
+    hw = r.env.get("hardware")
+    summary = hw.get("summary") if isinstance(hw, dict) else None
+    return str(summary) if summary else r.hardware
+
+
+# ---- several seeds -----------------------------------------------------------------------------
+
+
+def _seed_key(r: RunRecord) -> tuple[int, str]:
+    s = r.raw.get("seed")
+    return (0, f"{int(s):012d}") if isinstance(s, (int, float)) else (1, str(s))
+
+
+@dataclass
+class SeedGroup(RunRecord):
+    """The records of one cell over its seeds, read as one record: fields, paths and predictions
+    are the lowest seed's; `number` is the mean over the seeds that have the value, and `stat`
+    says the mean, deviation and count when there are several."""
+
+    members: list[RunRecord] = field(default_factory=list)
+
+    @classmethod
+    def of(cls, records: Sequence[RunRecord]) -> SeedGroup:
+        members = sorted(records, key=_seed_key)
+        first = members[0]
+        return cls(first.raw, first.source, first.env, first.index, members)
+
+    @property
+    def seeds(self) -> list[Any]:
+        return [r.raw.get("seed") for r in self.members]
+
+    def values_at(self, *path: str) -> list[float]:
+        """The numbers at `path` of the seeds that have one (null and absent are left out)."""
+        out = []
+        for r in self.members:
+            value: Any = r.raw
+            for p in path:
+                value = value.get(p) if isinstance(value, dict) else None
+            if isinstance(value, (int, float)) and not isinstance(value, bool):
+                out.append(float(value))
+        return out
+
+    def stat(self, *path: str) -> float | Stat:
+        """The value at `path` (e.g. "metrics", "miou"): a float for one seed, else a Stat."""
+        vals = self.values_at(*path)
+        if not vals:
+            return NAN
+        if len(vals) == 1:
+            return vals[0]
+        if not all(math.isfinite(v) for v in vals):  # not a measurement: shown as "—" (build.untabulated)
+            return Stat(NAN, NAN, len(vals))
+        mean = math.fsum(vals) / len(vals)
+        var = math.fsum((v - mean) ** 2 for v in vals) / (len(vals) - 1)
+        return Stat(mean, math.sqrt(var), len(vals))
+
+    def number(self, section: str, key: str) -> float:
+        if len(self.members) <= 1:
+            return super().number(section, key)
+        s = self.stat(section, key)
+        return s.mean if isinstance(s, Stat) else s
+
+
+def seed_groups(records: Iterable[RunRecord], *extra: str) -> list[SeedGroup]:
+    """Records grouped over seeds by method, dataset, data, scale, backend, input and kind (plus
+    the record fields named in `extra`), in first-seen order."""
+    groups: dict[tuple, list[RunRecord]] = {}
+    for r in records:
+        key: tuple = (r.method, r.dataset, r.data, r.scale, r.backend, r.input, r.timing_only, r.hardware)
+        key += tuple(str(r.raw.get(e)) for e in extra)
+        groups.setdefault(key, []).append(r)
+    return [SeedGroup.of(recs) for recs in groups.values()]
+
+
+def stat_of(r: RunRecord, *path: str) -> float | Stat:
+    """A cell for make_table: the mean ± deviation of a SeedGroup, the plain value of a record."""
+    if isinstance(r, SeedGroup):
+        return r.stat(*path)
+    if len(path) == 2:
+        return r.number(path[0], path[1])
+    return SeedGroup.of([r]).stat(*path)
+
+
+def primary_records(rs: ResultSet) -> list[SeedGroup]:
+    """One record per (method, dataset, data, scale), over its seeds: the reference backend's."""
+    groups: dict[tuple, list[RunRecord]] = {}
+    for r in rs.benchmark:
+        groups.setdefault((r.method, r.dataset, r.data, r.scale), []).append(r)
+    chosen = []
+    for recs in groups.values():
+        refs = {str((r.raw.get("parity") or {}).get("reference_backend") or "") for r in recs} - {""}
+        pick = next((r for r in recs if r.backend in refs), None)
+        pick = pick or next((r for r in recs if r.backend == UNOPTIMISED_BACKEND), None) or recs[0]
+        same = [r for r in recs if r.backend == pick.backend and r.input == pick.input]
+        chosen.append(SeedGroup.of(same))
+    return sorted(chosen, key=table_sort_key)
