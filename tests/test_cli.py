@@ -242,3 +242,34 @@ def test_generate_prints_the_run_line_for_its_folder(tmp_path, capsys):
     card = json.loads((out / "dataset.json").read_text())
     assert card["scale"] == "smoke"
     assert "split:" in (out / "labels.yaml").read_text()
+
+
+def test_val_fraction_on_a_50m_survey_tile_shrinks_the_tiles(tmp_path: Path) -> None:
+    """A 50 m tile is one 100 m tile: --val-fraction without --tile-size halves the edge until it can split."""
+    import json
+
+    import laspy
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    n = 4000
+    header = laspy.LasHeader(point_format=3, version="1.2")
+    header.scales = np.array([0.01, 0.01, 0.01])
+    header.offsets = np.array([500000.0, 6000000.0, 0.0])
+    las = laspy.LasData(header)
+    las.x = 500000.0 + rng.uniform(0, 50, n)
+    las.y = 6000000.0 + rng.uniform(0, 50, n)
+    las.z = rng.uniform(0, 0.05, n)
+    las.classification = np.full(n, 2, np.uint8)
+    tile = tmp_path / "tile.las"
+    las.write(tile)
+    out = tmp_path / "D"
+    assert main(["import", "las", str(tile), "--out", str(out), "--val-fraction", "0.3", "--no-progress"]) == 0
+    card = json.loads((out / "dataset.json").read_text())
+    text = json.dumps(card)
+    assert '"tile_size": 25.0' in text  # 100 -> 50 -> 25 m: at least 4 tiles, each a block of its own
+    train = sorted((out / "sequences" / "00" / "velodyne").glob("*.bin"))
+    val = sorted((out / "sequences" / "01" / "velodyne").glob("*.bin"))
+    assert len(train) >= 1 and len(val) >= 1 and len(train) + len(val) >= 4
+    points = sum(f.stat().st_size for f in train + val) // 16  # x, y, z, intensity float32
+    assert points == n  # every point in exactly one of the two sequences

@@ -25,8 +25,10 @@ Honest splits (maps): --val-fraction F puts whole blocks of --val-block x --val-
 validation sequence (--val-sequence, default the next number: 00 -> 01) and the rest into the
 training sequence (--sequence), with scikit-learn's GroupShuffleSplit seeded by --val-seed, and
 records train/val in dataset.json. Neighbouring tiles look alike, so a split of single tiles would
-score a method on near-copies of its training data (lzbench.pipeline.tilesplit). Without it, name
-the splits with --splits; one sequence in both train and val is warned about.
+score a method on near-copies of its training data (lzbench.pipeline.tilesplit). A 50 m survey
+tile is one 100 m tile, which no split can cut: without --tile-size, --val-fraction halves the tile
+edge (down to 12.5 m) until the map holds at least 4 blocks, and dataset.json records the size used.
+Without --val-fraction, name the splits with --splits; one sequence in both train and val is warned about.
 
 DIR is never overwritten without --force, and a failed import leaves nothing behind: the tree is
 built in a hidden sibling folder and renamed into place at the end. --append adds one sequence to an
@@ -154,7 +156,11 @@ def _add_common(p: argparse.ArgumentParser, fmt: str) -> None:
 def _add_map_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("maps: tiles")
     g.add_argument(
-        "--tile-size", type=non_negative_float, default=100.0, help="tile edge in metres; 0 = one scan (100)"
+        "--tile-size",
+        type=non_negative_float,
+        default=None,
+        help="tile edge in metres; 0 = one scan (default 100; with --val-fraction, halved down to 12.5 m "
+        "until the map holds at least 4 split blocks)",
     )
     g.add_argument("--min-tile-points", type=positive_int, default=1, help="skip tiles with fewer points (1)")
     g.add_argument(
@@ -179,7 +185,12 @@ def _add_map_options(p: argparse.ArgumentParser) -> None:
         metavar="F",
         help="put this share of the tile blocks into a val sequence, the rest into the train one (0 < F < 1)",
     )
-    g.add_argument("--val-block", type=positive_int, default=2, help="block edge in tiles (2: 200 m blocks)")
+    g.add_argument(
+        "--val-block",
+        type=positive_int,
+        default=None,
+        help="block edge in tiles (default: 2 if that gives at least 4 blocks, else 1)",
+    )
     g.add_argument("--val-seed", type=non_negative_int, default=0, help="seed of the block draw (0)")
     g.add_argument(
         "--val-sequence", type=_sequence, default=None, help="val sequence name (default: --sequence + 1, 00 -> 01)"
@@ -289,6 +300,42 @@ def val_sequence_name(train: str) -> str:
     return f"{int(train) + 1:02d}" if train.isdigit() else f"{train}-val"
 
 
+DEFAULT_TILE_M = 100.0
+MIN_AUTO_TILE_M = 12.5
+MIN_SPLIT_BLOCKS = 4  # fewer, and a spatial split is one block against the rest
+
+
+def _map_tiles(args: argparse.Namespace, cloud) -> list:
+    """The map's tiles; sets args.tile_size and args.val_block to what was used (dataset.json records them).
+
+    Most published airborne tiles are 50 m squares: one 100 m tile, which no spatial split can cut.
+    With --val-fraction and no --tile-size, the tile edge is halved (down to 12.5 m) until the map
+    holds MIN_SPLIT_BLOCKS blocks; --val-block defaults to 2 tiles if that leaves enough blocks, else 1."""
+    from lzbench.io.las import split_tiles
+    from lzbench.pipeline.tilesplit import tile_blocks
+
+    splitting = getattr(args, "val_fraction", None) is not None
+    auto_size = args.tile_size is None
+    size = DEFAULT_TILE_M if auto_size else float(args.tile_size)
+    while True:
+        tiles = split_tiles(cloud, size, args.min_tile_points)
+        if not tiles:
+            raise DataError(args.inputs[0], f"no tile has {args.min_tile_points} points or more")
+        if not splitting:
+            break
+        ij = np.array([t.ij for t in tiles]).reshape(-1, 2)
+        blocks = {b: int(tile_blocks(ij, b).max()) + 1 for b in (2, 1)}
+        if args.val_block is not None or blocks[2] >= MIN_SPLIT_BLOCKS or blocks[1] >= MIN_SPLIT_BLOCKS:
+            break
+        if not auto_size or size / 2 < MIN_AUTO_TILE_M:
+            break
+        size /= 2
+    if splitting and args.val_block is None:
+        args.val_block = 2 if blocks[2] >= MIN_SPLIT_BLOCKS else 1
+    args.tile_size = size
+    return tiles
+
+
 def _write_map(args: argparse.Namespace, seq_dir: Path, tiles: list, schema) -> dict[str, Any]:
     """Write the tiles as one sequence, or (--val-fraction) as a train and a val sequence side by side.
 
@@ -344,7 +391,7 @@ def _materials(classes: np.ndarray | None, rule, source: Path) -> tuple[dict[str
 
 
 def import_las(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any]:
-    from lzbench.io.las import LAS_INTENSITY_MAX, read_las, split_tiles
+    from lzbench.io.las import LAS_INTENSITY_MAX, read_las
 
     rule = _asprs_rule(args)
     cloud = read_las(
@@ -356,9 +403,7 @@ def import_las(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any
     )
     if not args.no_labels:
         cloud.labels = rule.apply(cloud.xyz, cloud.materials, source=args.inputs[0])
-    tiles = split_tiles(cloud, args.tile_size, args.min_tile_points)
-    if not tiles:
-        raise DataError(args.inputs[0], f"no tile has {args.min_tile_points} points or more")
+    tiles = _map_tiles(args, cloud)
     split = _write_map(args, seq_dir, tiles, schema)
     materials, classes = _materials(cloud.materials, rule, args.inputs[0])
     return {
@@ -376,7 +421,6 @@ def import_las(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any
 
 
 def import_pointfile(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any]:
-    from lzbench.io.las import split_tiles
     from lzbench.io.pointfiles import read_point_file
 
     cloud = read_point_file(
@@ -404,9 +448,7 @@ def import_pointfile(args: argparse.Namespace, seq_dir: Path, schema) -> dict[st
         }
     else:
         cloud.labels, rule = None, {"rule": "none"}
-    tiles = split_tiles(cloud, args.tile_size, args.min_tile_points)
-    if not tiles:
-        raise DataError(args.inputs[0], f"no tile has {args.min_tile_points} points or more")
+    tiles = _map_tiles(args, cloud)
     split = _write_map(args, seq_dir, tiles, schema)
     return {
         "origin": cloud.origin,
@@ -573,7 +615,7 @@ def run(args: argparse.Namespace) -> int:
             raise DataError(args.out, "--val-fraction writes a new dataset (a train and a val sequence), not --append")
         if args.splits:
             raise DataError(None, "--val-fraction makes the train/val split itself; drop --splits")
-        if args.tile_size <= 0:
+        if args.tile_size is not None and args.tile_size <= 0:
             raise DataError(args.inputs[0], "--val-fraction splits tiles: it needs --tile-size > 0")
         if (args.val_sequence or val_sequence_name(args.sequence)) == args.sequence:
             raise DataError(None, f"--val-sequence must differ from --sequence ({args.sequence})")
