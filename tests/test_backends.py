@@ -247,7 +247,7 @@ def test_cpu_bf16_parity_and_fp32_module_untouched(net_and_frames):
 
 def test_ort_int8_static_calibration(net_and_frames):
     net, frames, ref = net_and_frames
-    b = create_backend("ort-int8", threads=1)
+    b = create_backend("ort-int8", threads=1, min_channels=0)  # this net's convolutions are all narrow
     assert b.calibration_frames > 0
     b.load(net, frames[0], calibration=frames)
     out = [b.predict(f) for f in frames]
@@ -259,7 +259,7 @@ def test_ort_int8_static_calibration(net_and_frames):
     assert {"QuantizeLinear", "DequantizeLinear"} <= {n.op_type for n in graph.node}
     # the first and last convolutions stay fp32: their weights are plain initialisers, not dequantised
     kept = b.describe()["kept_fp32"]
-    assert len(kept) == 2 and "first and last convolution in fp32" in b.describe()["quantisation"]
+    assert len(kept) == 2 and "2 convolutions in fp32" in b.describe()["quantisation"]
     dequantised = {o for n in graph.node if n.op_type == "DequantizeLinear" for o in n.output}
     initialisers = {t.name for t in graph.initializer}
     convs = {n.name: n for n in graph.node if n.op_type == "Conv"}

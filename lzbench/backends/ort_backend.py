@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from lzbench.backends.base import Backend, BackendUnavailableError
-from lzbench.errors import DataError, LzbenchError
+from lzbench.errors import DataError, LzbenchError, OptionError
 from lzbench.fsutil import atomic_path
 
 OPSET = 18
@@ -212,26 +212,78 @@ class _FrameReader:
 class OrtInt8Backend(OrtBackend):
     """int8 through onnxruntime's quantiser: static QDQ with calibration frames, dynamic without.
 
-    Static: QDQ, per-channel weights, MinMax ranges over the frames `load` is given as `calibration`
-    (the runner passes `calibration_frames` of the training split's).
+    Static: QDQ, per-channel int8 weights, uint8 activations with MinMax ranges (or `calibrate`
+    "percentile" / "entropy") over the frames `load` is given as `calibration` (the runner passes
+    the first `calibration_frames` crops of the TRAINING split, never validation ones).
 
-    `fp32_ends` (default) keeps the first and the last convolution in fp32: the first sees the raw
-    five channels, whose ranges differ by orders of magnitude, and the last writes the logits whose
-    small LZ / non-LZ margins decide the label. Both are a tiny share of the FLOPs.
+    Which layers stay fp32 (issue 17 item 3; measurements in docs/perf/int8.md):
+
+    - `fp32_ends` (default): the first and the last convolution. The first sees the raw five
+      channels, whose ranges differ by orders of magnitude; the last writes the logits whose small
+      LZ / non-LZ margins decide the label. Both are a tiny share of the FLOPs.
+    - `min_channels` (default 32): every convolution with fewer input channels. A narrow layer
+      sums few products, so its rounding noise does not average out, and int8 buys it little
+      speed. At the quick width (8-16 channels, 80 and 32 in the head) this leaves the two head
+      convolutions for int8; at the reference width (64-640) every convolution.
+    - `ops="conv"` (default): only convolutions are quantised. Quantising the residual Adds, the
+      Concat and the Resize as well ("all", the setting before issue 17) rounds the fp32 residual
+      stream to uint8 after every block: at quick width that alone cost 0.37 % of the labels
+      (99.63 % agreement with every convolution in fp32), the parity failure of issue 17.
+    - `concat_fp32` (default): convolutions that read a Concat stay fp32. Their input joins feature
+      maps of different ranges (CENet's conv_1: the stem and four upsampled stages), and one uint8
+      scale for all of them left cenet-spherical at 99.88 % with only its two head convolutions
+      in int8; with this one in fp32, 99.94 %. It is 45 % of the reference-width FLOPs, so alone
+      this rule costs int8 most of its speed-up there; `split_concat` avoids that.
+    - `split_concat` (default): before quantising, a convolution that reads a channel Concat is
+      rewritten as one convolution per concatenated input, summed (`split_concat_convolutions`,
+      the same function), so each input gets its own scale; the parts then follow the rules
+      above. At quick width CENet's parts have 16 input channels and stay fp32; at reference
+      width (128 each) they are int8, which gives back the speed `concat_fp32` alone would cost
+      (3.79 s against 4.91 s a frame, onnxruntime fp32 5.69 s; docs/perf/int8.md).
+    - `keep_fp32`: more convolutions to keep, by parts of their ONNX node names.
     """
 
     name = "ort-int8"
     precision = "int8"
     calibration_frames = 8  # training frames the static quantiser's MinMax ranges are taken over
 
+    CALIBRATE = {"minmax": "MinMax", "percentile": "Percentile", "entropy": "Entropy"}
+    OPS = ("all", "conv")
+
     def __init__(
-        self, threads: int | None = None, device: str = "cpu", mode: str = "auto", fp32_ends: bool = True, **kw: Any
+        self,
+        threads: int | None = None,
+        device: str = "cpu",
+        mode: str = "auto",
+        fp32_ends: bool = True,
+        min_channels: int = 32,
+        calibrate: str = "minmax",
+        ops: str = "conv",
+        keep_fp32: str | Sequence[str] = (),
+        concat_fp32: bool = True,
+        split_concat: bool = True,
+        **kw: Any,
     ):
         super().__init__(threads, device, **kw)
         if mode not in ("auto", "static", "dynamic"):
             raise ValueError(f"unknown int8 mode {mode!r}")
+        if calibrate not in self.CALIBRATE:
+            raise OptionError(self.name, "calibrate", f"is {calibrate!r}", list(self.CALIBRATE), "known")
+        if ops not in self.OPS:
+            raise OptionError(self.name, "ops", f"is {ops!r}", list(self.OPS), "known")
+        if int(min_channels) < 0:
+            raise OptionError(self.name, "min_channels", f"is {min_channels}, not >= 0")
         self.mode = mode
         self.fp32_ends = bool(fp32_ends)
+        # convolutions with fewer input channels than this stay fp32 (0: none on that ground)
+        self.min_channels = int(min_channels)
+        self.calibrate = calibrate
+        self.ops = ops
+        # more convolutions to keep fp32: parts of their ONNX node names ("a|b" in a string)
+        self.keep_fp32 = [k for k in (keep_fp32.split("|") if isinstance(keep_fp32, str) else keep_fp32) if k]
+        self.concat_fp32 = bool(concat_fp32)
+        self.split_concat = bool(split_concat)
+        self.split: list[str] = []
         self.kept_fp32: list[str] = []
         self.quant_mode = ""
 
@@ -250,7 +302,19 @@ class OrtInt8Backend(OrtBackend):
             prep = fp32
         frames = list(calibration)
         static = self.mode == "static" or (self.mode == "auto" and frames)
-        self.kept_fp32 = _end_convolutions(prep) if self.fp32_ends else []
+        if self.split_concat:
+            split_path = self._workdir() / "model-split.onnx"
+            self.split = split_concat_convolutions(prep, split_path)
+            prep = split_path if self.split else prep
+        kept = _end_convolutions(prep) if self.fp32_ends else []
+        if self.min_channels:
+            kept += _small_convolutions(prep, self.min_channels)
+        if self.keep_fp32:
+            kept += [c for c in _convolutions(prep) if any(k in c for k in self.keep_fp32)]
+        if self.concat_fp32:
+            kept += _concat_readers(prep)
+        self.kept_fp32 = list(dict.fromkeys(kept))
+        op_types = ["Conv"] if self.ops == "conv" else None
         if static:
             names = input_names(len(example))
             q.quantize_static(
@@ -258,15 +322,22 @@ class OrtInt8Backend(OrtBackend):
                 str(out),
                 _FrameReader(names, frames or [example]),
                 quant_format=q.QuantFormat.QDQ,
+                op_types_to_quantize=op_types,
                 per_channel=True,
                 activation_type=q.QuantType.QUInt8,
                 weight_type=q.QuantType.QInt8,
-                calibrate_method=q.CalibrationMethod.MinMax,
+                calibrate_method=getattr(q.CalibrationMethod, self.CALIBRATE[self.calibrate]),
                 nodes_to_exclude=self.kept_fp32,
             )
-            self.quant_mode = f"static QDQ, per-channel, MinMax over {len(frames) or 1} frames"
+            self.quant_mode = (
+                f"static QDQ, per-channel, {self.CALIBRATE[self.calibrate]} over {len(frames) or 1} frames"
+            )
+            if self.ops == "conv":
+                self.quant_mode += ", convolutions only"
             if self.kept_fp32:
-                self.quant_mode += f", first and last convolution in fp32 ({len(self.kept_fp32)} nodes)"
+                self.quant_mode += f", {len(self.kept_fp32)} convolutions in fp32"
+            if self.split:
+                self.quant_mode += f", {len(self.split)} Concat-reading convolutions split per input"
         else:
             q.quantize_dynamic(
                 str(prep), str(out), per_channel=True, weight_type=q.QuantType.QInt8, nodes_to_exclude=self.kept_fp32
@@ -281,9 +352,123 @@ class OrtInt8Backend(OrtBackend):
         return d
 
 
-def _end_convolutions(path: Path) -> list[str]:
-    """Names of the first and the last Conv node (ONNX graphs are stored in topological order)."""
+def _convolutions(path: Path) -> list[str]:
+    """Names of the Conv nodes, in graph order (ONNX graphs are stored in topological order)."""
     import onnx
 
-    convs = [n.name for n in onnx.load(str(path)).graph.node if n.op_type == "Conv" and n.name]
+    return [n.name for n in onnx.load(str(path)).graph.node if n.op_type == "Conv" and n.name]
+
+
+def _end_convolutions(path: Path) -> list[str]:
+    """Names of the first and the last Conv node."""
+    convs = _convolutions(path)
     return list(dict.fromkeys(convs[:1] + convs[-1:]))
+
+
+def split_concat_convolutions(path: Path, out: Path) -> list[str]:
+    """Rewrite conv(concat(x_1..x_n), W) + b as conv(x_1, W_1) + b + ... + conv(x_n, W_n); write `out`.
+
+    The same function (W_i: the input-channel slice of W that meets x_i), but each x_i is read by its
+    own convolution, so the quantiser gives each its own activation scale instead of one for maps of
+    different ranges. Only plain cases are rewritten (channel Concat, group 1, every part's channel
+    count known from shape inference); returns the names of the convolutions rewritten ([]: `out`
+    is not written).
+    """
+    import onnx
+    from onnx import helper, numpy_helper
+
+    model = onnx.load(str(path))
+    graph = model.graph
+    inits = {t.name: t for t in graph.initializer}
+    channels = {
+        v.name: v.type.tensor_type.shape.dim[1].dim_value
+        for v in [*graph.value_info, *graph.input]
+        if len(v.type.tensor_type.shape.dim) == 4 and v.type.tensor_type.shape.dim[1].dim_value > 0
+    }
+    producers = {o: n for n in graph.node for o in n.output}
+    readers: dict[str, int] = {}
+    for n in graph.node:
+        for i in n.input:
+            readers[i] = readers.get(i, 0) + 1
+    done: list[str] = []
+    new_nodes = []
+    dropped: set[str] = set()
+    for n in graph.node:
+        cat = producers.get(n.input[0]) if n.op_type == "Conv" and n.input else None
+        attrs = {a.name: helper.get_attribute_value(a) for a in n.attribute}
+        ok = (
+            cat is not None
+            and cat.op_type == "Concat"
+            and helper.get_attribute_value(next(a for a in cat.attribute if a.name == "axis")) in (1, -3)
+            and attrs.get("group", 1) == 1
+            and len(n.input) >= 2
+            and n.input[1] in inits
+            and all(x in channels for x in cat.input)
+        )
+        if not ok:
+            new_nodes.append(n)
+            continue
+        assert cat is not None
+        w = numpy_helper.to_array(inits[n.input[1]])
+        sizes = [channels[x] for x in cat.input]
+        if sum(sizes) != w.shape[1]:
+            new_nodes.append(n)
+            continue
+        bias = n.input[2] if len(n.input) > 2 and n.input[2] else None
+        start, partial = 0, []
+        for k, (x, c) in enumerate(zip(cat.input, sizes)):
+            wname = f"{n.input[1]}_part{k}"
+            graph.initializer.append(numpy_helper.from_array(w[:, start : start + c].copy(), wname))
+            start += c
+            ins = [x, wname] + ([bias] if bias and k == 0 else [])
+            y = f"{n.output[0]}_part{k}"
+            new_nodes.append(helper.make_node("Conv", ins, [y], name=f"{n.name}_part{k}", **attrs))
+            partial.append(y)
+        acc = partial[0]
+        for k, y in enumerate(partial[1:], 1):
+            last = k == len(partial) - 1
+            s = n.output[0] if last else f"{n.output[0]}_sum{k}"
+            new_nodes.append(helper.make_node("Add", [acc, y], [s], name=f"{n.name}_sum{k}"))
+            acc = s
+        done.append(n.name)
+        if readers.get(n.input[0], 0) == 1:
+            dropped.add(cat.name)
+    if not done:
+        return []
+    kept = [n for n in new_nodes if n.name not in dropped or n.op_type != "Concat"]
+    del graph.node[:]
+    graph.node.extend(kept)
+    used = {i for n in kept for i in n.input}
+    unused = [t for t in graph.initializer if t.name not in used]  # the unsplit weights
+    for t in unused:
+        graph.initializer.remove(t)
+    onnx.checker.check_model(model)
+    with atomic_path(out) as tmp:
+        onnx.save(model, str(tmp))
+    return done
+
+
+def _concat_readers(path: Path) -> list[str]:
+    """Names of the Conv nodes whose input is the output of a Concat."""
+    import onnx
+
+    nodes = onnx.load(str(path)).graph.node
+    concat_out = {o for n in nodes if n.op_type == "Concat" for o in n.output}
+    return [n.name for n in nodes if n.op_type == "Conv" and n.name and n.input and n.input[0] in concat_out]
+
+
+def _small_convolutions(path: Path, min_channels: int) -> list[str]:
+    """Names of the Conv nodes with fewer than `min_channels` input channels (their reduction depth)."""
+    import onnx
+
+    model = onnx.load(str(path))
+    shapes = {t.name: tuple(t.dims) for t in model.graph.initializer}
+    small = []
+    for n in model.graph.node:
+        if n.op_type != "Conv" or not n.name or len(n.input) < 2 or n.input[1] not in shapes:
+            continue
+        in_per_group = shapes[n.input[1]][1]
+        groups = next((a.i for a in n.attribute if a.name == "group"), 1)
+        if in_per_group * groups < min_channels:
+            small.append(n.name)
+    return small

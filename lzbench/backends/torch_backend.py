@@ -113,6 +113,21 @@ def fold_batchnorm(network: Any) -> list[str]:
     return folded
 
 
+# CPU flags with bf16 arithmetic in hardware; without them oneDNN emulates bf16 on AVX-512 at a
+# fraction of the fp32 rate (docs/perf/bf16-gemm.md: bf16 GEMM 4-5x slower than fp32 on such a host)
+BF16_FLAGS = ("avx512_bf16", "amx_bf16")
+
+
+def native_bf16() -> bool | None:
+    """Whether this CPU computes bf16 in hardware (None: its flags cannot be read, e.g. not Linux)."""
+    from lzbench.envinfo import cpu_flags
+
+    flags = cpu_flags()
+    if not flags:
+        return None
+    return any(f in flags for f in BF16_FLAGS)
+
+
 class TorchBackend(Backend):
     """Eager fp32 under inference_mode: the reference every other backend is checked against."""
 
@@ -181,6 +196,13 @@ class TorchBf16Backend(TorchBackend):
         if self.threads:
             torch.set_num_threads(int(self.threads))
         self._device_type = "cuda" if self.device.startswith("cuda") else "cpu"
+        if self._device_type == "cpu" and native_bf16() is False:
+            warnings.warn(
+                "cpu-bf16: this CPU has no bf16 arithmetic (no avx512_bf16 / amx_bf16): bf16 is emulated "
+                "and usually slower than fp32 here; the figures of this backend say so in backend_info",
+                RuntimeWarning,
+                stacklevel=2,
+            )
         net = copy.deepcopy(network).eval().to(self.device)
         if self.mode == "autocast":
             self.network = net.to(memory_format=torch.channels_last)
@@ -293,6 +315,8 @@ class TorchBf16Backend(TorchBackend):
 
     def describe(self) -> dict[str, Any]:
         d = super().describe()
+        if not self.device.startswith("cuda"):
+            d["native_bf16"] = native_bf16()
         if self.mode == "autocast":
             d["mode"] = "autocast bf16, channels_last, inference_mode"
         else:

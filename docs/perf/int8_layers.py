@@ -1,0 +1,115 @@
+"""Which layers cost cenet-ortho's int8 parity at quick width (issue 17 item 3, docs/perf/int8.md).
+
+    LZBENCH_CACHE=/tmp/lzc-h7 OPS=all,Conv .venv/bin/python docs/perf/int8_layers.py ends allconv only-head
+
+For each group (argument) the quick checkpoint's network is quantised with onnxruntime's static QDQ
+quantiser (per-channel int8 weights, uint8 activations, MinMax over the first NCAL=8 TRAINING crops,
+cached in /tmp between groups) with the first and last convolution plus the group's convolutions
+left in fp32, for each op set in OPS ("all": every op the quantiser knows; "Conv", "Conv+Add", ...),
+and its labels on the 12 validation crops are compared with eager fp32 (the method's `finish`).
+CAL=Percentile or Entropy changes the calibration.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+
+class Frames:
+    """onnxruntime's CalibrationDataReader protocol over a list of single-input frames."""
+
+    def __init__(self, frames: list) -> None:
+        self._it = iter([{"input": f[0]} for f in frames])
+
+    def get_next(self) -> dict | None:
+        return next(self._it, None)
+
+
+def main() -> None:
+    import onnx
+    import onnxruntime as ort
+    import torch
+    from onnxruntime import quantization as q
+
+    from lzbench.backends.ort_backend import export_onnx, session_options
+    from lzbench.fsutil import cache_dir
+    from lzbench.registry import create_dataset
+    from lzbench.runner import FitRunner, PipelineSource, build_method
+    from lzbench.scales import get_scale
+
+    torch.set_num_threads(2)
+    work = Path(os.environ.get("WORK", "/tmp/int8-layers"))
+    work.mkdir(parents=True, exist_ok=True)
+    sc = get_scale("quick")
+    ds = create_dataset("holyrood-paradise-sim", scale="quick", seed=0)
+    built = build_method("cenet-ortho", ds, sc, 0)
+    m = built.method
+    src = PipelineSource()
+    train, val = src.items(ds, "map-crop", "train", sc, 0), src.items(ds, "map-crop", "val", sc, 0)
+    FitRunner(cache_dir() / "checkpoints", progress=False).run(built, [i.cloud for i in train], [])
+    ncal, cal = int(os.environ.get("NCAL", "8")), os.environ.get("CAL", "MinMax")
+    inputs = [m.prepare(i.cloud) for i in val]
+    feeds = [m.network_inputs(x) for x in inputs]
+    calib = [m.network_inputs(m.prepare(i.cloud)) for i in train[:ncal]]
+    net = m.network().eval()
+    with torch.inference_mode():
+        ref_out = [net(torch.from_numpy(f[0])).numpy() for f in feeds]
+    ref = [m.finish(o, x, i.cloud) for o, x, i in zip(ref_out, inputs, val)]
+    export_onnx(net, tuple(feeds[0]), work / "fp32.onnx")
+    q.quant_pre_process(str(work / "fp32.onnx"), str(work / "prep.onnx"), skip_symbolic_shape=True)
+    convs = [n.name for n in onnx.load(str(work / "prep.onnx")).graph.node if n.op_type == "Conv"]
+    ends = [convs[0], convs[-1]]
+
+    def only(keep: list[str]) -> list[str]:  # every convolution but these stays fp32
+        return [c for c in convs if not any(c.startswith(k) for k in keep)]
+
+    stem = ["/conv2/conv/Conv", "/conv3/conv/Conv"]
+    head = ["/conv_1/conv/Conv", "/conv_2/conv/Conv"]
+    layer1 = [c for c in convs if c.startswith("/layer1/")]
+    groups = {
+        "ends": [],
+        "head": head,
+        "stem": stem,
+        "layer1": layer1,
+        "fullres": stem + layer1 + head,
+        "allconv": convs,
+        "only-head": only(["/conv_1", "/conv_2"]),
+        "only-conv_1": only(["/conv_1"]),
+        "only-low": only(["/layer2", "/layer3", "/layer4"]),
+        "only-low+head": only(["/layer2", "/layer3", "/layer4", "/conv_1", "/conv_2"]),
+    }
+    for ops in os.environ.get("OPS", "all").split(","):
+        for g in sys.argv[1:] or list(groups):
+            t = time.time()
+            q.quantize_static(
+                str(work / "prep.onnx"),
+                str(work / "int8.onnx"),
+                Frames(calib),
+                quant_format=q.QuantFormat.QDQ,
+                per_channel=True,
+                activation_type=q.QuantType.QUInt8,
+                weight_type=q.QuantType.QInt8,
+                calibrate_method=getattr(q.CalibrationMethod, cal),
+                nodes_to_exclude=ends + groups[g],
+                op_types_to_quantize=None if ops == "all" else ops.split("+"),
+                calibration_cache_path=work / f"calib{ncal}-{cal}.json",
+            )
+            s = ort.InferenceSession(str(work / "int8.onnx"), session_options(2, ort), ["CPUExecutionProvider"])
+            outs = [s.run(None, {"input": f[0]})[0] for f in feeds]
+            lab = [m.finish(o, x, i.cloud) for o, x, i in zip(outs, inputs, val)]
+            same = np.concatenate([a == b for a, b in zip(lab, ref)]).mean()
+            err = max(float(np.abs(o - r).max()) for o, r in zip(outs, ref_out))
+            print(
+                f"{ops:11s} {g:14s} agree {same:.4%}  max logit error {err:.3f}  ({time.time() - t:.0f} s)", flush=True
+            )
+
+
+if __name__ == "__main__":
+    main()
