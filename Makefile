@@ -8,7 +8,7 @@ BACKENDS ?= torch,onnxruntime
 STAMP   := $(VENV)/.installed
 export LZBENCH_CACHE ?= $(CURDIR)/.cache/lzbench
 
-.PHONY: setup bench test test-fast lint typecheck smoke-gate benchmarks baseline clean
+.PHONY: setup bench test test-fast lint typecheck smoke-gate benchmarks baseline clean paper-smoke
 
 setup: $(STAMP)
 
@@ -65,6 +65,22 @@ benchmarks: $(STAMP)
 baseline: $(STAMP)
 	$(BIN)/lzbench run --scale smoke --datasets holyrood-paradise-sim --backend torch,onnxruntime --out $(SMOKE_OUT) --force --retrain --no-progress
 	cp $(SMOKE_OUT)/results.json reports/baselines/smoke.json
+
+# The paper's configuration on this machine (issue 18; not in CI): generate one preset at
+# --scale paper, then PAPER_STEPS training steps of each learned method (`lzbench train --set
+# max_steps=N`), each under an address-space cap, printing every run's peak RSS, wall time and the
+# estimate of the whole fit (docs/perf/paper-scale.md). The crops are cut once into the crop cache.
+PAPER_DATA  ?= .cache/paper-hp
+PAPER_STEPS ?= 2
+PAPER_CAP_GB ?= 12
+PAPER_METHODS ?= cenet-ortho,cenet-spherical,fidnet,convpoint
+# a CPU step of the reference batch (6) holds ~15 GiB of activations: batch 2 fits (paper-scale.md)
+PAPER_SET ?= batch_size=2
+paper-smoke: $(STAMP)
+	test -f $(PAPER_DATA)/dataset.json || (ulimit -v $$(( $(PAPER_CAP_GB) * 1048576 )); \
+	  $(BIN)/lzbench generate holyrood-paradise-sim --scale paper --seed 0 --out $(PAPER_DATA) --quiet)
+	$(BIN)/python docs/perf/paper_memory.py --data $(PAPER_DATA) --methods $(PAPER_METHODS) --steps $(PAPER_STEPS) \
+	  --cap-gb $(PAPER_CAP_GB) --cache $(LZBENCH_CACHE) --set "$(PAPER_SET)" --out .cache/paper-smoke.json
 
 clean:
 	rm -rf .cache reports/quick

@@ -78,6 +78,24 @@ def option(default: Any, *, normalise: Callable[[Any], Any] | None = None, omit_
     return dataclasses.field(default=default, metadata={"normalise": normalise, "omit_none": omit_none})
 
 
+@dataclasses.dataclass(frozen=True)
+class LearnedOptions(MethodOptions):
+    """Options every learned method takes, beside its own (subclass this instead of MethodOptions).
+
+    `max_steps`: stop training after this many optimiser steps (None: the whole schedule), keep that
+    state as the fit, and record `cut_short: true` and the steps in the fit report (results.json's
+    `fit`). For smoke runs of a big configuration (`make paper-smoke`); left out of `config()` while
+    None, so the checkpoints of full runs keep their keys.
+    """
+
+    max_steps: int | None = option(None, omit_none=True)
+
+    def complete(self, method: str) -> Self:
+        if self.max_steps is not None and self.max_steps < 1:
+            raise OptionError(method, "max_steps", f"must be at least 1 (or None), got {self.max_steps}")
+        return self
+
+
 OptionsT = TypeVar("OptionsT", bound=MethodOptions)
 
 

@@ -44,6 +44,7 @@ import json
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from itertools import chain
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
@@ -52,7 +53,7 @@ import torch
 from torch import nn
 
 from lzbench.errors import DataError
-from lzbench.method import Method, MethodOptions
+from lzbench.method import LearnedOptions, Method, MethodOptions
 from lzbench.metrics import ConfusionMatrix
 from lzbench.nn.augment import AugmentConfig, augment_cloud
 from lzbench.nn.blocks import BasicConv2d, count_params, make_res_layer, scale_channels, upsample_to
@@ -64,6 +65,8 @@ from lzbench.types import LZ, NON_LZ, UNLABELED, PointCloud
 NUM_CLASSES = 3  # unlabeled, LZ, non-LZ: the reference keeps an output for the ignored class
 IN_CHANNELS = 5  # range, x, y, z, intensity
 STATE_FORMAT = "lzbench-cenet/1"
+KEEP_VAL_POINTS = 20_000_000  # validation inputs are kept between epochs up to this many points
+STEP_REPORT = ("cut_short", "max_steps", "step_seconds", "estimated_seconds")  # from the trainer's report
 
 
 # ---- the network ------------------------------------------------------------------------------------
@@ -123,7 +126,7 @@ Sensor = Literal["vlp16", "avia"]  # lzbench.pipeline.spherical.SENSOR_FOV
 
 
 @dataclass(frozen=True)
-class CENetOptions(MethodOptions):
+class CENetOptions(LearnedOptions):
     """Options of both registrations (module docstring); the defaults are the paper's configuration."""
 
     width: float = 1.0
@@ -323,44 +326,56 @@ class _CENetMethod(Method):
         so an interrupted run picks up where it stopped and a finished one leaves nothing behind.
         """
         t_start = time.perf_counter()
-        train, val = list(train), list(val)
-        if not train:
+        # indexed, never copied into a list: a streamed split (lzbench.pipeline.cropcache) loads one
+        # crop at a time, so at most a batch of clouds is alive (tests/test_step_limit.py)
+        train, val = _indexable(train), _indexable(val)
+        if not len(train):
             raise DataError(None, f"{self.name}: no training clouds")
-        for i, c in enumerate([*train, *val]):
+        for i, c in enumerate(chain(train, val)):
             if c.labels is None:
                 raise DataError(None, f"{self.name}: training/validation cloud {i} has no labels")
         s = self.settings
         self._deploy = None
 
-        train_proj = [self.project(c) for c in train]
+        aug = self._augment_config()
+        # with augmentation every epoch projects anew, so the statistics pass streams (one projection
+        # alive at a time: 480 kept paper-scale projections are ~3 GB, docs/perf/paper-scale.md)
+        train_proj = [self.project(c) for c in train] if aug is None else None
         if s.normalisation == "train":
             from lzbench.pipeline.ortho import channel_stats
 
-            self.mean, self.std = channel_stats(train_proj)
+            self.mean, self.std = channel_stats(train_proj or (self.project(c) for c in train))
         freq = class_frequencies(c.labels for c in train)
         weights = class_weights(freq)
-        aug = self._augment_config()
         fixed = (
             None
             if aug is not None
-            else [(self._normalised(p), self._label_image(p, c.labels)) for p, c in zip(train_proj, train)]
+            else [(self._normalised(p), self._label_image(p, c.labels)) for p, c in zip(train_proj or [], train)]
         )
         del train_proj
         batches = _EpochBatches(self, train, fixed, aug, int(s.batch_size), bool(s.drop_last), int(s.workers))
-        val_inputs = [self.prepare(c) for c in val]
+        # small splits keep their validation inputs; a big one (paper scale) projects them per epoch
+        keep_val = sum(len(c) for c in val) <= KEEP_VAL_POINTS
+        val_inputs = [self.prepare(c) for c in val] if keep_val else []
         val_pixel_labels = [self._label_image(inp["proj"], c.labels) for inp, c in zip(val_inputs, val)]
 
         def validate(model: nn.Module) -> dict[str, float]:
             point, pixel = ConfusionMatrix("strict"), ConfusionMatrix("reference")
             bs = int(s.batch_size)
             for start in range(0, len(val), bs):
-                chunk = val_inputs[start : start + bs]
+                clouds = [val[k] for k in range(start, min(start + bs, len(val)))]
+                chunk = val_inputs[start : start + bs] if keep_val else [self.prepare(c) for c in clouds]
+                labels_2d = (
+                    val_pixel_labels[start : start + bs]
+                    if keep_val
+                    else [self._label_image(inp["proj"], c.labels) for inp, c in zip(chunk, clouds)]
+                )
                 x = torch.from_numpy(np.stack([inp["image"] for inp in chunk])).to(self.torch_device)
                 logits = model(x).float().cpu().numpy()
                 for j, inp in enumerate(chunk):
                     k = start + j
                     # the reference's 2-D metric: argmax over all outputs, ioueval's dropping of 0
-                    pixel.update(logits[j].argmax(axis=0), val_pixel_labels[k])
+                    pixel.update(logits[j].argmax(axis=0), labels_2d[j])
                     point.update(self.finish(logits[j], inp, val[k]), val[k].labels)
             p, q = point.compute(), pixel.compute()
             return {
@@ -389,6 +404,7 @@ class _CENetMethod(Method):
             min_lr=float(s.min_lr),
             cycle_epochs=s.cycle_epochs,
             prob_clamp=s.prob_clamp,
+            max_steps=s.max_steps,
         )
         trainer = Trainer(self.model, cfg, weights, ignore_index=UNLABELED)
         checkpoint, temporary = None, False
@@ -425,13 +441,14 @@ class _CENetMethod(Method):
             "world_size": result["world_size"],
             "class_weights": [round(float(w), 4) for w in weights],
             "normalisation": s.normalisation,
+            **{k: result[k] for k in STEP_REPORT},
         }
 
     def _resume_path(self, train: Sequence[PointCloud], val: Sequence[PointCloud]) -> Path:
         from lzbench.fsutil import cache_dir
 
         h = hashlib.sha256(json.dumps(self.config(), sort_keys=True, default=str).encode())
-        for c in [*train, *val]:  # a cheap fingerprint of the data: sizes, sums, label counts
+        for c in chain(train, val):  # a cheap fingerprint of the data: sizes, sums, label counts
             h.update(np.array([len(c), *c.xyz.astype(np.float64).sum(axis=0), *c.origin]).tobytes())
             h.update(np.bincount(c.labels, minlength=3).astype(np.int64).tobytes())
         h.update(f"{len(train)}/{len(val)}".encode())
@@ -451,7 +468,7 @@ class _EpochBatches:
     def __init__(
         self,
         method: _CENetMethod,
-        clouds: list[PointCloud],
+        clouds: Sequence[PointCloud],
         fixed: list[tuple[np.ndarray, np.ndarray]] | None,
         aug: AugmentConfig | None,
         batch_size: int,
@@ -515,6 +532,10 @@ class _EpochBatches:
                 if i + 1 < len(todo):
                     pending = submit(todo[i + 1])  # built while the network trains on this batch
                 yield self._stack(samples)
+
+
+def _indexable(clouds: Sequence[PointCloud] | Any) -> Sequence[PointCloud]:
+    return clouds if isinstance(clouds, Sequence) else list(clouds)
 
 
 def _as_logits(outputs: Any) -> np.ndarray:

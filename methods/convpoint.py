@@ -65,7 +65,7 @@ from torch import nn
 
 from lzbench.errors import OptionError
 from lzbench.fsutil import atomic_path
-from lzbench.method import Method, MethodOptions, check_training_clouds, evenly_spaced, option
+from lzbench.method import LearnedOptions, Method, MethodOptions, check_training_clouds, evenly_spaced, option
 from lzbench.metrics import ConfusionMatrix
 from lzbench.nn.ptconv import (
     KNN_BACKENDS,
@@ -85,7 +85,7 @@ REFERENCE_SCHEDULE = (2048, 1024, 256, 64, 16, 8)  # output points of cv1..cv6, 
 
 
 @dataclass(frozen=True)
-class ConvPointOptions(MethodOptions):
+class ConvPointOptions(LearnedOptions):
     """ConvPoint's options (module docstring); the defaults are the paper's configuration."""
 
     block_size: float = 16.0
@@ -111,6 +111,7 @@ class ConvPointOptions(MethodOptions):
     grid: Literal["reference", "centred"] = "reference"
 
     def complete(self, method: str) -> ConvPointOptions:
+        super().complete(method)
         problem = schedule_problem(self.schedule)
         if problem:
             raise OptionError(method, "schedule", problem)
@@ -479,11 +480,23 @@ class ConvPoint(Method):
             # unchanged: train mode normalises with batch statistics.
             for mod in norms:
                 mod.momentum = 1.0
+        from lzbench.nn.trainer import ESTIMATE_AFTER, estimate_line, log_line
+
+        iters, max_steps = int(self.settings.iters_per_epoch), self.settings.max_steps
+        step, cut_short, step_seconds = 0, False, None
+        step_times: list[float] = []
         for epoch in range(epochs):
+            if max_steps is not None and step >= max_steps:
+                cut_short = True
+                break
             rng = np.random.default_rng([self.seed, epoch])
             model.train()
             losses = []
-            for _ in range(int(self.settings.iters_per_epoch)):
+            for _ in range(iters):
+                if max_steps is not None and step >= max_steps:
+                    cut_short = True
+                    break
+                t_step = time.perf_counter()
                 pts, tgt = self._training_batch(train, indexes, rng)
                 p = torch.from_numpy(pts).to(self.device)
                 logits = model(torch.ones((*p.shape[:2], 1), device=self.device), p, gen)
@@ -496,7 +509,15 @@ class ConvPoint(Method):
                 losses.append(float(loss.detach()))
                 for mod in norms:
                     mod.momentum = 0.1  # PyTorch's default, as the reference
+                step += 1
+                step_times.append(time.perf_counter() - t_step)
+                if step_seconds is None and (len(step_times) >= ESTIMATE_AFTER or step == max_steps):
+                    step_seconds = float(np.mean(step_times[1:] or step_times))  # the first one warms up
+                    log_line(estimate_line(epochs * iters, step_seconds, torch.device(self.device), epochs))
             entry: dict[str, float] = {"epoch": epoch, "loss": float(np.mean(losses))}
+            if cut_short:  # a partial epoch is not validated: the state is the last step's
+                history.append(entry)
+                break
             if (epoch + 1) % every == 0 or epoch == epochs - 1:
                 model.eval()
                 entry.update(self._validate(model, val))
@@ -528,6 +549,11 @@ class ConvPoint(Method):
             "iterations": epochs * int(self.settings.iters_per_epoch),
             "npoints": int(self.settings.npoints),
             "batch_size": int(self.settings.batch_size),
+            "steps": step,
+            "cut_short": cut_short,
+            "max_steps": max_steps,
+            "step_seconds": step_seconds,
+            "estimated_seconds": None if step_seconds is None else step_seconds * epochs * iters,
         }
 
     # ---- checkpoints -------------------------------------------------------------------------
@@ -542,9 +568,9 @@ class ConvPoint(Method):
 def _progress(total: int, enabled: bool):
     if not enabled:
         return None
-    from tqdm import tqdm
+    from lzbench.progress import progress_bar
 
-    return tqdm(total=total, desc="convpoint", unit="epoch", leave=False)
+    return progress_bar(total=total, enabled=enabled, desc="convpoint", unit="epoch", leave=False)
 
 
 def _labelled(clouds: Sequence[PointCloud], what: str) -> list[PointCloud]:

@@ -46,7 +46,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from lzbench.method import Method, MethodOptions, check_training_clouds, evenly_spaced
+from lzbench.method import LearnedOptions, Method, MethodOptions, check_training_clouds, evenly_spaced
 from lzbench.metrics import ConfusionMatrix
 from lzbench.nn.blocks import BasicConv2d, count_params, make_res_layer, scale_channels, upsample_to
 from lzbench.pipeline.ortho import KITTI_MEAN, KITTI_STD, channel_stats, normalise
@@ -61,7 +61,7 @@ FID_LR_TABLE = (0.0004, 0.0008, 0.0012, 0.0016, 0.002, 0.0016, 0.0012, 0.0008, 0
 
 
 @dataclass(frozen=True)
-class FiDNetOptions(MethodOptions):
+class FiDNetOptions(LearnedOptions):
     """FiDNet's options (module docstring); the defaults are the paper's configuration."""
 
     recipe: Literal["fid", "cenet"] = "fid"
@@ -88,6 +88,7 @@ class FiDNetOptions(MethodOptions):
     fov_h: float | None = None
 
     def complete(self, method: str) -> FiDNetOptions:
+        super().complete(method)
         # the projection is fixed at construction, so the sensor's geometry is part of config()
         geometry = sensor_settings(self.sensor)
         return replace(self, **{k: v for k, v in geometry.items() if getattr(self, k) is None})
@@ -408,6 +409,7 @@ class FiDNet(Method):
 
         config = self._train_config()
         config.steps_per_epoch = n_batches
+        config.max_steps = self.settings.max_steps  # the report then says cut_short and the steps
         torch.manual_seed(self.seed)
         if self.settings.recipe == "fid":
             loss_fn = FiDLoss(weights)

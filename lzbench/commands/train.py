@@ -110,8 +110,10 @@ def _train_one(
     overrides: dict[str, Any],
 ) -> dict[str, Any]:
     from lzbench.fsutil import cache_dir
+    from lzbench.pipeline.splits import STREAMED_SCALES
     from lzbench.registry import create_dataset
     from lzbench.runner import FitRunner, PipelineSource, build_method
+    from lzbench.runner.sources import clouds_of
     from lzbench.scales import get_scale
 
     scale = get_scale(scale_name)
@@ -122,9 +124,15 @@ def _train_one(
     dataset.ensure_ready(progress=False)
     # the same build (and so the same checkpoint key) as `lzbench run`; bad options raise OptionError
     built = build_method(name, dataset, scale, seed, device, overrides)
-    source = PipelineSource()
-    train = [i.cloud for i in source.items(dataset, built.method.input, "train", scale, seed)]
-    val = [i.cloud for i in source.items(dataset, built.method.input, "val", scale, seed)]
+    # clouds_of: a view that maps each cached crop when it is read (paper scale streams from disk)
+    source = PipelineSource(progress=not args.no_progress and ctx.is_main)
+    if ctx.distributed and scale.name in STREAMED_SCALES:  # rank 0 fills the crop cache, the others read it
+        if ctx.is_main:
+            for split in ("train", "val"):
+                source.items(dataset, built.method.input, split, scale, seed)
+        ctx.barrier()
+    train = clouds_of(source.items(dataset, built.method.input, "train", scale, seed))
+    val = clouds_of(source.items(dataset, built.method.input, "val", scale, seed))
     fitter = FitRunner(
         cache_dir() / "checkpoints", args.retrain, not args.no_progress and ctx.is_main, save=ctx.is_main
     )
@@ -132,7 +140,17 @@ def _train_one(
     ctx.barrier()  # the checkpoint is on disk before any rank exits
     summary = {
         k: fit.get(k)
-        for k in ("checkpoint", "cached", "best_val_miou", "best_epoch", "epochs", "seconds", "world_size")
+        for k in (
+            "checkpoint",
+            "cached",
+            "best_val_miou",
+            "best_epoch",
+            "epochs",
+            "steps",
+            "cut_short",
+            "seconds",
+            "world_size",
+        )
     }
     return {
         "method": name,

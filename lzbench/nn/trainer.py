@@ -17,7 +17,15 @@ What it does, after CENet's `modules/trainer.py` (docs/reference.md §1.5-1.6), 
   `make_batches(epoch)` must derive its own randomness from the epoch number, so a resumed run
   reproduces an uninterrupted one;
 - several processes under `torchrun` (DistributedDataParallel, `lzbench.nn.distributed`): each rank
-  trains on its share of every epoch's batches, rank 0 validates and writes the checkpoint.
+  trains on its share of every epoch's batches, rank 0 validates and writes the checkpoint;
+- cost before commitment: after the first `ESTIMATE_AFTER` steps the trainer logs the estimated wall
+  time of the whole fit (steps x measured time per step, batch building included, validation not);
+  above `GPU_WORK_HOURS` on a CPU the line says it is GPU work and names the flags;
+- `max_steps`: stop after that many optimiser steps (the schedule is still the full run's, so a cut
+  run is exactly the start of the full one); the partial epoch is not validated and no resume
+  checkpoint is written for it; the report says `cut_short`;
+- on CUDA (or when asked): channels-last memory format for 4-D inputs and the model, and batches
+  copied from pinned memory, asynchronously.
 """
 
 from __future__ import annotations
@@ -43,8 +51,11 @@ CHECKPOINT_FORMAT = "lzbench-trainer/1"
 OPTIMIZERS = ("sgd", "adamw")
 SCHEDULES = ("warmup-cosine", "fidnet-manual", "constant")
 SELECT_ON = {"point": "miou", "pixel": "pixel_miou"}
-# settings that may differ between an interrupted run and its resumption
-_RESUME_FREE = ("device", "amp")
+# settings that may differ between an interrupted run and its resumption (a step limit only says
+# where to stop on the same curve; the memory format and pinning do not change what is computed)
+_RESUME_FREE = ("device", "amp", "max_steps", "channels_last", "pin_memory")
+ESTIMATE_AFTER = 3  # steps timed before the estimate of the whole fit is logged (the first is warm-up)
+GPU_WORK_HOURS = 3.0  # a CPU estimate above this says the run is GPU work
 
 
 @dataclass
@@ -74,6 +85,9 @@ class TrainConfig:
     grad_clip: float | None = None
     steps_per_epoch: int | None = None  # only needed when make_batches returns an unsized iterable
     betas: tuple = field(default=(0.9, 0.999))  # AdamW
+    max_steps: int | None = None  # stop after this many optimiser steps (module docstring)
+    channels_last: bool | None = None  # None: on CUDA only
+    pin_memory: bool | None = None  # None: on CUDA only (pinning needs CUDA)
 
     def __post_init__(self) -> None:
         if self.optimizer not in OPTIMIZERS:
@@ -84,6 +98,8 @@ class TrainConfig:
             raise ValueError(f"unknown select_on {self.select_on!r}; known: {', '.join(SELECT_ON)}")
         if self.epochs < 1 or self.batch_size < 1:
             raise ValueError("epochs and batch_size must be positive")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ValueError(f"max_steps must be at least 1 (or None), got {self.max_steps}")
         self.aux_weights = tuple(self.aux_weights)
         self.betas = tuple(self.betas)
 
@@ -101,6 +117,40 @@ def resolve_device(name: str) -> torch.device:
 LossFn = Callable[..., Tensor | tuple[Tensor, dict[str, float]]]
 
 
+def log_line(message: str) -> None:
+    """The trainers' log: stderr, above a progress bar rather than through it."""
+    from lzbench.progress import progress_write
+
+    progress_write(message)
+
+
+def format_duration(seconds: float) -> str:
+    """ "2 h 05 min", "4 min 10 s", "12.3 s"."""
+    if seconds >= 3600:
+        h, m = divmod(int(round(seconds / 60)), 60)
+        return f"{h} h {m:02d} min"
+    if seconds >= 60:
+        m, sec = divmod(int(round(seconds)), 60)
+        return f"{m} min {sec:02d} s"
+    return f"{seconds:.1f} s"
+
+
+def estimate_line(total_steps: int, step_seconds: float, device: torch.device, epochs: int) -> str:
+    """The cost of a fit in words, with the advice to move it to a GPU when a CPU would take hours."""
+    total = total_steps * step_seconds
+    line = (
+        f"train: estimated {total_steps:,} steps ({epochs} epochs) x {step_seconds:.3g} s/step "
+        f"= {format_duration(total)} on {device.type} (validation not included)"
+    )
+    if device.type == "cpu" and total > GPU_WORK_HOURS * 3600:
+        line += (
+            f"; over {GPU_WORK_HOURS:g} h on a CPU, this is GPU work: add --device cuda on a GPU node, "
+            "or use several GPUs with torchrun --standalone --nproc-per-node=N -m lzbench train ... "
+            "--device cuda (docs/running.md); --set max_steps=N stops early for a smoke run"
+        )
+    return line
+
+
 class Trainer:
     def __init__(
         self,
@@ -111,12 +161,23 @@ class Trainer:
         *,
         loss_fn: LossFn | None = None,
         dist: DistContext | None = None,
+        log: Callable[[str], None] | None = None,
     ):
         self.config = config
+        self.log = log or log_line
         self.dist = dist if dist is not None else DistContext.from_env()
         self.device = self.dist.device_for(resolve_device(config.device))
         self.dist.setup(self.device)
+        self.channels_last = bool(
+            config.channels_last if config.channels_last is not None else self.device.type == "cuda"
+        )
+        self.pin_memory = bool(
+            (config.pin_memory if config.pin_memory is not None else self.device.type == "cuda")
+            and torch.cuda.is_available()
+        )
         self.model = model.to(self.device)
+        if self.channels_last:
+            self.model = self.model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
         self.train_model = self.dist.wrap(self.model, self.device)  # DDP under torchrun, else the model
         self.ignore_index = ignore_index
         self.class_weights = torch.as_tensor(class_weights, dtype=torch.float32)
@@ -162,7 +223,14 @@ class Trainer:
         return WarmupCosineRestarts(cfg.min_lr, cfg.lr, warmup_steps, cycle_steps, cfg.t_mult, cfg.gamma)
 
     def _to_device(self, x: Any) -> Any:
-        return x.to(self.device, non_blocking=True) if isinstance(x, Tensor) else x
+        if not isinstance(x, Tensor):
+            return x
+        if self.pin_memory and x.device.type == "cpu":
+            x = x.pin_memory()  # so the copy below runs asynchronously
+        x = x.to(self.device, non_blocking=True)
+        if self.channels_last and x.dim() == 4 and x.is_floating_point():
+            x = x.contiguous(memory_format=torch.channels_last)
+        return x
 
     def _loss(self, outputs: Any, labels: Tensor, extras: Sequence[Any]) -> tuple[Tensor, dict[str, float]]:
         result = self.loss_fn(outputs, labels, *extras)
@@ -241,7 +309,7 @@ class Trainer:
         make_batches(epoch) yields (inputs, labels, *extras) batches (extras go to loss_fn);
         validate(model) (model in eval mode) returns {"miou": point-level, "pixel_miou": ..., ...}.
         """
-        from tqdm.auto import tqdm
+        from lzbench.progress import progress_bar
 
         cfg = self.config
         key = SELECT_ON[cfg.select_on]
@@ -266,18 +334,20 @@ class Trainer:
 
         schedule = None if steps_per_epoch is None else self.make_schedule(steps_per_epoch)
         total = None if steps_per_epoch is None else cfg.epochs * steps_per_epoch
-        bar = tqdm(
-            total=total,
-            initial=step,
-            disable=not (progress and self.dist.is_main),
-            desc="train",
-            unit="it",
-            leave=False,
+        bar = progress_bar(
+            total=total, initial=step, enabled=progress and self.dist.is_main, desc="train", unit="step", leave=False
         )
         last_loss = math.nan
+        cut_short, step_seconds, estimated = False, None, None
+        run_steps = 0  # steps taken by this call (not counting a resumed run's earlier ones)
+        step_times: list[float] = []
         try:
             for epoch in range(start_epoch, cfg.epochs):
+                if cfg.max_steps is not None and step >= cfg.max_steps:
+                    cut_short = True
+                    break
                 t0 = time.perf_counter()
+                bar.set_description(f"train epoch {epoch + 1}/{cfg.epochs}")
                 torch.manual_seed(cfg.seed + epoch)
                 batches = make_batches(epoch)
                 if steps_per_epoch is None:
@@ -294,6 +364,7 @@ class Trainer:
                 losses: list[float] = []
                 parts_sum: dict[str, float] = {}
                 assert schedule is not None  # made from steps_per_epoch by now
+                t_step = time.perf_counter()
                 for batch in batches:
                     inputs, labels, *extras = (self._to_device(b) for b in batch)
                     lr = schedule.lr_at(step)
@@ -303,6 +374,19 @@ class Trainer:
                     for k, v in parts.items():
                         parts_sum[k] = parts_sum.get(k, 0.0) + v
                     step += 1
+                    run_steps += 1
+                    now = time.perf_counter()
+                    step_times.append(now - t_step)  # batch building included: what the fit will cost
+                    t_step = now
+                    limit_hit = cfg.max_steps is not None and step >= cfg.max_steps
+                    if estimated is None and (len(step_times) >= ESTIMATE_AFTER or limit_hit):
+                        # the first step pays for lazy initialisation: time the later ones when there are
+                        timed = step_times[1:] or step_times
+                        step_seconds = sum(timed) / len(timed)
+                        total_steps = cfg.epochs * steps_per_epoch
+                        estimated = total_steps * step_seconds
+                        if self.dist.is_main:
+                            self.log(estimate_line(total_steps, step_seconds, self.device, cfg.epochs))
                     bar.update(1)
                     bar.set_postfix(
                         epoch=epoch,
@@ -310,6 +394,8 @@ class Trainer:
                         lr=f"{lr:.2e}",
                         val_miou=f"{best_score:.3f}" if best_epoch >= 0 else "-",
                     )
+                    if limit_hit:
+                        break
                 if not losses:
                     raise DataError(None, f"epoch {epoch} had no training batches")
                 last_loss = self.dist.mean(sum(losses) / len(losses))
@@ -319,6 +405,14 @@ class Trainer:
                     "lr": lr,
                     **{k: v / len(losses) for k, v in parts_sum.items()},
                 }
+                if cfg.max_steps is not None and step >= cfg.max_steps and len(losses) < steps_per_epoch:
+                    # a partial epoch: not validated, no resume checkpoint (module docstring)
+                    cut_short = True
+                    seconds += time.perf_counter() - t0
+                    self.history.append({**record, "seconds": seconds, "cut_short": True, "steps": step})
+                    if self.dist.is_main:
+                        self.log(f"train: stopped after {step} steps (max_steps={cfg.max_steps}), in epoch {epoch + 1}")
+                    break
                 if validate is not None:
                     metrics = None
                     if self.dist.is_main:  # one rank validates; all select the same best epoch
@@ -382,6 +476,11 @@ class Trainer:
             "device": str(self.device),
             "amp": self.use_amp,
             "world_size": world,
+            "cut_short": cut_short,
+            "max_steps": cfg.max_steps,
+            "step_seconds": step_seconds,
+            "estimated_seconds": estimated,
+            "channels_last": self.channels_last,
             "history": copy.deepcopy(self.history),
         }
 

@@ -27,7 +27,7 @@ lowest mapped point; x and y run from -size/2 to +size/2.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sized
 from dataclasses import dataclass, field
 from typing import cast
 
@@ -331,12 +331,10 @@ def build_map(
 ) -> PointMap:
     """A compacted `PointMap` of all `frames` (options: cell, scan_period, voxel, sequence)."""
     pmap = PointMap(**map_options)
-    it = frames
-    if progress:
-        from tqdm import tqdm
+    from lzbench.progress import progress_bar
 
-        it = tqdm(frames, desc="map", unit="scan")
-    for frame in it:
+    total = len(frames) if isinstance(frames, Sized) else None
+    for frame in progress_bar(frames, enabled=progress, total=total, desc=f"map {pmap.sequence}", unit="scan"):
         if pmap.sequence == "00" and "sequence" not in map_options:
             pmap.sequence = frame.sequence
         pmap.add(frame, motion_compensate=motion_compensate)

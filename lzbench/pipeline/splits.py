@@ -11,13 +11,25 @@
 
 Each split's maps are built once per process and kept, with the crops, in a small in-memory cache
 keyed by the dataset (class, name, root, scale, seed, splits); `clear_cache()` empties it.
+
+Streamed splits (`--scale paper`, or `stream=True`): the crops go to the on-disk crop cache
+(`lzbench.pipeline.cropcache`) instead, built one sequence's map at a time, each crop written as it
+is cut, no map kept afterwards; `map_crops` then returns a lazy, memory-mapped `CachedCrops`. The
+crops are the same as the in-memory path's, in the same order (tests/test_cropcache.py), and a later
+process reads them back instead of rebuilding the maps.
 """
 
 from __future__ import annotations
 
+import time
+from collections.abc import Iterator, Sequence
+from typing import Any
+
 import numpy as np
 
 from lzbench.dataset import Dataset
+from lzbench.errors import DataError
+from lzbench.pipeline import cropcache
 from lzbench.pipeline.crop import algorithm1_steps, stream_crops, training_crops
 from lzbench.pipeline.mapping import PointMap, build_map
 from lzbench.scales import Scale
@@ -26,7 +38,8 @@ from lzbench.types import Crop, Frame
 LAG = 10  # Algorithm 1's pose lag
 
 _MAPS: dict[tuple, PointMap] = {}
-_CROPS: dict[tuple, list[Crop]] = {}
+_CROPS: dict[tuple, Sequence[Crop]] = {}
+STREAMED_SCALES = ("paper",)  # scales whose crops go through the on-disk crop cache
 
 
 def clear_cache() -> None:
@@ -61,8 +74,15 @@ def _even_counts(n: int, parts: int) -> list[int]:
     return [n // parts + (1 if i < n % parts else 0) for i in range(parts)]
 
 
-def map_crops(dataset: Dataset, split: str, scale: Scale, seed: int = 0) -> list[Crop]:
-    """Training crops (split "train") or Algorithm-1 crops (any other split); module docstring."""
+def map_crops(
+    dataset: Dataset, split: str, scale: Scale, seed: int = 0, *, stream: bool | None = None, progress: bool = False
+) -> Sequence[Crop]:
+    """Training crops (split "train") or Algorithm-1 crops (any other split); module docstring.
+
+    `stream` (default: the scale is in STREAMED_SCALES) goes through the on-disk crop cache.
+    """
+    if stream is None:
+        stream = scale.name in STREAMED_SCALES
     key = (
         _dataset_key(dataset),
         split,
@@ -72,16 +92,78 @@ def map_crops(dataset: Dataset, split: str, scale: Scale, seed: int = 0) -> list
         scale.min_crop_points,
         scale.crop_size_m,
         seed if split == "train" else None,
+        stream,
     )
     if key in _CROPS:
         return _CROPS[key]
+    if stream:
+        _CROPS[key] = _cached_crops(dataset, split, scale, seed, progress)
+        return _CROPS[key]
+    crops = list(cut_crops(dataset, split, scale, seed, keep_maps=True))
+    _CROPS[key] = crops
+    return crops
+
+
+def crop_material(dataset: Dataset, split: str, scale: Scale, seed: int) -> dict[str, Any]:
+    """What a cached split is keyed by: the data, the crop settings, the seed of random crops."""
+    return {
+        "card": dataset.card(),
+        "root": str(dataset.ensure_ready()),
+        "splits": repr(getattr(dataset, "_splits", None)),
+        "split": split,
+        "scale": scale.name,
+        "train_crops": scale.train_crops,
+        "val_crops": scale.val_crops,
+        "min_crop_points": scale.min_crop_points,
+        "crop_size_m": scale.crop_size_m,
+        "lag": LAG,
+        "seed": seed if split == "train" else None,
+    }
+
+
+def _cached_crops(dataset: Dataset, split: str, scale: Scale, seed: int, progress: bool) -> cropcache.CachedCrops:
+    from lzbench.progress import progress_bar, progress_write
+
+    material = crop_material(dataset, split, scale, seed)
+    folder = cropcache.split_dir(dataset.name or "dataset", scale.name, split, material)
+    total = scale.train_crops if split == "train" else scale.val_crops
+
+    def build() -> Iterator[Crop]:
+        progress_write(f"cutting {total} {split} crops of {dataset.name} into the crop cache {folder}")
+        crops = cut_crops(dataset, split, scale, seed, keep_maps=False, progress=progress)
+        return iter(progress_bar(crops, enabled=progress, total=total, desc=f"crops ({split})", unit="crop"))
+
+    return cropcache.open_or_build(folder, material, build, log=progress_write)
+
+
+def cut_crops(
+    dataset: Dataset, split: str, scale: Scale, seed: int, keep_maps: bool, progress: bool = False
+) -> Iterator[Crop]:
+    """The split's crops in order, numbered; `keep_maps=False` builds one map at a time and keeps none."""
+    i = 0
+    for crop in _raw_crops(dataset, split, scale, seed, keep_maps, progress):
+        crop.index = i
+        i += 1
+        yield crop
+
+
+def _raw_crops(
+    dataset: Dataset, split: str, scale: Scale, seed: int, keep_maps: bool, progress: bool
+) -> Iterator[Crop]:
     seqs = dataset.sequences(split)
     size = (scale.crop_size_m, scale.crop_size_m)
-    crops: list[Crop] = []
     if split == "train":
         for j, (seq, n) in enumerate(zip(seqs, _even_counts(scale.train_crops, len(seqs)))):
-            pmap = split_map(dataset, split, seq.name)
-            crops += training_crops(pmap, n, size=size, min_points=scale.min_crop_points, seed=seed * 1009 + j)
+            if keep_maps:
+                pmap = split_map(dataset, split, seq.name)
+            else:  # built for this sequence's crops only, then dropped
+                pmap = build_map(seq.frames(labels=True), progress=progress, sequence=seq.name)
+            crop_seed = seed * 1009 + j
+            if keep_maps:
+                yield from training_crops(pmap, n, size=size, min_points=scale.min_crop_points, seed=crop_seed)
+            else:  # one crop alive at a time: a paper-scale sequence's 240 crops are ~5 GB together
+                yield from iter_training_crops(pmap, n, size=size, min_points=scale.min_crop_points, seed=crop_seed)
+            del pmap
     else:
         steps = [(s, k) for s in range(len(seqs)) for k, _ in algorithm1_steps(len(seqs[s]), LAG)]
         if steps:
@@ -91,18 +173,47 @@ def map_crops(dataset: Dataset, split: str, scale: Scale, seed: int = 0) -> list
                 at = [k for (ws, k) in wanted if ws == s]
                 pmap = PointMap(sequence=seq.name)
                 if at:
-                    # the stream adds every frame, so the map is complete afterwards: keep it
-                    crops += [
-                        c
-                        for c in stream_crops(seq.frames(labels=True), size=size, lag=LAG, at=at, pmap=pmap)
-                        if len(c.cloud)
-                    ]
-                    pmap.compact()
-                    _MAPS.setdefault((_dataset_key(dataset), split, seq.name), pmap)
-    for i, c in enumerate(crops):
-        c.index = i
-    _CROPS[key] = crops
-    return crops
+                    for c in stream_crops(seq.frames(labels=True), size=size, lag=LAG, at=at, pmap=pmap):
+                        if len(c.cloud):
+                            yield c
+                    if keep_maps:  # the stream adds every frame, so the map is complete afterwards: keep it
+                        pmap.compact()
+                        _MAPS.setdefault((_dataset_key(dataset), split, seq.name), pmap)
+
+
+def iter_training_crops(
+    pmap: PointMap, n: int, size: tuple[float, float], min_points: int, seed: int
+) -> Iterator[Crop]:
+    """`crop.training_crops` one crop at a time: the same draws from the same generator, the same crops.
+
+    training_crops returns its list only when all are cut; this yields each as it is accepted, so a
+    consumer that writes it to the crop cache holds one. tests/test_cropcache.py checks the two agree.
+    """
+    if n <= 0:
+        return
+    sx, sy = float(size[0]), float(size[1])
+    x0, x1, y0, y1, _, _ = pmap.bounds
+    lo_x, hi_x = (x0 + sx / 2, x1 - sx / 2) if x1 - x0 > sx else ((x0 + x1) / 2,) * 2
+    lo_y, hi_y = (y0 + sy / 2, y1 - sy / 2) if y1 - y0 > sy else ((y0 + y1) / 2,) * 2
+    rng = np.random.default_rng(seed)
+    accepted = 0
+    for _ in range(50 * n + 100):
+        centre = np.array([rng.uniform(lo_x, hi_x), rng.uniform(lo_y, hi_y), 0.0])
+        t0 = time.perf_counter()
+        cloud = pmap.crop_box(centre[:2], (sx, sy))
+        ms = (time.perf_counter() - t0) * 1e3
+        if len(cloud) >= min_points:
+            centre[2] = cloud.origin[2]
+            yield Crop(cloud=cloud, centre=centre, size=(sx, sy), index=accepted, sequence=pmap.sequence, crop_ms=ms)
+            accepted += 1
+            if accepted == n:
+                return
+    raise DataError(
+        None,
+        f"only {accepted} of {n} random {sx:g} x {sy:g} m crops reached {min_points:,} points in "
+        f"{50 * n + 100} draws (the map of sequence {pmap.sequence} has {len(pmap):,} points); "
+        "lower min_points or use a denser map",
+    )
 
 
 def raw_scans(dataset: Dataset, split: str, scale: Scale) -> list[Frame]:

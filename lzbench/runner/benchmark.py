@@ -42,7 +42,7 @@ from lzbench.runner.evaluate import (
 )
 from lzbench.runner.fit import BuiltMethod, FitRunner, build_method
 from lzbench.runner.plan import Cell, plan_cells, shard_cells
-from lzbench.runner.sources import DataSource, EvalItem, PipelineSource
+from lzbench.runner.sources import DataSource, EvalItem, PipelineSource, clouds_of
 from lzbench.runner.store import ResultsStore
 from lzbench.scales import get_scale
 from lzbench.timing import fix_threads, summarise, write_timing_csv
@@ -98,7 +98,7 @@ class Benchmark:
                 raise UnknownNameError("backend", b, known_backends)
         self.method_classes = {m: get_method_class(m) for m in config.methods}
         check_dataset_slugs(config.datasets)  # again in run(), with the datasets a resumed OUT holds
-        self.source: DataSource = source or PipelineSource()
+        self.source: DataSource = source or PipelineSource(progress=config.progress)
         self.site_fn: SiteFn | None = default_site_fn() if site_fn == "auto" else site_fn
         self.log: Callable[[str], None] = log or progress_write
         self.folder = RunFolder(config.out)
@@ -235,7 +235,7 @@ class Benchmark:
         val = self.source.items(dataset, kind, "val", self.scale, seed)
         if not train or not val:
             raise DataError(None, f"dataset {dname} gave {len(train)} train and {len(val)} val clouds for {kind}")
-        fit = self.fitter.run(built, [i.cloud for i in train], [i.cloud for i in val])
+        fit = self.fitter.run(built, clouds_of(train), clouds_of(val))
         how = "cached" if fit.get("cached") else "fitted now"
         self.log(f"{mname} / {dname} / seed {seed}: checkpoint {fit.get('checkpoint')} ({how})")
         eval_rel = self._write_eval(dataset, dname, kind, val, seed)

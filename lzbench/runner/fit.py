@@ -105,7 +105,11 @@ class FitRunner:
                 return {**cached, "cached": True, "checkpoint": str(path)}
         self.fits += 1
         t0 = time.perf_counter()
-        report = method.fit(list(train), list(val), progress=self.progress) or {}
+        # clouds from the crop cache (`--scale paper`) are handed on as a view that maps each crop
+        # afresh, so a pass over all of them holds one crop's pages (lzbench.pipeline.cropcache)
+        from lzbench.pipeline.cropcache import lazy_clouds
+
+        report = method.fit(lazy_clouds(train), lazy_clouds(val), progress=self.progress) or {}
         seconds = time.perf_counter() - t0
         fit = {
             **{k: v for k, v in report.items() if k != "seconds"},
@@ -114,6 +118,8 @@ class FitRunner:
             "val_crops": len(val),
             "checkpoint_key": key,
         }
+        if method.learned:  # a run stopped by max_steps says so in results.json's `fit`
+            fit["cut_short"] = bool(report.get("cut_short", False))
         blob = {
             "method": method.name,
             "config": method.config(),

@@ -1,15 +1,21 @@
-"""The clouds a method is fitted and scored on: map crops or raw scans, from the pipeline."""
+"""The clouds a method is fitted and scored on: map crops or raw scans, from the pipeline.
+
+At a streamed scale (`--scale paper`) the map crops come from the on-disk crop cache and
+`PipelineSource.items` returns a lazy `CropItems`: each item is built when indexed, its cloud
+memory-mapped, so neither fitting nor evaluation holds every crop in memory.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, overload
 
 import numpy as np
 
 from lzbench.dataset import Dataset
 from lzbench.scales import Scale
-from lzbench.types import PointCloud
+from lzbench.types import Crop, PointCloud
 
 
 @dataclass
@@ -23,24 +29,88 @@ class EvalItem:
     gravity: np.ndarray | None = None  # (3, 3) rotation into a gravity-aligned frame (raw scans)
 
 
+def crop_item(crop: Crop, i: int) -> EvalItem:
+    pose = np.eye(4)
+    pose[:3, 3] = crop.cloud.origin
+    return EvalItem(crop.cloud, i, float(crop.crop_ms), pose)
+
+
+class CropItems(Sequence[EvalItem]):
+    """EvalItems over a sequence of crops, made when indexed (nothing is kept between calls)."""
+
+    def __init__(self, crops: Sequence[Crop]):
+        self.crops = crops
+
+    def __len__(self) -> int:
+        return len(self.crops)
+
+    @overload
+    def __getitem__(self, i: int) -> EvalItem: ...
+    @overload
+    def __getitem__(self, i: slice) -> list[EvalItem]: ...
+    def __getitem__(self, i: int | slice) -> EvalItem | list[EvalItem]:
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        n = len(self.crops)
+        if not -n <= i < n:
+            raise IndexError(i)
+        return crop_item(self.crops[i], i % n)
+
+    def __iter__(self) -> Iterator[EvalItem]:
+        for i in range(len(self)):
+            yield self[i]
+
+
 class DataSource(Protocol):
-    def items(self, dataset: Dataset, input_kind: str, split: str, scale: Scale, seed: int) -> list[EvalItem]: ...
+    def items(self, dataset: Dataset, input_kind: str, split: str, scale: Scale, seed: int) -> Sequence[EvalItem]: ...
 
 
 class PipelineSource:
     """The real thing: map crops or raw scans from lzbench.pipeline.splits (docs/contracts.md)."""
 
-    def items(self, dataset: Dataset, input_kind: str, split: str, scale: Scale, seed: int) -> list[EvalItem]:
+    def __init__(self, progress: bool = False):
+        self.progress = progress  # bars for the map and crop stages of a streamed split
+
+    def items(self, dataset: Dataset, input_kind: str, split: str, scale: Scale, seed: int) -> Sequence[EvalItem]:
         from lzbench.pipeline import splits
 
         if input_kind == "map-crop":
-            out = []
-            for i, crop in enumerate(splits.map_crops(dataset, split, scale, seed)):
-                pose = np.eye(4)
-                pose[:3, 3] = crop.cloud.origin
-                out.append(EvalItem(crop.cloud, i, float(crop.crop_ms), pose))
-            return out
+            crops = splits.map_crops(dataset, split, scale, seed, progress=self.progress)
+            if isinstance(crops, list):  # in memory already: the items as a list, as before
+                return [crop_item(c, i) for i, c in enumerate(crops)]
+            return CropItems(crops)
         return [
             EvalItem(f.cloud, i, 0.0, f.pose, f.pose[:3, :3])
             for i, f in enumerate(splits.raw_scans(dataset, split, scale))
         ]
+
+
+class ItemClouds(Sequence[PointCloud]):
+    """The clouds of lazy items, each made when indexed: `[i.cloud for i in items]` without the list."""
+
+    def __init__(self, items: Sequence[EvalItem]):
+        self.items = items
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    @overload
+    def __getitem__(self, i: int) -> PointCloud: ...
+    @overload
+    def __getitem__(self, i: slice) -> list[PointCloud]: ...
+    def __getitem__(self, i: int | slice) -> PointCloud | list[PointCloud]:
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        return self.items[i].cloud
+
+    def __iter__(self) -> Iterator[PointCloud]:
+        for i in range(len(self)):
+            yield self[i]
+
+
+def clouds_of(items: Sequence[EvalItem]) -> Sequence[PointCloud]:
+    """The items' clouds for `FitRunner.run`: a list for in-memory items (as before), a lazy view of
+    streamed ones, so no caller keeps every crop of a paper-scale split mapped at once."""
+    if isinstance(items, list):
+        return [i.cloud for i in items]
+    return ItemClouds(items)
