@@ -35,7 +35,7 @@ from typing import Any, ClassVar, Literal, Self, TypeVar, Union, cast, get_args,
 import numpy as np
 
 from lzbench.errors import DataError, OptionError
-from lzbench.types import NON_LZ, PointCloud
+from lzbench.types import LZ, NON_LZ, PointCloud
 
 INPUT_KINDS = ("map-crop", "raw-scan")
 
@@ -86,13 +86,20 @@ class LearnedOptions(MethodOptions):
     state as the fit, and record `cut_short: true` and the steps in the fit report (results.json's
     `fit`). For smoke runs of a big configuration (`make paper-smoke`); left out of `config()` while
     None, so the checkpoints of full runs keep their keys.
+
+    `micro_batch`: gradient accumulation, each batch run as slices of at most this many samples
+    (`lzbench.nn.trainer` module docstring: BatchNorm sees each slice's statistics). Taken by the
+    methods that train through `lzbench.nn.trainer.Trainer`; None: the whole batch at once.
     """
 
     max_steps: int | None = option(None, omit_none=True)
+    micro_batch: int | None = option(None, omit_none=True)
 
     def complete(self, method: str) -> Self:
         if self.max_steps is not None and self.max_steps < 1:
             raise OptionError(method, "max_steps", f"must be at least 1 (or None), got {self.max_steps}")
+        if self.micro_batch is not None and self.micro_batch < 1:
+            raise OptionError(method, "micro_batch", f"must be at least 1 (or None), got {self.micro_batch}")
         return self
 
 
@@ -302,6 +309,32 @@ class Method(ABC):
         check_cloud(cloud)
         inputs = self.prepare(cloud)
         return self.finish(self.forward(inputs), inputs, cloud)
+
+    def scores(self, outputs: Any, inputs: dict[str, Any], cloud: PointCloud) -> np.ndarray | None:
+        """(N,) float32 LZ score in [0, 1] per point from `forward`'s outputs, or None: no score.
+
+        A method that overrides it should make `score > 0.5` agree with `finish`'s label LZ (docs/contracts.md).
+        Only `predict_scores` calls it, so `predict` and the timed path never pay for it.
+        """
+        return None
+
+    def predict_scores(self, cloud: PointCloud) -> tuple[np.ndarray, np.ndarray]:
+        """(labels (N,) uint8, scores (N,) float32 P(LZ) in [0, 1]) from one pass through the stages.
+
+        The labels are exactly `predict(cloud)`'s. The scores are the method's `scores` hook; where
+        that gives None (the default, e.g. convpoint) they come from the labels: 1.0 LZ, 0.0 otherwise.
+        """
+        check_cloud(cloud)
+        inputs = self.prepare(cloud)
+        outputs = self.forward(inputs)
+        labels = self.finish(outputs, inputs, cloud)
+        scores = self.scores(outputs, inputs, cloud)
+        if scores is None:
+            return labels, (labels == LZ).astype(np.float32)
+        scores = np.asarray(scores, np.float32)
+        if scores.shape != labels.shape:
+            raise DataError(None, f"{self.name} scores have shape {scores.shape}, its labels {labels.shape}")
+        return labels, scores
 
     # ---- deployment --------------------------------------------------------------------------
     def network(self):

@@ -11,8 +11,9 @@ The pipeline is `lzbench run`'s (docs/predict.md):
    the map (`lzbench.pipeline.tiles.tile_grid`). Each crop is cut by point index, in the local frame
    `PointMap.crop_box` gives (origin at the box centre and the map's lowest z), so every prediction
    maps back to its input point. Raw-scan methods get each scan in its sensor frame instead;
-4. predict: `method.predict(crop)`, and an LZ score per point: the method's `predict_scores` if it
-   has one, else 1.0 where it said LZ and 0.0 elsewhere (the Method API exposes no probabilities);
+4. predict: `method.predict_scores(crop)`: `predict`'s labels and an LZ score per point from one
+   pass; the method's `scores` hook (P(LZ) of the networks, scherer's margin score), or where it has
+   none 1.0 where it said LZ and 0.0 elsewhere;
 5. stitch: `lzbench.pipeline.tiles.stitch` with the overlap rule (`mean` or `nearest`); points no
    crop holds (withheld points, points far from a trajectory) get label 0 and score NaN;
 6. sites (optional): `lzbench.sites.select_sites` on the predicted labels, shifted into the input's
@@ -276,12 +277,13 @@ class Prediction:
 
 def _labels_and_scores(method: Method, cloud: PointCloud) -> tuple[np.ndarray, np.ndarray]:
     """The method's labels and LZ scores for one cloud (module docstring, step 4)."""
-    predict_scores = getattr(method, "predict_scores", None)
-    if callable(predict_scores):  # a method that exposes probabilities: labels follow them
-        scores = np.asarray(predict_scores(cloud), np.float32)
-        return np.where(scores > 0.5, LZ, NON_LZ).astype(np.uint8), scores
-    labels = np.asarray(method.predict(cloud), np.uint8)
-    return labels, (labels == LZ).astype(np.float32)
+    labels, scores = method.predict_scores(cloud)  # the labels are predict()'s, whatever the scores
+    return np.asarray(labels, np.uint8), np.asarray(scores, np.float32)
+
+
+def score_source(method: Method) -> str:
+    """ "method" where the method has its own `scores` hook, "labels" where scores come from its labels."""
+    return "labels" if type(method).scores is Method.scores else "method"
 
 
 def crop_cloud(cloud: PointCloud, index: np.ndarray, centre_xy: np.ndarray, z0: float) -> PointCloud:
@@ -500,7 +502,7 @@ def summary_record(scene: Scene, pred: Prediction, model: Model, rule: str, cove
         "crop_size_m": model.scale.crop_size_m,
         "overlap_rule": rule,
         "tile_coverage": coverage,
-        "score_source": "predict_scores" if callable(getattr(model.method, "predict_scores", None)) else "labels",
+        "score_source": score_source(model.method),
         "labels": pred.counts(),
         "sites": sites,
         "timings_ms": {"read+map": scene.read_ms, **pred.timings_ms},

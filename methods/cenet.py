@@ -39,6 +39,7 @@ class weights 1 / (frequency + 0.001) from the training split's point labels); s
 from __future__ import annotations
 
 import copy
+import functools
 import hashlib
 import json
 import time
@@ -46,10 +47,11 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from itertools import chain
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal, cast
 
 import numpy as np
 import torch
+from lzbench.methods.lz_scores import agree, knn_scores, lz_probability, own_pixel
 from torch import nn
 
 from lzbench.errors import DataError
@@ -250,6 +252,15 @@ class _CENetMethod(Method):
             labels[labels == UNLABELED] = NON_LZ
         return labels.astype(np.uint8, copy=False)
 
+    def scores(self, outputs: Any, inputs: dict[str, Any], cloud: PointCloud) -> np.ndarray:
+        """P(LZ) per point through the labels' back-projection (lzbench.methods.lz_scores)."""
+        logits = _as_logits(outputs)
+        labels, proj, prob = self.finish(logits, inputs, cloud), inputs["proj"], lz_probability(logits)
+        if cast(Any, self.settings).backproject == "pixel":
+            return agree(own_pixel(prob, proj), labels)
+        vote = functools.partial(self.backproject, proj=proj, cloud=cloud)
+        return agree(knn_scores(prob, self.pixel_labels(logits), labels, proj, vote), labels)
+
     # ---- deployment -------------------------------------------------------------------------------
     def network(self) -> nn.Module:
         if self._deploy is None:
@@ -405,6 +416,7 @@ class _CENetMethod(Method):
             cycle_epochs=s.cycle_epochs,
             prob_clamp=s.prob_clamp,
             max_steps=s.max_steps,
+            micro_batch=s.micro_batch,
         )
         trainer = Trainer(self.model, cfg, weights, ignore_index=UNLABELED)
         checkpoint, temporary = None, False

@@ -44,6 +44,7 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch
+from lzbench.methods.lz_scores import agree, knn_scores, lz_probability, nla_scores
 from torch import nn
 
 from lzbench.method import LearnedOptions, Method, MethodOptions, check_training_clouds, evenly_spaced
@@ -290,6 +291,19 @@ class FiDNet(Method):
         # (never "land here" by default).
         labels[labels == UNLABELED] = NON_LZ
         return labels.astype(np.uint8)
+
+    def scores(self, outputs: Any, inputs: dict[str, Any], cloud: PointCloud) -> np.ndarray:
+        """P(LZ) per point: the score of the pixel its label came from (lzbench.methods.lz_scores)."""
+        logits = np.asarray(outputs[0] if isinstance(outputs, (list, tuple)) else outputs)
+        logits = logits[0] if logits.ndim == 4 else logits
+        labels, proj, prob = self.finish(logits, inputs, cloud), inputs["proj"], lz_probability(logits)
+        if self.settings.backproject == "nla":
+            return agree(nla_scores(prob, proj), labels)
+
+        def vote(image: np.ndarray) -> np.ndarray:  # finish's KNN settings
+            return knn_backproject(image, proj, knn=5, search=5, sigma=1.0, cutoff=1.0, fallback="non-lz")
+
+        return agree(knn_scores(prob, argmax_lz(logits), labels, proj, vote), labels)
 
     def _predict_pixels(self, model: nn.Module, cloud: PointCloud) -> tuple[np.ndarray, Any]:
         inputs = self.prepare(cloud)

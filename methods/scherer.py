@@ -35,6 +35,9 @@ points, moments taken about each cell's corner so the raw sums lose almost nothi
 closed-form plane fits, no loop over cells or points. The labels are those of the former two-pass
 formulation (tests/test_scherer.py checks them on simulated crops).
 
+LZ score (`Method.predict_scores`, `lzbench predict`): `cell_scores`, a logistic of the cell's smallest
+normalised margin to its thresholds, > 0.5 exactly where the cell is LZ; only computed when asked for.
+
 Timing: all of this is per-crop work, so the runner times `prepare` (the plane fits) inside the
 heuristic's inference (`runner.evaluate.whole_method_stages`; docs/running.md).
 """
@@ -276,6 +279,41 @@ def evaluate_rules(stats: CellStats, t: Thresholds) -> np.ndarray:
     )
 
 
+SCORE_TEMPERATURE = 0.1  # a margin of 10 % of a threshold gives score 0.73 (pass) or 0.27 (fail)
+
+
+def cell_scores(stats: CellStats, t: Thresholds, temperature: float = SCORE_TEMPERATURE) -> np.ndarray:
+    """(C,) float32 LZ score per cell: logistic(min over the rules of its normalised margin / temperature).
+
+    Margins (positive where the rule passes): (n - n_min) / max(n_min, 1), (sigma_max - std_z) /
+    sigma_max, (rho_max - residual) / rho_max, (theta_max_deg - slope) / theta_max_deg; a failed plane
+    fit is -inf. A cell passes all rules exactly where the smallest margin is > 0, so score > 0.5
+    exactly where `evaluate_rules` says LZ (nudged past float32 rounding at 0.5 both ways).
+    """
+
+    def margin(slack: np.ndarray, scale: float) -> np.ndarray:
+        return np.asarray(slack, np.float64) / max(abs(float(scale)), 1e-12)
+
+    with np.errstate(invalid="ignore"):  # inf - inf cannot occur: thresholds are finite
+        m = np.minimum.reduce(
+            [
+                margin(stats.n - t.n_min, max(t.n_min, 1.0)),
+                margin(t.sigma_max - stats.std_z, t.sigma_max),
+                np.where(stats.fit_ok, np.inf, -np.inf),
+                margin(t.rho_max - stats.residual, t.rho_max),
+                margin(t.theta_max_deg - stats.slope_deg, t.theta_max_deg),
+            ]
+        )
+    # a NaN statistic fails its rule, as the comparison does; the clip keeps the division finite
+    m = np.clip(np.where(np.isnan(m), -np.inf, m), -1e6, 1e6)
+    score = (1.0 / (1.0 + np.exp(np.clip(-m / temperature, -80.0, 80.0)))).astype(np.float32)
+    passed = evaluate_rules(stats, t)
+    half = np.float32(0.5)
+    score[passed & (score <= half)] = np.nextafter(half, np.float32(1))
+    score[~passed & (score > half)] = half
+    return score
+
+
 def _score(tp_lz: np.ndarray, fp_lz: np.ndarray, total_lz: float, total_non: float, metric: str) -> np.ndarray:
     """mIoU or accuracy from LZ true/false positives (every point is predicted LZ or non-LZ)."""
     tn = total_non - fp_lz
@@ -450,6 +488,11 @@ class Scherer(Method):
     def finish(self, outputs: Any, inputs: dict[str, Any], cloud: PointCloud) -> np.ndarray:
         cell_labels = np.where(np.asarray(outputs, bool), LZ, NON_LZ).astype(np.uint8)
         return cell_labels[inputs["stats"].cell_of_point]
+
+    def scores(self, outputs: Any, inputs: dict[str, Any], cloud: PointCloud) -> np.ndarray:
+        """Each point's cell's margin score (`cell_scores`): > 0.5 exactly where it is labelled LZ."""
+        stats = inputs["stats"]
+        return cell_scores(stats, self.thresholds)[stats.cell_of_point]
 
     # ---- checkpoints --------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:

@@ -91,7 +91,7 @@ def test_a_laz_round_trips_with_every_field_the_crs_and_its_landing_sites(tmp_pa
     assert label[truth["withheld"]].tolist() == [UNLABELED] and np.isnan(score[truth["withheld"]]).all()
     scored = ~truth["withheld"]
     assert set(np.unique(label[scored])) <= {LZ, NON_LZ} and np.isfinite(score[scored]).all()
-    np.testing.assert_array_equal(score[scored], (label[scored] == LZ).astype(np.float32))
+    np.testing.assert_array_equal(score[scored] > 0.5, label[scored] == LZ)  # scherer's margin score (docs/predict.md)
     assert (label[truth["trees"]] == NON_LZ).mean() > 0.9  # the 8 m clutter is not landable
     far = scored & (np.hypot(np.asarray(a.x) - X0 - 15, np.asarray(a.y) - Y0 - 15) < 10)
     assert (label[far] == LZ).mean() > 0.9  # open flat ground is
