@@ -248,6 +248,9 @@ def test_trained_on_fits_once_then_resolves_to_the_cached_checkpoint(tmp_path, c
 
     src = tmp_path / "tile.laz"
     _synthetic_laz(src)
+    # the test session's cache is shared: another test may have fitted this scherer already
+    for row in find_checkpoints(list_checkpoints(cache_dir() / "checkpoints"), "scherer", "holyrood-paradise-sim"):
+        Path(row["path"]).unlink()
     argv = ["--method", "scherer", "--trained-on", "holyrood-paradise-sim", "--scale", "smoke"]
     assert _predict(str(src), *argv, "--out", str(tmp_path / "A")) == 0
     first = capsys.readouterr()

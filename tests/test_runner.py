@@ -186,6 +186,9 @@ def make_tree(root: Path, frames: int = 4) -> Path:
 class FakeSource:
     """Scans as they are: raw scans for raw-scan methods, each scan as a 'crop' for map-crop ones."""
 
+    def __init__(self, progress: bool = False):  # PipelineSource's signature: the runner passes progress
+        self.progress = progress
+
     def items(self, dataset, input_kind, split, scale, seed):
         out = []
         for i, f in enumerate(dataset.frames(split)):
