@@ -68,8 +68,9 @@ baseline: $(STAMP)
 
 # The paper's configuration on this machine (issue 18; not in CI): generate one preset at
 # --scale paper, then PAPER_STEPS training steps of each learned method (`lzbench train --set
-# max_steps=N`), each under an address-space cap, printing every run's peak RSS, wall time and the
-# estimate of the whole fit (docs/perf/paper-scale.md). The crops are cut once into the crop cache.
+# max_steps=N`), each killed if its resident set passes PAPER_CAP_GB, printing every run's peak RSS,
+# wall time and the estimate of the whole fit (docs/perf/paper-scale.md). The crops are cut once into
+# the crop cache. Data generated elsewhere: make paper-smoke PAPER_DATA=/path/to/paper-hp
 PAPER_DATA  ?= .cache/paper-hp
 PAPER_STEPS ?= 2
 PAPER_CAP_GB ?= 12

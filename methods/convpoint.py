@@ -55,7 +55,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal, overload
 
 import numpy as np
 import torch
@@ -63,7 +63,7 @@ import torch.nn.functional as F
 from scipy.spatial import cKDTree
 from torch import nn
 
-from lzbench.errors import OptionError
+from lzbench.errors import DataError, OptionError
 from lzbench.fsutil import atomic_path
 from lzbench.method import LearnedOptions, Method, MethodOptions, check_training_clouds, evenly_spaced, option
 from lzbench.metrics import ConfusionMatrix
@@ -112,6 +112,8 @@ class ConvPointOptions(LearnedOptions):
 
     def complete(self, method: str) -> ConvPointOptions:
         super().complete(method)
+        if self.micro_batch is not None:  # its own training loop, not lzbench.nn.trainer's
+            raise OptionError(method, "micro_batch", "is not supported: convpoint trains each batch at once")
         problem = schedule_problem(self.schedule)
         if problem:
             raise OptionError(method, "schedule", problem)
@@ -245,6 +247,16 @@ class BlockIndex:
         sl = slice(lo, hi)
         keep = (np.abs(self.x[sl] - cx) < half) & (np.abs(self.y[sl] - cy) < half)
         return self.order[sl][keep]
+
+
+def box_members(xy: np.ndarray, cx: float, cy: float, half: float) -> np.ndarray:
+    """``BlockIndex(xy).box(cx, cy, half)`` without building the index: the same indices in the same
+    order (by x, ties by index). One O(N) mask per query instead of an O(N log N) sort kept per
+    crop: what a streamed crop gets, as it is drawn once and dropped (`ConvPoint.fit`). The strict
+    box lies inside the index's x slice, so the mask selects the same points."""
+    x, y = xy[:, 0], xy[:, 1]
+    members = np.flatnonzero((np.abs(x - cx) < half) & (np.abs(y - cy) < half))
+    return members[np.argsort(x[members], kind="stable")]
 
 
 def block_centres(xy: np.ndarray, step: float, grid: str = "reference") -> np.ndarray:
@@ -419,9 +431,12 @@ class ConvPoint(Method):
 
     # ---- training ----------------------------------------------------------------------------
     def _training_batch(
-        self, clouds: list[PointCloud], indexes: list[BlockIndex], rng: np.random.Generator
+        self, clouds: Sequence[PointCloud], indexes: list[BlockIndex] | None, rng: np.random.Generator
     ) -> tuple[np.ndarray, np.ndarray]:
-        """(pts (B, S, 3) float32, targets (B, S) int64 with -100 = ignore) of random rotated blocks."""
+        """(pts (B, S, 3) float32, targets (B, S) int64 with -100 = ignore) of random rotated blocks.
+
+        `indexes` None (streamed clouds): each block's box is one mask over its crop (`box_members`,
+        the same members), so only the crop being drawn from is touched."""
         b, s = int(self.settings.batch_size), int(self.settings.npoints)
         half = float(self.settings.block_size) / 2
         pts = np.empty((b, s, 3), np.float32)
@@ -430,7 +445,11 @@ class ConvPoint(Method):
             c = int(rng.integers(len(clouds)))
             cloud = clouds[c]
             centre = cloud.xyz[int(rng.integers(len(cloud))), :2].astype(np.float64)
-            members = indexes[c].box(centre[0], centre[1], half)  # never empty: holds the centre point
+            # never empty: holds the centre point
+            if indexes is None:
+                members = box_members(np.asarray(cloud.xyz)[:, :2], centre[0], centre[1], half)
+            else:
+                members = indexes[c].box(centre[0], centre[1], half)
             pick = members[rng.integers(0, len(members), s)]
             p = cloud.xyz[pick].astype(np.float64)
             p[:, :2] -= centre
@@ -442,7 +461,7 @@ class ConvPoint(Method):
             tgt[i] = np.where(lab == UNLABELED, -100, lab - 1)
         return pts, tgt
 
-    def _validate(self, model: nn.Module, val: list[PointCloud]) -> dict[str, float]:
+    def _validate(self, model: nn.Module, val: Sequence[PointCloud]) -> dict[str, float]:
         cm = ConfusionMatrix()
         gen = torch.Generator().manual_seed(self.seed)
         for i, cloud in enumerate(val):
@@ -459,11 +478,24 @@ class ConvPoint(Method):
         progress: bool = True,
         workdir: Path | None = None,
     ) -> dict[str, Any]:
-        """Adam + unweighted cross-entropy on random blocks; best state by point-level val mIoU."""
-        train = _labelled(train, "training")
-        val = _limit(_labelled(val, "validation"), self.settings.max_val_crops)
+        """Adam + unweighted cross-entropy on random blocks; best state by point-level val mIoU.
+
+        A list of clouds is checked and indexed up front (a block index per crop), as always. Any
+        other sequence (a streamed split: `lzbench.pipeline.cropcache.LazyClouds` at ``--scale
+        paper``, 480 crops of ~2.5 M points) is only indexed: each crop is checked when first drawn
+        and its blocks are cut by a mask (`box_members`, the same points in the same order, so the
+        same training), so one crop is resident at a time instead of every crop and its index
+        (~18 GB + 24 B/point, docs/perf/paper-scale.md)."""
         start = time.perf_counter()
-        indexes = [BlockIndex(np.asarray(c.xyz)[:, :2]) for c in train]
+        indexes: list[BlockIndex] | None
+        if isinstance(train, list):
+            train = _labelled(train, "training")
+            val = _limit(_labelled(val, "validation"), self.settings.max_val_crops)
+            indexes = [BlockIndex(np.asarray(c.xyz)[:, :2]) for c in train]
+        else:
+            train = _Checked(train, "training crop")
+            val = _Checked(val, "validation crop", self.settings.max_val_crops)
+            indexes = None
         torch.manual_seed(self.seed)
         model = self.model
         opt = torch.optim.Adam(model.parameters(), lr=float(self.settings.lr))
@@ -575,6 +607,42 @@ def _progress(total: int, enabled: bool):
 
 def _labelled(clouds: Sequence[PointCloud], what: str) -> list[PointCloud]:
     return check_training_clouds(clouds, f"{what} crop")
+
+
+class _Checked(Sequence[PointCloud]):
+    """A streamed split's clouds (at most `limit`, evenly spaced), each checked as
+    `check_training_clouds` does when first used, never copied into a list (`ConvPoint.fit`)."""
+
+    def __init__(self, clouds: Sequence[PointCloud], what: str, limit: int | None = None):
+        if not len(clouds):
+            raise DataError(None, f"no {what}s")
+        self.clouds, self.what = clouds, what
+        self.picks: list[int] = _limit(list(range(len(clouds))), limit)
+        self.checked: set[int] = set()
+
+    def __len__(self) -> int:
+        return len(self.picks)
+
+    @overload
+    def __getitem__(self, i: int) -> PointCloud: ...
+    @overload
+    def __getitem__(self, i: slice) -> list[PointCloud]: ...
+    def __getitem__(self, i: int | slice) -> PointCloud | list[PointCloud]:
+        if isinstance(i, slice):
+            return [self[k] for k in range(*i.indices(len(self)))]
+        j = self.picks[i]
+        cloud = self.clouds[j]
+        if j not in self.checked:
+            name = f"{self.what} {j}"
+            if cloud.labels is None:
+                raise DataError(None, f"{name} has no labels")
+            if len(cloud) == 0:
+                raise DataError(None, f"{name} is empty")
+            cloud.validate(name)
+            if cloud.labels.max(initial=0) > NON_LZ:
+                raise DataError(None, f"{name} has labels outside 0/1/2")
+            self.checked.add(j)
+        return cloud
 
 
 _limit = evenly_spaced

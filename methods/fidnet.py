@@ -424,6 +424,7 @@ class FiDNet(Method):
         config = self._train_config()
         config.steps_per_epoch = n_batches
         config.max_steps = self.settings.max_steps  # the report then says cut_short and the steps
+        config.micro_batch = self.settings.micro_batch  # gradient accumulation (LearnedOptions)
         torch.manual_seed(self.seed)
         if self.settings.recipe == "fid":
             loss_fn = FiDLoss(weights)

@@ -4,6 +4,8 @@ short training run on a hand-made crop (flat ground is LZ, rough ground is not).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import pytest
 import torch
@@ -13,6 +15,7 @@ from lzbench.methods.convpoint import (
     SegBig,
     accumulate_block_scores,
     block_centres,
+    box_members,
     fill_unsampled,
 )
 
@@ -151,6 +154,50 @@ def test_block_grid_and_box_queries():
     assert index.box(8.0, 0.0, 8.0).tolist() == [2]
     assert index.box(8.0, -8.0, 8.0).tolist() == [1]  # the box is strict: |y + 8| = 8 is out
     assert sorted(index.box(4.0, 0.0, 20.0).tolist()) == [0, 1, 2, 3]
+
+
+def test_box_members_equals_the_block_index():
+    rng = np.random.default_rng(0)
+    grid = (rng.integers(-400, 400, (4000, 2)) / 25).astype(np.float32)  # ties in x, points on box edges
+    xy = np.concatenate([grid, rng.uniform(-20, 20, (4000, 2)).astype(np.float32)])
+    index = BlockIndex(xy)
+    for k in rng.integers(0, len(xy), 200):
+        cx, cy = xy[k].astype(np.float64)
+        assert np.array_equal(box_members(xy, cx, cy, 8.0), index.box(cx, cy, 8.0))
+
+
+class _View(Sequence[PointCloud]):
+    """Clouds behind an index, not a list: what a streamed (paper-scale) split hands to fit."""
+
+    def __init__(self, clouds: list[PointCloud]):
+        self.clouds = clouds
+
+    def __len__(self) -> int:
+        return len(self.clouds)
+
+    def __getitem__(self, i):  # type: ignore[override]
+        return self.clouds[i]
+
+
+def test_a_streamed_split_trains_exactly_as_a_list():
+    train, val = [rough_and_flat_crop(s) for s in range(3)], [rough_and_flat_crop(9)]
+    states = []
+    for wrap in (list, _View):
+        method = create_method("convpoint", scale="smoke", seed=3, max_steps=3)
+        report = method.fit(wrap(train), wrap(val), progress=False)
+        assert report["steps"] == 3
+        states.append(method.state_dict()["model"])
+    assert all(torch.equal(states[0][k], states[1][k]) for k in states[0])
+
+
+def test_a_streamed_split_names_a_bad_crop_when_drawn():
+    bad = rough_and_flat_crop(0)
+    bad = bad.with_fields(labels=np.full(len(bad), 3, np.uint8))
+    method = create_method("convpoint", scale="smoke", max_steps=1)
+    with pytest.raises(DataError, match="training crop 0 has labels outside 0/1/2"):
+        method.fit(_View([bad]), _View([bad]), progress=False)
+    with pytest.raises(DataError, match="no validation crops"):
+        method.fit(_View([bad]), _View([]), progress=False)
 
 
 def test_prediction_labels_every_point():

@@ -84,6 +84,27 @@ def test_channels_last_trains_on_cpu_too():
     assert _trainer(lambda m: None, epochs=1).channels_last is False  # CPU default: off
 
 
+def test_micro_batches_accumulate_the_whole_batch_gradient():
+    x, labels = _problem(n=6)
+    per_sample_mean = lambda out, y: torch.nn.functional.cross_entropy(out, y)  # noqa: E731  # equal shares
+
+    def one_step(micro: int | None) -> list[torch.Tensor]:
+        torch.manual_seed(0)
+        cfg = TrainConfig(epochs=1, batch_size=6, lr=0.1, micro_batch=micro)
+        t = Trainer(_PixelNet(), cfg, torch.ones(3), loss_fn=per_sample_mean)
+        loss, _ = t.train_step(x, labels)
+        assert np.isfinite(loss)
+        return [p.detach().clone() for p in t.model.parameters()]
+
+    whole, sliced, odd = one_step(None), one_step(2), one_step(4)  # 3 x 2, and 4 + 2 (shares 4/6, 2/6)
+    for a, b, c in zip(whole, sliced, odd):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(a, c, rtol=1e-5, atol=1e-6)
+    assert all(torch.equal(a, b) for a, b in zip(whole, one_step(6)))  # >= the batch: as before
+    with pytest.raises(ValueError, match="micro_batch"):
+        TrainConfig(epochs=1, batch_size=6, lr=0.1, micro_batch=0)
+
+
 @pytest.mark.parametrize("name", ["cenet-ortho", "cenet-spherical", "fidnet", "convpoint"])
 def test_every_learned_method_takes_max_steps(name):
     m = create_method(name, scale="smoke", max_steps=2)
@@ -91,6 +112,15 @@ def test_every_learned_method_takes_max_steps(name):
     assert "max_steps" not in create_method(name, scale="smoke").config()  # full runs keep their keys
     with pytest.raises(OptionError, match="max_steps"):
         create_method(name, scale="smoke", max_steps=0)
+
+
+def test_micro_batch_is_a_method_option():
+    assert create_method("cenet-ortho", scale="smoke", micro_batch=2).config()["micro_batch"] == 2
+    assert "micro_batch" not in create_method("cenet-ortho", scale="smoke").config()  # keys kept
+    with pytest.raises(OptionError, match="micro_batch"):
+        create_method("cenet-ortho", scale="smoke", micro_batch=0)
+    with pytest.raises(OptionError, match="'micro_batch' is not supported"):
+        create_method("convpoint", scale="smoke", micro_batch=2)
 
 
 class CountingClouds(Sequence[PointCloud]):
@@ -125,6 +155,23 @@ def test_cenet_fits_a_streamed_split_one_batch_at_a_time():
     assert report["steps"] == 3 and report["cut_short"] is True
     assert train.most <= TINY["batch_size"] + 1 and val.most <= TINY["batch_size"] + 1
     assert train.live == 0 and val.live == 0
+
+
+def test_convpoint_fits_a_streamed_split_one_crop_at_a_time():
+    from tests.test_convpoint import rough_and_flat_crop
+
+    def crop(seed: int) -> PointCloud:
+        c = rough_and_flat_crop(seed)
+        return c.with_fields(intensity=np.zeros(len(c), np.float32))
+
+    train = CountingClouds([crop(i) for i in range(6)])
+    val = CountingClouds([crop(100 + i) for i in range(3)])
+    m = create_method("convpoint", scale="smoke", seed=0, max_steps=2)
+    report = m.fit(train, val, progress=False)
+    gc.collect()
+    assert report["steps"] == 2 and report["cut_short"] is True and report["train_samples"] == 6
+    assert train.most <= 2 and val.most == 0  # the crop drawn from, and the one before it
+    assert train.live == 0
 
 
 def test_fit_runner_records_the_cut_in_the_fit_report(tmp_path):

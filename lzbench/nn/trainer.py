@@ -25,7 +25,16 @@ What it does, after CENet's `modules/trainer.py` (docs/reference.md §1.5-1.6), 
   run is exactly the start of the full one); the partial epoch is not validated and no resume
   checkpoint is written for it; the report says `cut_short`;
 - on CUDA (or when asked): channels-last memory format for 4-D inputs and the model, and batches
-  copied from pinned memory, asynchronously.
+  copied from pinned memory, asynchronously;
+- `micro_batch`: gradient accumulation. Each batch is run as slices of at most that many samples,
+  each slice's loss scaled by its share of the batch and back-propagated before the next slice runs,
+  so only one slice's activations are alive (CENet at paper scale: ~2.5 GiB per sample in fp32, a
+  batch of 6 as 3 x 2 fits 8 GB). One optimiser step per batch, as before. The gradient equals the
+  whole batch's for a loss that is a mean over samples; it is not exact (1) for BatchNorm, which
+  normalises each slice with its own statistics (and updates its running statistics once per
+  slice), and (2) for losses that are not per-sample means (Lovasz over the batch, a weighted NLL
+  whose weight sum varies between slices). None (or >= the batch size): the whole batch at once,
+  bit-identical to before.
 """
 
 from __future__ import annotations
@@ -53,7 +62,7 @@ SCHEDULES = ("warmup-cosine", "fidnet-manual", "constant")
 SELECT_ON = {"point": "miou", "pixel": "pixel_miou"}
 # settings that may differ between an interrupted run and its resumption (a step limit only says
 # where to stop on the same curve; the memory format and pinning do not change what is computed)
-_RESUME_FREE = ("device", "amp", "max_steps", "channels_last", "pin_memory")
+_RESUME_FREE = ("device", "amp", "max_steps", "channels_last", "pin_memory", "micro_batch")
 ESTIMATE_AFTER = 3  # steps timed before the estimate of the whole fit is logged (the first is warm-up)
 GPU_WORK_HOURS = 3.0  # a CPU estimate above this says the run is GPU work
 
@@ -88,6 +97,7 @@ class TrainConfig:
     max_steps: int | None = None  # stop after this many optimiser steps (module docstring)
     channels_last: bool | None = None  # None: on CUDA only
     pin_memory: bool | None = None  # None: on CUDA only (pinning needs CUDA)
+    micro_batch: int | None = None  # gradient accumulation over slices of this size (module docstring)
 
     def __post_init__(self) -> None:
         if self.optimizer not in OPTIMIZERS:
@@ -100,6 +110,8 @@ class TrainConfig:
             raise ValueError("epochs and batch_size must be positive")
         if self.max_steps is not None and self.max_steps < 1:
             raise ValueError(f"max_steps must be at least 1 (or None), got {self.max_steps}")
+        if self.micro_batch is not None and self.micro_batch < 1:
+            raise ValueError(f"micro_batch must be at least 1 (or None), got {self.micro_batch}")
         self.aux_weights = tuple(self.aux_weights)
         self.betas = tuple(self.betas)
 
@@ -237,20 +249,39 @@ class Trainer:
         return result if isinstance(result, tuple) else (result, {})
 
     def train_step(self, inputs: Tensor, labels: Tensor, *extras: Any) -> tuple[float, dict[str, float]]:
-        """One optimiser step on one batch (the learning rate is set by the caller)."""
+        """One optimiser step on one batch (the learning rate is set by the caller), accumulated over
+        slices of `micro_batch` samples when that is below the batch size (module docstring)."""
         self.optimizer.zero_grad(set_to_none=True)
-        with torch.autocast(self.device.type, dtype=torch.float16, enabled=self.use_amp):
-            outputs = self.train_model(inputs)
-        loss, parts = self._loss(outputs, labels, extras)
-        if not torch.isfinite(loss):
-            raise self._diverged(float(loss.detach()))
-        self.scaler.scale(loss).backward()
+        n, m = int(inputs.shape[0]), self.config.micro_batch
+        if m is None or m >= n:
+            with torch.autocast(self.device.type, dtype=torch.float16, enabled=self.use_amp):
+                outputs = self.train_model(inputs)
+            loss, parts = self._loss(outputs, labels, extras)
+            if not torch.isfinite(loss):
+                raise self._diverged(float(loss.detach()))
+            self.scaler.scale(loss).backward()
+            value = float(loss.detach())
+        else:
+            value, parts = 0.0, {}
+            for s in range(0, n, m):
+                sl, share = slice(s, s + m), (min(n, s + m) - s) / n
+                part_extras = [_slice_batch(e, sl, n) for e in extras]
+                with torch.autocast(self.device.type, dtype=torch.float16, enabled=self.use_amp):
+                    outputs = self.train_model(inputs[sl])
+                loss, sub = self._loss(outputs, labels[sl], part_extras)
+                if not torch.isfinite(loss):
+                    raise self._diverged(float(loss.detach()))
+                self.scaler.scale(loss * share).backward()  # frees this slice's activations
+                value += float(loss.detach()) * share
+                for k, v in sub.items():
+                    parts[k] = parts.get(k, 0.0) + v * share
+                del outputs, loss
         if self.config.grad_clip:
             self.scaler.unscale_(self.optimizer)
             nn.utils.clip_grad_norm_(self.model.parameters(), self.config.grad_clip)
         self.scaler.step(self.optimizer)
         self.scaler.update()
-        return float(loss.detach()), parts
+        return value, parts
 
     def _diverged(self, loss: float) -> TrainingDivergedError:
         """The error for a NaN/inf loss. The datasets' clouds are checked finite (coordinates and
@@ -492,3 +523,10 @@ def _jsonable(obj: Any) -> Any:
     if isinstance(obj, list | tuple):
         return [_jsonable(v) for v in obj]
     return obj
+
+
+def _slice_batch(x: Any, sl: slice, n: int) -> Any:
+    """A per-sample extra (its first dimension the batch's n) sliced with the batch; others as they are."""
+    if isinstance(x, Tensor) and x.dim() > 0 and x.shape[0] == n:
+        return x[sl]
+    return x
