@@ -55,7 +55,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar, Literal, overload
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch
@@ -65,6 +65,7 @@ from torch import nn
 
 from lzbench.errors import DataError, OptionError
 from lzbench.fsutil import atomic_path
+from lzbench.lazyseq import LazySequence
 from lzbench.method import LearnedOptions, Method, MethodOptions, check_training_clouds, evenly_spaced, option
 from lzbench.metrics import ConfusionMatrix
 from lzbench.nn.ptconv import (
@@ -609,7 +610,7 @@ def _labelled(clouds: Sequence[PointCloud], what: str) -> list[PointCloud]:
     return check_training_clouds(clouds, f"{what} crop")
 
 
-class _Checked(Sequence[PointCloud]):
+class _Checked(LazySequence[PointCloud]):
     """A streamed split's clouds (at most `limit`, evenly spaced), each checked as
     `check_training_clouds` does when first used, never copied into a list (`ConvPoint.fit`)."""
 
@@ -623,13 +624,7 @@ class _Checked(Sequence[PointCloud]):
     def __len__(self) -> int:
         return len(self.picks)
 
-    @overload
-    def __getitem__(self, i: int) -> PointCloud: ...
-    @overload
-    def __getitem__(self, i: slice) -> list[PointCloud]: ...
-    def __getitem__(self, i: int | slice) -> PointCloud | list[PointCloud]:
-        if isinstance(i, slice):
-            return [self[k] for k in range(*i.indices(len(self)))]
+    def item(self, i: int) -> PointCloud:
         j = self.picks[i]
         cloud = self.clouds[j]
         if j not in self.checked:

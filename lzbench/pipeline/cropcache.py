@@ -29,14 +29,15 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
-from typing import Any, overload
+from typing import Any
 
 import numpy as np
 
 from lzbench.errors import DataError
 from lzbench.fsutil import atomic_dir, cache_dir, write_json
+from lzbench.lazyseq import LazySequence
 from lzbench.types import Crop, PointCloud
 
 FORMAT = "lzbench-crops/1"
@@ -91,7 +92,7 @@ def write_crops(folder: Path, crops: Iterable[Crop], material: dict[str, Any], r
     return len(entries)
 
 
-class CachedCrops(Sequence[Crop]):
+class CachedCrops(LazySequence[Crop]):
     """The crops of one cached split, loaded lazily and memory-mapped (module docstring).
 
     Indexing returns a new `Crop` whose arrays map the files read-only: nothing is read until a
@@ -125,17 +126,7 @@ class CachedCrops(Sequence[Crop]):
     def __len__(self) -> int:
         return len(self.entries)
 
-    @overload
-    def __getitem__(self, i: int) -> Crop: ...
-    @overload
-    def __getitem__(self, i: slice) -> list[Crop]: ...
-    def __getitem__(self, i: int | slice) -> Crop | list[Crop]:
-        if isinstance(i, slice):
-            return [self[j] for j in range(*i.indices(len(self)))]
-        n = len(self.entries)
-        if not -n <= i < n:
-            raise IndexError(i)
-        i = i % n
+    def item(self, i: int) -> Crop:
         e = self.entries[i]
         arrays = {what: self._load(i, what, e["points"]) for what in e["files"]}
         cloud = PointCloud(arrays.pop("xyz"), origin=np.asarray(e["origin"], np.float64), **arrays)
@@ -150,10 +141,6 @@ class CachedCrops(Sequence[Crop]):
             sequence=str(e["sequence"]),
             crop_ms=float(e["crop_ms"]),
         )
-
-    def __iter__(self) -> Iterator[Crop]:
-        for i in range(len(self)):
-            yield self[i]
 
     def _load(self, i: int, what: str, points: int) -> np.ndarray:
         path = _file(self.folder, i, what)
@@ -196,7 +183,7 @@ def open_or_build(
     return cached
 
 
-class LazyClouds(Sequence[PointCloud]):
+class LazyClouds(LazySequence[PointCloud]):
     """Cached clouds by reference: each access maps the crop's files afresh, and drops them after.
 
     A list of memory-mapped clouds keeps every mapping alive, and every page a pass over the data
@@ -212,21 +199,11 @@ class LazyClouds(Sequence[PointCloud]):
     def __len__(self) -> int:
         return len(self.refs)
 
-    @overload
-    def __getitem__(self, i: int) -> PointCloud: ...
-    @overload
-    def __getitem__(self, i: slice) -> list[PointCloud]: ...
-    def __getitem__(self, i: int | slice) -> PointCloud | list[PointCloud]:
-        if isinstance(i, slice):
-            return [self[j] for j in range(*i.indices(len(self)))]
+    def item(self, i: int) -> PointCloud:
         folder, k = self.refs[i]
         if folder not in self._splits:
             self._splits[folder] = CachedCrops(Path(folder))
         return self._splits[folder][k].cloud
-
-    def __iter__(self) -> Iterator[PointCloud]:
-        for i in range(len(self)):
-            yield self[i]
 
 
 def lazy_clouds(clouds: Sequence[PointCloud]) -> Sequence[PointCloud]:

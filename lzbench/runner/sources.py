@@ -7,13 +7,14 @@ memory-mapped, so neither fitting nor evaluation holds every crop in memory.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol, overload
+from typing import Protocol
 
 import numpy as np
 
 from lzbench.dataset import Dataset
+from lzbench.lazyseq import LazySequence
 from lzbench.scales import Scale
 from lzbench.types import Crop, PointCloud
 
@@ -35,7 +36,7 @@ def crop_item(crop: Crop, i: int) -> EvalItem:
     return EvalItem(crop.cloud, i, float(crop.crop_ms), pose)
 
 
-class CropItems(Sequence[EvalItem]):
+class CropItems(LazySequence[EvalItem]):
     """EvalItems over a sequence of crops, made when indexed (nothing is kept between calls)."""
 
     def __init__(self, crops: Sequence[Crop]):
@@ -44,21 +45,8 @@ class CropItems(Sequence[EvalItem]):
     def __len__(self) -> int:
         return len(self.crops)
 
-    @overload
-    def __getitem__(self, i: int) -> EvalItem: ...
-    @overload
-    def __getitem__(self, i: slice) -> list[EvalItem]: ...
-    def __getitem__(self, i: int | slice) -> EvalItem | list[EvalItem]:
-        if isinstance(i, slice):
-            return [self[j] for j in range(*i.indices(len(self)))]
-        n = len(self.crops)
-        if not -n <= i < n:
-            raise IndexError(i)
-        return crop_item(self.crops[i], i % n)
-
-    def __iter__(self) -> Iterator[EvalItem]:
-        for i in range(len(self)):
-            yield self[i]
+    def item(self, i: int) -> EvalItem:
+        return crop_item(self.crops[i], i)
 
 
 class DataSource(Protocol):
@@ -85,7 +73,7 @@ class PipelineSource:
         ]
 
 
-class ItemClouds(Sequence[PointCloud]):
+class ItemClouds(LazySequence[PointCloud]):
     """The clouds of lazy items, each made when indexed: `[i.cloud for i in items]` without the list."""
 
     def __init__(self, items: Sequence[EvalItem]):
@@ -94,18 +82,8 @@ class ItemClouds(Sequence[PointCloud]):
     def __len__(self) -> int:
         return len(self.items)
 
-    @overload
-    def __getitem__(self, i: int) -> PointCloud: ...
-    @overload
-    def __getitem__(self, i: slice) -> list[PointCloud]: ...
-    def __getitem__(self, i: int | slice) -> PointCloud | list[PointCloud]:
-        if isinstance(i, slice):
-            return [self[j] for j in range(*i.indices(len(self)))]
+    def item(self, i: int) -> PointCloud:
         return self.items[i].cloud
-
-    def __iter__(self) -> Iterator[PointCloud]:
-        for i in range(len(self)):
-            yield self[i]
 
 
 def clouds_of(items: Sequence[EvalItem]) -> Sequence[PointCloud]:
