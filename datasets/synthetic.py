@@ -1,7 +1,10 @@
 """The synthetic presets as datasets: one registered per entry of lzbench.sim.presets.PRESETS.
 
-`holyrood-paradise-sim`, `lighthouse-bell412-sim` and `hkairport-amtown-sim`, each a subclass of
-SyntheticDataset named after its preset (HolyroodParadiseSim, LighthouseBell412Sim, ...).
+`holyrood-paradise-sim`, `lighthouse-bell412-sim`, `hkairport-amtown-sim` and `als-survey-sim`
+(airborne laser scanning), and the domain-randomised variant of each, `<name>-dr`
+(lzbench.sim.randomise), each a subclass of SyntheticDataset named after its preset
+(HolyroodParadiseSim, ..., AlsSurveySim, HolyroodParadiseSimDr, ...). All of them work as
+`lzbench run --datasets NAME` and `--train-on NAME`.
 
 Each generates its SemanticKITTI tree on first use (lzbench.sim.generate) into
 cache_dir()/data/<name>/<scale>-seed<seed>/ and then reads it back through exactly the code path

@@ -49,6 +49,7 @@ COMMANDS = {
     "predict": "lzbench.commands.predict",
     "checkpoints": "lzbench.commands.catalogue",
     "profile": "lzbench.commands.profile",
+    "sweep": "lzbench.commands.sweep",
 }
 
 

@@ -126,3 +126,13 @@ class Dataset:
     def frames(self, split: str, labels: bool = True) -> Iterator[Frame]:
         for seq in self.sequences(split):
             yield from seq.frames(labels=labels)
+
+
+# imported point-cloud maps (`lzbench import las|laz|ply|pcd`): tiles of a survey, no flight and no raw scans
+MAP_FORMATS = ("las", "laz", "ply", "pcd")
+
+
+def has_flight(card: dict[str, Any]) -> bool:
+    """Whether a dataset's sequences are scans along a flight (synthetic presets, SemanticKITTI, bags),
+    as opposed to an imported map cut into tiles (whose "poses" are tile positions, not a trajectory)."""
+    return str(card.get("format", "")).lower() not in MAP_FORMATS

@@ -9,6 +9,8 @@ One owner of the config schema, its validation, the `--set` syntax and the resol
     scale: quick                             # smoke | quick | paper
     seeds: [0, 1, 2]                         # or one int
     metric_mode: strict                      # strict | reference
+    selection: holdout                       # holdout (default) | val (the paper's practice)
+    train_on: [holyrood-paradise-sim]        # fit on these, evaluate on `datasets` (default: each on itself)
     options:                                 # per-method options over the scale's presets
       cenet-ortho: {width: 0.5}
 
@@ -32,11 +34,12 @@ import yaml
 
 from lzbench.errors import DataError, LzbenchError, OptionError, UnknownNameError
 
-KEYS = ("methods", "datasets", "backends", "scale", "seeds", "metric_mode", "options")
+KEYS = ("methods", "datasets", "backends", "scale", "seeds", "metric_mode", "selection", "train_on", "options")
 DEFAULT_BACKENDS = ("torch",)
 DEFAULT_SCALE = "quick"
 DEFAULT_SEEDS = (0,)
 DEFAULT_METRIC_MODE = "strict"
+DEFAULT_SELECTION = "holdout"  # lzbench.pipeline.holdout
 
 
 @dataclass
@@ -49,6 +52,8 @@ class Experiment:
     scale: str | None = None
     seeds: list[int] | None = None
     metric_mode: str | None = None
+    selection: str | None = None
+    train_on: list[str] | None = None
     options: dict[str, dict[str, Any]] = field(default_factory=dict)
     # where each (method, option) was set, for messages: a file path or "--set"
     origins: dict[tuple[str, str], str] = field(default_factory=dict)
@@ -66,6 +71,8 @@ class ResolvedExperiment:
     seeds: tuple[int, ...]
     metric_mode: str
     options: dict[str, dict[str, Any]]
+    selection: str = DEFAULT_SELECTION
+    train_on: tuple[str, ...] | None = None  # None: each dataset is fitted on itself
 
     def as_dict(self) -> dict[str, Any]:
         """The config in the file's own schema (plain lists, JSON- and YAML-able): loading it back
@@ -77,6 +84,8 @@ class ResolvedExperiment:
             "scale": self.scale,
             "seeds": list(self.seeds),
             "metric_mode": self.metric_mode,
+            "selection": self.selection,
+            **({"train_on": list(self.train_on)} if self.train_on else {}),
             "options": {m: {k: _plain(v) for k, v in opts.items()} for m, opts in self.options.items()},
         }
 
@@ -110,7 +119,8 @@ def experiment_from_dict(doc: Any, where: str | Path | None = None) -> Experimen
     exp.methods = _names(doc, "methods", where)
     exp.datasets = _names(doc, "datasets", where)
     exp.backends = _names(doc, "backends", where)
-    for key in ("scale", "metric_mode"):
+    exp.train_on = _names(doc, "train_on", where)
+    for key in ("scale", "metric_mode", "selection"):
         value = doc.get(key)
         if value is not None and not isinstance(value, str):
             raise DataError(where, f"{key} is {value!r}, not a name")
@@ -201,7 +211,7 @@ def parse_set(items: Sequence[str]) -> list[tuple[str | None, str, Any]]:
 def merge(base: Experiment, over: Experiment) -> Experiment:
     """`over`'s settings where it has them, else `base`'s; options merged per method, `over` on top."""
     merged = Experiment(source=base.source or over.source)
-    for f in ("methods", "datasets", "backends", "scale", "seeds", "metric_mode"):
+    for f in ("methods", "datasets", "backends", "scale", "seeds", "metric_mode", "selection", "train_on"):
         mine = getattr(over, f)
         setattr(merged, f, mine if mine is not None else getattr(base, f))
     for src in (base, over):
@@ -254,6 +264,12 @@ def resolve(
     metric_mode = exp.metric_mode or DEFAULT_METRIC_MODE
     if metric_mode not in MODES:
         raise UnknownNameError("metric mode", metric_mode, list(MODES))
+    from lzbench.pipeline.holdout import SELECTIONS
+
+    selection = exp.selection or DEFAULT_SELECTION
+    if selection not in SELECTIONS:
+        raise UnknownNameError("selection", selection, list(SELECTIONS))
+    train_on = resolve_names("dataset", exp.train_on, list_datasets(), []) if exp.train_on else None
     full = with_sets(exp, sets, methods)
     options: dict[str, dict[str, Any]] = {}
     for method, opts in full.options.items():
@@ -288,6 +304,8 @@ def resolve(
         seeds=tuple(exp.seeds or DEFAULT_SEEDS),
         metric_mode=metric_mode,
         options={m: options[m] for m in methods if m in options},
+        selection=selection,
+        train_on=tuple(train_on) if train_on else None,
     )
 
 

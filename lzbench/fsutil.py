@@ -158,6 +158,17 @@ def write_text(path: str | Path, text: str) -> None:
     atomic_write(path, lambda f: f.write(text), mode="w")
 
 
+def read_json(path: str | Path) -> Any:
+    """A JSON file's content; DataError naming the file when it cannot be read or parsed."""
+    p = Path(path)
+    try:
+        return json.loads(p.read_text())
+    except json.JSONDecodeError as exc:
+        raise DataError(p, f"not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DataError(p, f"cannot read: {exc}") from exc
+
+
 def write_json(path: str | Path, obj: Any) -> None:
     write_text(path, json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n")
 

@@ -87,6 +87,11 @@ class LearnedOptions(MethodOptions):
     `fit`). For smoke runs of a big configuration (`make paper-smoke`); left out of `config()` while
     None, so the checkpoints of full runs keep their keys.
 
+    `max_samples`: the training budget in samples (optimiser steps x batch size, lzbench.nn.budget),
+    rounded down to whole epochs; training also stops early once past half of it on a plateau of the
+    held-out learning curve. The quick presets set it so every learned method gets about the same
+    CPU time (docs/perf/training-budget.md); None (paper scale): the method's epochs, as the paper.
+
     `micro_batch`: gradient accumulation, each batch run as slices of at most this many samples
     (`lzbench.nn.trainer` module docstring: BatchNorm sees each slice's statistics). Taken by the
     methods that train through `lzbench.nn.trainer.Trainer`; None: the whole batch at once.
@@ -94,12 +99,15 @@ class LearnedOptions(MethodOptions):
 
     max_steps: int | None = option(None, omit_none=True)
     micro_batch: int | None = option(None, omit_none=True)
+    max_samples: int | None = option(None, omit_none=True)
 
     def complete(self, method: str) -> Self:
         if self.max_steps is not None and self.max_steps < 1:
             raise OptionError(method, "max_steps", f"must be at least 1 (or None), got {self.max_steps}")
         if self.micro_batch is not None and self.micro_batch < 1:
             raise OptionError(method, "micro_batch", f"must be at least 1 (or None), got {self.micro_batch}")
+        if self.max_samples is not None and self.max_samples < 1:
+            raise OptionError(method, "max_samples", f"must be at least 1 (or None), got {self.max_samples}")
         return self
 
 

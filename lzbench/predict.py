@@ -59,6 +59,9 @@ class ReadOptions:
     min_range: float = 0.0
     pose_tolerance: float = 0.05
     crs: LasCrs | None = None
+    # intensity onto the common scale, as `lzbench import` maps it (lzbench.pipeline.drift): a checkpoint
+    # normalises with its training statistics, so the input must be on the scale the training data was
+    intensity: str = "auto"
 
 
 @dataclass
@@ -132,8 +135,15 @@ def read_input(path: str | Path, options: ReadOptions | None = None) -> Scene:
     kind = input_kind(path)
     t0 = time.perf_counter()
     if kind == "las":
+        from lzbench.io.las import LAS_INTENSITY_MAX
+        from lzbench.pipeline.drift import map_cloud_intensity, source_name
+
         flags: list[np.ndarray] = []
-        cloud = read_las(path, drop_withheld=False, withheld_out=flags)
+        lines: list[np.ndarray] = []
+        cloud = read_las(path, drop_withheld=False, withheld_out=flags, lines_out=lines)
+        map_cloud_intensity(
+            cloud, LAS_INTENSITY_MAX, mode=opts.intensity, source=source_name("las", LAS_INTENSITY_MAX), lines=lines
+        )
         used = np.flatnonzero(~flags[0])
         if not len(used):
             raise DataError(path, "every point is flagged withheld: nothing to predict")
@@ -141,7 +151,13 @@ def read_input(path: str | Path, options: ReadOptions | None = None) -> Scene:
         ms = (time.perf_counter() - t0) * 1e3
         return Scene(path, path.stem, kind, cloud, used, crs=crs, read_ms=ms)
     if kind == "points":
-        cloud = read_point_file(path, intensity_field=opts.intensity_field)
+        from lzbench.pipeline.drift import map_cloud_intensity, source_name
+
+        info: dict[str, Any] = {}
+        cloud = read_point_file(path, intensity_field=opts.intensity_field, info=info)
+        divisor = float(info.get("intensity_divisor") or 1.0)
+        fmt = path.suffix.lstrip(".").lower() or "points"
+        map_cloud_intensity(cloud, divisor, mode=opts.intensity, source=source_name(fmt, divisor))
         ms = (time.perf_counter() - t0) * 1e3
         return Scene(path, path.stem, kind, cloud, np.arange(len(cloud)), crs=opts.crs, read_ms=ms)
     if kind == "sequence":

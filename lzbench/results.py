@@ -22,7 +22,6 @@ dropped or overwritten silently.
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from collections.abc import Iterable, Sequence
@@ -32,7 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from lzbench.errors import DataError
-from lzbench.fsutil import write_json
+from lzbench.fsutil import read_json, write_json
 
 SCHEMA = "lzbench-results/1"
 RESULTS_FILE = "results.json"
@@ -155,6 +154,11 @@ class RunFolder:
         return f"eval/{slug(dataset)}/{_seed_dir(seed)}{input_kind}"
 
     @staticmethod
+    def cross_name(dataset: str, train: str) -> str:
+        """The folder name of a cell's dataset: "D" or, trained on another dataset T, "D.from.T"."""
+        return f"{dataset}.from.{slug(train)}" if train and train != dataset else dataset
+
+    @staticmethod
     def predictions_rel(method: str, dataset: str, backend: str, seed: int = 0) -> str:
         return f"predictions/{method}/{slug(dataset)}/{_seed_dir(seed)}{backend}"
 
@@ -199,12 +203,20 @@ def record_seed(rec: dict[str, Any]) -> int:
     return 0 if seed is None else int(seed)
 
 
-def cell_key(rec: dict[str, Any]) -> tuple[str, str, str, int]:
-    """(method, dataset, backend, seed) of a record, a failure or a skipped cell.
+def cell_key(rec: dict[str, Any]) -> tuple[str, str, str, int, str]:
+    """(method, dataset, backend, seed, trained_on) of a record, a failure or a skipped cell.
 
     The seed is part of it: three seeds of one cell are three records, resumed and merged apart.
+    trained_on is "" for a method fitted on the dataset it is evaluated on, else its training
+    dataset (`lzbench run --train-on`), so cross-dataset cells are records of their own.
     """
-    return (rec["method"], rec.get("dataset") or "", rec["backend"], record_seed(rec))
+    return (rec["method"], rec.get("dataset") or "", rec["backend"], record_seed(rec), trained_on(rec))
+
+
+def trained_on(rec: dict[str, Any]) -> str:
+    """The training dataset of a record when it is not the evaluated one, else ""."""
+    train = rec.get("train_dataset") or ""
+    return "" if train == (rec.get("dataset") or "") else str(train)
 
 
 def _backend_rank(name: str) -> tuple[int, int, str]:
@@ -214,9 +226,9 @@ def _backend_rank(name: str) -> tuple[int, int, str]:
     return (0, 0, "") if name == NO_NETWORK else (1, *backend_rank(name))
 
 
-def cell_sort_key(method: str, dataset: str, backend: str, seed: int = 0) -> tuple:
+def cell_sort_key(method: str, dataset: str, backend: str, seed: int = 0, train: str = "") -> tuple:
     # a seed's backends stay together (one fit per method, dataset and seed)
-    return (method, dataset, int(seed), _backend_rank(backend))
+    return (method, dataset, train, int(seed), _backend_rank(backend))
 
 
 def record_sort_key(rec: dict[str, Any]) -> tuple:
@@ -318,6 +330,7 @@ class RunRecord:
             self.raw.get("scale"),
             self.seed,
             self.hardware if self.timing_only else "",
+            trained_on(self.raw),  # `run --train-on`: one record per training dataset
         )
 
     def number(self, section: str, key: str) -> float:
@@ -413,12 +426,7 @@ def read_results(path: str | Path) -> tuple[dict[str, Any], list[RunRecord]]:
     A measurement found twice in the file is an error (`RunRecord.identity`).
     """
     p = resolve_results_path(path)
-    try:
-        doc = json.loads(p.read_text())
-    except json.JSONDecodeError as exc:
-        raise DataError(p, f"not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from exc
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataError(p, f"cannot read: {exc}") from exc
+    doc = read_json(p)
     if not isinstance(doc, dict):
         raise DataError(p, f"top level is a {type(doc).__name__}, not an object")
     if doc.get("schema") != SCHEMA:

@@ -24,6 +24,8 @@ Where the paper and the code differ, both are options (defaults follow the paper
   minmax; the CPU quick preset uses metric 0.78 m pixels (`SCALES`, docs/perf/scale-presets.md).
 - `backproject` (ortho): "pixel" (paper: each point takes its pixel's label) or "knn" (the code
   runs its KNN post-processing on the orthographic range image too).
+- `height_ref` (ortho, not in the paper): "map" (z from the map's lowest point, the paper's frame),
+  "ground" or "terrain" (z above the crop's local ground, `lzbench.pipeline.heights`).
 - `normalisation`: "train" (statistics of the training split's images; our default, since the code's
   values are SemanticKITTI's ground-vehicle statistics) or "kitti" (the code) or "aerial" (the set
   left commented out in the released config).
@@ -68,7 +70,8 @@ NUM_CLASSES = 3  # unlabeled, LZ, non-LZ: the reference keeps an output for the 
 IN_CHANNELS = 5  # range, x, y, z, intensity
 STATE_FORMAT = "lzbench-cenet/1"
 KEEP_VAL_POINTS = 20_000_000  # validation inputs are kept between epochs up to this many points
-STEP_REPORT = ("cut_short", "max_steps", "step_seconds", "estimated_seconds")  # from the trainer's report
+STEP_REPORT = ("cut_short", "max_steps", "step_seconds", "estimated_seconds", "stopped_at_plateau")  # from the trainer
+STEP_REPORT += ("budget", "learning_curve", "converged", "plateau_rule")  # the budget fields: lzbench.nn.budget
 
 
 # ---- the network ------------------------------------------------------------------------------------
@@ -170,6 +173,7 @@ class CENetOrthoOptions(CENetOptions):
     pixel_m: float | None = None
     drop_index0: bool = False
     backproject: Literal["pixel", "knn"] = "pixel"
+    height_ref: Literal["map", "ground", "terrain"] = "map"  # lzbench.pipeline.heights.HEIGHT_REFS
 
 
 @dataclass(frozen=True)
@@ -417,6 +421,7 @@ class _CENetMethod(Method):
             prob_clamp=s.prob_clamp,
             max_steps=s.max_steps,
             micro_batch=s.micro_batch,
+            max_samples=s.max_samples,
         )
         trainer = Trainer(self.model, cfg, weights, ignore_index=UNLABELED)
         checkpoint, temporary = None, False
@@ -600,11 +605,12 @@ class CENetOrtho(_CENetMethod):
     }
 
     def project(self, cloud: PointCloud):
+        from lzbench.pipeline.heights import relative_xyz
         from lzbench.pipeline.ortho import project_ortho
 
         s = self.settings
         return project_ortho(
-            cloud.xyz,
+            relative_xyz(cloud.xyz, s.height_ref),  # "map": cloud.xyz itself
             cloud.intensity,
             size=int(s.size),
             winner=s.winner,

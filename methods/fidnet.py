@@ -313,11 +313,15 @@ class FiDNet(Method):
         return self.finish(scores, inputs, cloud), inputs
 
     # ---- training ----------------------------------------------------------------------------
-    def _train_config(self):
+    def _train_config(self, steps_per_epoch: int | None = None):
+        from lzbench.nn.budget import budget_epochs
         from lzbench.nn.trainer import TrainConfig
 
         o = self.settings
         epochs = int(o.epochs)
+        if o.max_samples is not None and steps_per_epoch:
+            # the budget sets the run's epochs (lzbench.nn.budget), and the schedules span those
+            epochs = budget_epochs(int(o.max_samples), steps_per_epoch, int(o.batch_size))
         if o.recipe == "fid":
             # AdamW (wd 0.005) with FiD's manual table (peak 0.002), stretched from its 26 epochs
             # over the run; the loss is `fid_loss` (handed to the trainer as loss_fn).
@@ -421,8 +425,9 @@ class FiDNet(Method):
             p = points.compute()
             return {"miou": p["miou"], "pixel_miou": pixels.compute()["miou"], "accuracy": p["accuracy"]}
 
-        config = self._train_config()
+        config = self._train_config(n_batches)
         config.steps_per_epoch = n_batches
+        config.max_samples = self.settings.max_samples
         config.max_steps = self.settings.max_steps  # the report then says cut_short and the steps
         config.micro_batch = self.settings.micro_batch  # gradient accumulation (LearnedOptions)
         torch.manual_seed(self.seed)
@@ -460,6 +465,7 @@ class FiDNet(Method):
                 for k, v in report.items()
                 if isinstance(v, int | float | str) and k not in ("epochs", "seconds", "best_val_miou")
             },
+            **{k: report[k] for k in ("budget", "learning_curve", "converged", "plateau_rule") if k in report},
         }
 
     # ---- checkpoints -------------------------------------------------------------------------

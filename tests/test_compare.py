@@ -203,3 +203,96 @@ def test_bad_input(base, tmp_path, capsys):
     dup = changed(tmp_path, lambda runs: runs.append(copy.deepcopy(runs[0])))
     with pytest.raises(DataError, match="both cenet-ortho"):
         compare_results(base, dup)
+
+
+# ---- tolerance from the baseline's intervals; constant predictors refused ------------------------
+
+
+def with_ci(runs: list[dict], i: int = 0, **ci) -> None:
+    runs[i]["ci95"] = {"miou": [0.86, 0.94], "accuracy": [0.949, 0.951], "unsafe_lz_rate": [0.0, 0.06], **ci}
+
+
+def test_tolerance_scales_with_the_baseline_interval(tmp_path, capsys):
+    doc = copy.deepcopy(BASE_DOC)
+    with_ci(doc["runs"])  # mIoU half-width 0.04, accuracy 0.001 (below the floor), unsafe 0.03
+    base = write(tmp_path / "ci-base.json", doc)
+
+    def new_with(**metrics) -> Path:
+        d = copy.deepcopy(BASE_DOC)
+        d["runs"][0]["metrics"].update(metrics)
+        return write(tmp_path / "new.json", d)
+
+    # a 0.02 mIoU drop: beyond the 0.01 floor, within the baseline's own uncertainty
+    cmp = compare_results(base, new_with(miou=0.88))
+    assert cmp.exit_code == 0 and cmp.cells[0].limits["miou"] == pytest.approx(0.04)
+    assert compare_results(write(tmp_path / "plain.json", BASE_DOC), new_with(miou=0.88)).exit_code == 1
+    cmp = compare_results(base, new_with(miou=0.855))
+    assert cmp.exit_code == 1
+    assert "tolerance 0.0400 = 1 x baseline ci95 half-width" in cmp.regressions[0].reasons[0]
+    # the narrow accuracy interval keeps the floor
+    cmp = compare_results(base, new_with(accuracy=0.935))
+    assert cmp.exit_code == 1 and cmp.cells[0].limits["accuracy"] == 0.01 and "floor" in cmp.regressions[0].reasons[0]
+    assert compare_results(base, new_with(accuracy=0.9405)).exit_code == 0
+    # unsafe-LZ: half-width 0.03
+    assert compare_results(base, new_with(unsafe_lz_rate=0.045)).exit_code == 0
+    assert compare_results(base, new_with(unsafe_lz_rate=0.055)).exit_code == 1
+    # other cells of the same baseline have no interval: the floors
+    assert compare_results(base, changed(tmp_path, lambda runs: runs[2]["metrics"].update(miou=0.88))).exit_code == 1
+    # k is an option; 0 gives the floors alone
+    new = new_with(miou=0.88)
+    assert main(["compare", str(base), str(new)]) == 0
+    assert "1 x the baseline's ci95 half-width" in capsys.readouterr().out
+    assert main(["compare", str(base), str(new), "--ci-scale", "0"]) == 1
+    assert main(["compare", str(base), str(new), "--ci-scale", "0.4"]) == 1  # 0.016 < 0.02
+    assert main(["compare", str(base), str(new), "--ci-scale", "0.6"]) == 0  # 0.024
+    assert compare_results(base, new, Tolerances(ci_scale=0.6)).exit_code == 0
+    assert main(["compare", str(base), str(new), "--ci-scale", "-1"]) == 2
+    # a null interval (undefined metric) falls back to the floor
+    doc["runs"][0]["ci95"]["miou"] = None
+    assert compare_results(write(tmp_path / "null-ci.json", doc), new).exit_code == 1
+
+
+@pytest.mark.parametrize(
+    "bad", [[0.94, 0.86], [0.86], [0.86, float("nan")], [-0.1, 0.5], ["a", "b"], "wide", [True, 1]]
+)
+def test_bad_interval_is_refused(tmp_path, bad):
+    doc = copy.deepcopy(BASE_DOC)
+    with_ci(doc["runs"], 1, miou=bad)
+    path = write(tmp_path / "bad-ci.json", doc)
+    for args in ((path, write(tmp_path / "ok.json", BASE_DOC)), (write(tmp_path / "ok.json", BASE_DOC), path)):
+        with pytest.raises(DataError, match=r"runs\[1\] \(scherer/holyrood-paradise-sim/numpy\): ci95.miou") as err:
+            compare_results(*args)
+        assert err.value.path == str(path)
+    assert main(["compare", str(path), str(path)]) == 2
+
+
+@pytest.mark.parametrize(
+    "metrics, words",
+    [
+        ({"iou_non_lz": 0.0, "miou": 0.46}, "metrics.iou_non_lz is 0 (no non-LZ point labelled non-LZ)"),
+        ({"iou_lz": 0.0, "miou": 0.44}, "metrics.iou_lz is 0 (no LZ point labelled LZ)"),
+        ({"iou_lz": None, "miou": 0.88}, "metrics.iou_lz is null while the other class IoU is defined"),
+    ],
+)
+def test_constant_predictor_baseline_is_refused(tmp_path, capsys, metrics, words):
+    doc = copy.deepcopy(BASE_DOC)
+    doc["runs"][2]["metrics"].update(metrics)
+    base = write(tmp_path / "const.json", doc)
+    with pytest.raises(DataError) as err:
+        compare_results(base, write(tmp_path / "new.json", BASE_DOC))
+    assert err.value.path == str(base)
+    assert "runs[2] (fidnet/holyrood-paradise-sim/torch) is a constant predictor" in err.value.problem
+    assert words in err.value.problem
+    assert main(["compare", str(base), str(base)]) == 2
+    assert "fidnet/holyrood-paradise-sim/torch" in capsys.readouterr().err
+    # as the new side it is no input error: it regresses through its mIoU
+    new = write(tmp_path / "new-const.json", doc)
+    assert compare_results(write(tmp_path / "base.json", BASE_DOC), new).exit_code == 1
+
+
+def test_record_without_class_ious_is_not_judged(tmp_path):
+    doc = copy.deepcopy(BASE_DOC)
+    for run in doc["runs"]:
+        del run["metrics"]["iou_lz"], run["metrics"]["iou_non_lz"]
+    old = write(tmp_path / "old.json", doc)
+    assert compare_results(old, old).exit_code == 0

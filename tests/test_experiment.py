@@ -96,6 +96,7 @@ def test_the_documented_configs_parse_and_resolve():
         "scale": "smoke",
         "seeds": [0],
         "metric_mode": "strict",
+        "selection": "holdout",
         "options": {"scherer": {"cell": 2.5}},
     }
     # nothing set: the presets, as `lzbench run` had them before configs
@@ -193,6 +194,7 @@ def test_set_on_run_and_train_and_flags_override_the_file(typed, tmp_path, capsy
         "scale": "smoke",
         "seeds": [3],
         "metric_mode": "reference",
+        "selection": "holdout",
         "options": {"toy-typed": {"margin": 0.25, "rule": "median"}},
     }
     assert _dump(capsys, "run", "--config", str(f), "--seeds", "2,0")["seeds"] == [2, 0]
@@ -379,3 +381,14 @@ def test_smoke_config_trained_then_run_evaluates_that_checkpoint(tmp_path, capsy
     assert rec["fit"]["cached"] is True and rec["fit"]["checkpoint"] == trained["checkpoint"]
     assert rec["config"]["cell"] == 2.5 and doc["config"]["options"] == {"scherer": {"cell": 2.5}}
     assert f"checkpoint {trained['checkpoint']} (cached)" in err and f"data {trained['data_path']}" in err
+
+
+def test_selection_and_train_on_are_config_keys_and_flags(tmp_path, capsys):
+    f = tmp_path / "exp.yaml"
+    f.write_text("selection: val\ntrain_on: [holyrood-paradise-sim]\n")
+    exp = resolve(load_experiment(f), default_methods=["scherer"], default_datasets=["lighthouse-bell412-sim"])
+    assert exp.selection == "val" and exp.train_on == ("holyrood-paradise-sim",)
+    assert exp.as_dict()["train_on"] == ["holyrood-paradise-sim"]
+    f.write_text("selection: test\n")
+    with pytest.raises(UnknownNameError, match="selection"):
+        resolve(load_experiment(f), default_methods=["scherer"], default_datasets=["lighthouse-bell412-sim"])

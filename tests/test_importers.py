@@ -926,3 +926,120 @@ def test_import_ply_with_asprs_classes_applies_the_las_rule(tmp_path):
     assert info["label_rule"]["rule"] == "asprs" and info["materials"]["9"]["name"] == "water"
     mats = np.fromfile(out / "sequences" / "00" / "materials" / "000000.bin", np.uint8)
     np.testing.assert_array_equal(np.bincount(mats), np.bincount(cls))
+
+
+# ---- the common intensity scale (issue 14, item 3) ---------------------------------------------------
+def _bins(seq: Path) -> np.ndarray:
+    """Every scan's intensity column, scan after scan."""
+    return np.concatenate([np.fromfile(p, np.float32).reshape(-1, 4)[:, 3] for p in sorted(seq.glob("velodyne/*.bin"))])
+
+
+def test_import_las_maps_intensity_to_the_common_scale_and_records_it(tmp_path):
+    import laspy
+
+    from lzbench.pipeline.drift import COMMON_SCALE, TARGET_P99
+
+    raw = np.asarray(laspy.read(LAZ).intensity, np.float64)
+    p1, p99 = np.percentile(raw, (1, 99))
+    out = tmp_path / "common"
+    assert _cli("import", "las", str(LAZ), "--out", str(out), "--no-labels", "--tile-size", "0") == 0
+    info = json.loads((out / "dataset.json").read_text())
+    rec = info["intensity"]
+    assert rec == info["sequences"]["00"]["intensity"]
+    assert rec["scale"] == COMMON_SCALE and rec["mode"] == "percentile" and rec["source"] == "las-16bit"
+    assert rec["source_range"] == [pytest.approx(p1, rel=1e-5), pytest.approx(p99, rel=1e-5)]
+    assert rec["divisor"] == pytest.approx(p99 / TARGET_P99, rel=1e-5)
+    assert rec["per"] == "file"  # the tile's two flight lines have the same level (p99 1,167 and 1,454)
+    got = _bins(out / "sequences" / "00")
+    np.testing.assert_allclose(got, np.clip(raw * TARGET_P99 / p99, 0, 1), rtol=1e-5)
+    assert rec["mapped"]["mean"] == pytest.approx(float(got.mean()), abs=1e-4)
+    assert 0.15 < got.mean() < 0.4  # raw / 65535 averages 0.012 here
+
+    old = tmp_path / "raw"
+    assert (
+        _cli("import", "las", str(LAZ), "--out", str(old), "--no-labels", "--tile-size", "0", "--intensity", "raw") == 0
+    )
+    np.testing.assert_allclose(_bins(old / "sequences" / "00"), raw / 65535.0, rtol=1e-6)
+    rec = json.loads((old / "dataset.json").read_text())["intensity"]
+    assert rec["scale"] == "raw" and rec["divisor"] == 65535.0
+
+
+def test_flight_lines_by_gps_time_and_point_source():
+    from lzbench.io.las import flight_lines
+
+    t = np.array([5.0, 1000.0, 5.1, 1000.2, 5.05, 2e6])
+    np.testing.assert_array_equal(flight_lines(t), [0, 1, 0, 1, 0, 2])
+    np.testing.assert_array_equal(flight_lines(np.array([7.0, 3.0, 7.0]), by_time=False), [1, 0, 1])
+    assert flight_lines(np.zeros(0)).shape == (0,)
+
+
+def test_las_flight_lines_on_another_gain_are_scaled_one_by_one(tmp_path):
+    """Two passes over the same ground, one 40x brighter (a tile of ../shared/data mixes two so)."""
+    from lzbench.io.las import write_las
+    from lzbench.pipeline.drift import TARGET_P99
+
+    rng = np.random.default_rng(4)
+    n = 3000
+    xyz = np.column_stack([rng.uniform(0, 40, 2 * n), rng.uniform(0, 40, 2 * n), rng.normal(10, 0.02, 2 * n)])
+    level = rng.uniform(50, 1500, 2 * n)
+    level[n:] *= 40
+    times = np.concatenate([np.linspace(1e5, 1e5 + 20, n), np.linspace(4e6, 4e6 + 20, n)])
+    path = tmp_path / "two.las"
+    write_las(path, xyz, np.full(2 * n, 2), level, gps_time=times)
+    lines: list[np.ndarray] = []
+    read_las(path, lines_out=lines)
+    np.testing.assert_array_equal(lines[0], np.repeat([0, 1], n))
+    out = tmp_path / "d"
+    assert _cli("import", "las", str(path), "--out", str(out), "--no-labels", "--tile-size", "0") == 0
+    rec = json.loads((out / "dataset.json").read_text())["intensity"]
+    assert rec["per"] == "line" and sorted(rec["line_divisors"]) == ["0", "1"]
+    got = _bins(out / "sequences" / "00")
+    raw = level.astype(np.uint16).astype(np.float64)  # as write_las stores it
+    for part in (slice(0, n), slice(n, None)):
+        assert np.percentile(got[part], 99) == pytest.approx(TARGET_P99, rel=1e-3)
+        np.testing.assert_allclose(got[part], raw[part] * TARGET_P99 / np.percentile(raw[part], 99), rtol=1e-4)
+
+
+def test_import_bag_keeps_8bit_reflectivity_and_records_it(tmp_path):
+    from lzbench.pipeline.drift import TARGET_P99
+
+    bag, _ = _scene_bag(tmp_path, False)
+    out = tmp_path / "refl"
+    assert _cli("import", "bag", str(bag), "--out", str(out)) == 0
+    np.testing.assert_allclose(_bins(out / "sequences" / "00"), np.tile(np.arange(50) * 5.0 / 255.0, 3), rtol=1e-6)
+    rec = json.loads((out / "dataset.json").read_text())["sequences"]["00"]["intensity"]
+    assert rec["mode"] == "reflectivity" and rec["source"] == "pointcloud2-8bit" and rec["divisor"] == 255.0
+    seen = np.tile(np.arange(50) * 5.0, 3)
+    assert rec["source_range"] == [pytest.approx(v) for v in np.percentile(seen, (1, 99))]
+    pct = tmp_path / "pct"
+    assert _cli("import", "bag", str(bag), "--out", str(pct), "--intensity", "percentile") == 0
+    got = _bins(pct / "sequences" / "00")
+    assert np.percentile(got, 99) == pytest.approx(TARGET_P99, rel=1e-4)
+    assert json.loads((pct / "dataset.json").read_text())["intensity"]["mode"] == "percentile"
+
+
+def test_appending_a_sequence_on_another_scale_is_warned_about(tmp_path, capsys):
+    bag, _ = _scene_bag(tmp_path, False)
+    out = tmp_path / "mixed"
+    assert _cli("import", "bag", str(bag), "--out", str(out)) == 0
+    assert _cli("import", "bag", str(bag), "--out", str(out), "--append", "--sequence", "01", "--intensity", "raw") == 0
+    assert "intensity on different scales" in capsys.readouterr().err
+    info = json.loads((out / "dataset.json").read_text())
+    assert info["intensity"]["scale"] == "mixed"
+    assert info["sequences"]["01"]["intensity"]["mode"] == "raw"
+
+
+@needs_o3d
+def test_import_ply_with_16bit_intensity_uses_the_percentile_scale(tmp_path):
+    from lzbench.io.pointfiles import write_point_file
+    from lzbench.pipeline.drift import TARGET_P99
+
+    cloud = _cloud(n=2000)
+    cloud.intensity = (cloud.intensity * 3000 + 300).astype(np.float32)  # 16-bit counts, not [0, 1]
+    ply = tmp_path / "map.ply"
+    write_point_file(ply, cloud)
+    out = tmp_path / "p"
+    assert _cli("import", "ply", str(ply), "--out", str(out), "--tile-size", "0") == 0
+    rec = json.loads((out / "dataset.json").read_text())["intensity"]
+    assert rec["mode"] == "percentile" and rec["source"] == "ply-16bit" and rec["field"] == "intensity"
+    assert np.percentile(_bins(out / "sequences" / "00"), 99) == pytest.approx(TARGET_P99, rel=1e-3)

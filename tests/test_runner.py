@@ -191,7 +191,10 @@ class FakeSource:
 
     def items(self, dataset, input_kind, split, scale, seed):
         out = []
-        for i, f in enumerate(dataset.frames(split)):
+        frames = list(dataset.frames("train" if split in ("fit", "holdout") else split))
+        if split in ("fit", "holdout"):  # the two parts of the training split: alternate scans here
+            frames = frames[split == "holdout" :: 2] if len(frames) > 1 else frames
+        for i, f in enumerate(frames):
             if input_kind == "map-crop":
                 out.append(EvalItem(f.cloud, i, crop_ms=0.25, pose=f.pose))
             else:
@@ -587,3 +590,139 @@ def test_method_without_a_fixed_network_is_skipped_not_failed(toys, monkeypatch)
     b = bench(config(out, methods=["toy-conv"], backends=["torch", "cpu-bf16"], resume=True))
     b.run()
     assert b.evaluations == 0
+
+
+# ---- selection never sees the evaluation split (issue 15) ------------------------------------------
+class TracingSource(FakeSource):
+    """FakeSource that fails on any read of the evaluation split while a fit is running, and tags
+    the clouds it hands out so the test can see which split a fit received."""
+
+    fitting = False
+    seen_during_fit: list[str] = []
+
+    def items(self, dataset, input_kind, split, scale, seed):
+        if split == "val" and type(self).fitting:
+            raise AssertionError("the evaluation split was read during fit")
+        out = super().items(dataset, input_kind, split, scale, seed)
+        for item in out:
+            item.cloud.split_tag = split  # type: ignore[attr-defined]
+        return out
+
+
+def test_fit_never_receives_the_evaluation_split(toys, monkeypatch):
+    from lzbench.runner import fit as fit_module
+
+    real_run = fit_module.FitRunner.run
+
+    def traced(self, built, train, val):
+        TracingSource.fitting = True
+        try:
+            TracingSource.seen_during_fit += [getattr(c, "split_tag", "?") for c in [*train, *val]]
+            return real_run(self, built, train, val)
+        finally:
+            TracingSource.fitting = False
+
+    monkeypatch.setattr(fit_module.FitRunner, "run", traced)
+    TracingSource.seen_during_fit = []
+    doc = Benchmark(config(toys / "run"), source=TracingSource(), site_fn=fake_sites, log=lambda m: None).run()
+    assert set(TracingSource.seen_during_fit) == {"fit", "holdout"}
+    assert {r["selection"] for r in doc["runs"]} == {"holdout"}
+    # the paper's practice is still there, as a named option: its fit selects on the evaluation
+    # split (the tracer sees it), and every record says so
+    TracingSource.seen_during_fit = []
+    doc = Benchmark(
+        config(toys / "run-val", selection="val"), source=TracingSource(), site_fn=fake_sites, log=lambda m: None
+    ).run()
+    assert set(TracingSource.seen_during_fit) == {"train", "val"}
+    assert {r["selection"] for r in doc["runs"]} == {"val"}
+
+
+def test_selection_keys_the_checkpoint(toys):
+    from lzbench.registry import create_dataset
+    from lzbench.runner.fit import build_method
+    from lzbench.scales import get_scale
+
+    ds = create_dataset("toy-kitti", scale="smoke", seed=0)
+    a = build_method("toy-heuristic", ds, get_scale("smoke"), 0)
+    b = build_method("toy-heuristic", ds, get_scale("smoke"), 0, selection="val")
+    assert a.key != b.key and a.splits == ("fit", "holdout") and b.splits == ("train", "val")
+    with pytest.raises(UnknownNameError):
+        build_method("toy-heuristic", ds, get_scale("smoke"), 0, selection="test")
+
+
+def test_records_carry_intervals_crop_confusions_and_the_operating_point(toys, tmp_path):
+    doc = bench(config(toys / "run")).run()
+    for rec in doc["runs"]:  # four crops: too few for an interval (lzbench.stats.MIN_CROPS), so none
+        assert len(rec["crop_confusion"]) == 4 and rec["ci95"]["miou"] is None
+    root = make_tree(tmp_path / "kitti-8", frames=8)
+
+    class Toy8(Dataset):
+        kind = "real"
+
+        def __init__(self, root=None, **kw):
+            super().__init__(root=root_8, **kw)
+
+    root_8 = root
+    registry.register_dataset("toy-8")(Toy8)
+    try:
+        doc = bench(config(toys / "run8", datasets=["toy-8"])).run()
+    finally:
+        registry.unregister_dataset("toy-8")
+    for rec in doc["runs"]:
+        conf = np.array(rec["crop_confusion"]).reshape(-1, 3, 3)
+        assert conf.sum(axis=0).tolist() == rec["metrics"]["confusion"]
+        assert len(conf) == 8  # the val split's eight scans
+        lo, hi = rec["ci95"]["miou"]
+        assert lo <= rec["metrics"]["miou"] <= hi
+        assert rec["operating_point"]["chosen_on"] == "holdout"
+        assert rec["train_dataset"] == "toy-8" and rec["share_scored"] is not None
+
+
+# ---- train on A, evaluate on B (issue 14) ----------------------------------------------------------
+def test_train_on_fits_once_per_training_dataset_and_evaluates_each_target(toys, tmp_path):
+    root_b = make_tree(tmp_path / "kitti-b", frames=3)
+
+    class ToyB(Dataset):
+        kind = "real"
+
+        def __init__(self, root=None, **kw):
+            super().__init__(root=root_b, **kw)
+
+    registry.register_dataset("toy-b")(ToyB)
+    try:
+        out = toys / "cross"
+        doc = bench(
+            config(out, methods=["toy-heuristic"], datasets=["toy-kitti", "toy-b"], train_on=["toy-kitti"])
+        ).run()
+    finally:
+        registry.unregister_dataset("toy-b")
+    recs = {(r["dataset"], r["train_dataset"]): r for r in doc["runs"]}
+    assert set(recs) == {("toy-kitti", "toy-kitti"), ("toy-b", "toy-kitti")}
+    assert ToyHeuristic.calls["fit"] == 1  # one fit, two evaluations
+    cross = recs[("toy-b", "toy-kitti")]
+    assert cross["fit"]["checkpoint_key"] == recs[("toy-kitti", "toy-kitti")]["fit"]["checkpoint_key"]
+    assert "from.toy-kitti" in cross["predictions"] and (out / cross["predictions"]).is_dir()
+    assert results.cell_key(cross)[-1] == "toy-kitti" and results.cell_key(recs[("toy-kitti", "toy-kitti")])[-1] == ""
+
+
+def test_a_raw_scan_method_on_an_imported_map_is_a_skipped_cell(toys, tmp_path):
+    root = make_tree(tmp_path / "tiles")
+    card = json.loads((root / "dataset.json").read_text())
+    (root / "dataset.json").write_text(json.dumps({**card, "kind": "real", "format": "las"}))
+
+    class Tiles(Dataset):
+        kind = "real"
+
+        def __init__(self, root=None, **kw):
+            super().__init__(root=root_, **kw)
+
+    root_ = root
+    registry.register_dataset("toy-tiles")(Tiles)
+    try:
+        doc = bench(
+            config(toys / "tiles-run", methods=["toy-conv"], datasets=["toy-tiles"], train_on=["toy-kitti"])
+        ).run()
+    finally:
+        registry.unregister_dataset("toy-tiles")
+    assert not doc["runs"]
+    assert len(doc["skipped"]) == 1 and "imported map" in doc["skipped"][0]["reason"]

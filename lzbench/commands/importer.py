@@ -9,8 +9,9 @@ Each format is a sub-command with its own options: `lzbench import las --help` l
 
 What is written (DIR/):
   sequences/NN/velodyne/*.bin, labels/*.label, materials/*.bin (LAS: ASPRS class), times/ and rings/
-  (bags), poses.txt; dataset.json (kind "real", source files, origin offset, label rule, per-sequence
-  counts); labels.yaml (the LZ label schema, ids 0 / 44 / 70, and `split:` for semantic-kitti-api).
+  (bags), poses.txt; dataset.json (kind "real", source files, origin offset, label rule, intensity
+  scale (--intensity: docs/interop.md), per-sequence counts); labels.yaml (the LZ label schema, ids
+  0 / 44 / 70, and `split:` for semantic-kitti-api).
 
 LAS/LAZ and PLY/PCD clouds are maps, not scans: they are cut into --tile-size squares (100 m, the
 paper's crop size; 0 = one scan holding everything), ordered boustrophedon like a survey flight.
@@ -46,6 +47,7 @@ import numpy as np
 
 from lzbench.cliargs import finite_float, non_negative_float, non_negative_int, positive_float, positive_int
 from lzbench.errors import DataError, OutputExistsError
+from lzbench.pipeline.drift import INTENSITY_MODES
 from lzbench.types import LZ, NON_LZ
 
 FORMATS = ("las", "laz", "ply", "pcd", "bag")
@@ -151,6 +153,8 @@ def _add_common(p: argparse.ArgumentParser, fmt: str) -> None:
         "(readers default to train 00 / val 01)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    modes = "intensity onto lzbench's common scale, docs/interop.md (auto: by the source; raw: the old scale)"
+    p.add_argument("--intensity", choices=INTENSITY_MODES, default="auto", help=modes)
 
 
 def _add_map_options(p: argparse.ArgumentParser) -> None:
@@ -175,7 +179,7 @@ def _add_map_options(p: argparse.ArgumentParser) -> None:
         "--intensity-max",
         type=positive_float,
         default=None,
-        help="intensity divisor (LAS 65535; PLY/PCD auto: 1, 255 or 65535)",
+        help="nominal intensity maximum, --intensity raw's divisor (LAS 65535; PLY/PCD auto: 1, 255, 65535)",
     )
     g = p.add_argument_group("maps: spatial train/val split")
     g.add_argument(
@@ -257,7 +261,7 @@ def _add_bag_options(p: argparse.ArgumentParser) -> None:
         metavar=("X", "Y", "Z", "ROLL", "PITCH", "YAW"),
         help="LiDAR pose in the odometry body frame (metres, degrees)",
     )
-    g.add_argument("--intensity-max", type=positive_float, default=None, help="intensity divisor (255)")
+    g.add_argument("--intensity-max", type=positive_float, help="nominal intensity maximum, --intensity raw's (255)")
     g.add_argument("--nan", choices=("error", "drop"), default="drop", help="NaN points: error or drop (drop)")
 
 
@@ -392,15 +396,21 @@ def _materials(classes: np.ndarray | None, rule, source: Path) -> tuple[dict[str
 
 def import_las(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any]:
     from lzbench.io.las import LAS_INTENSITY_MAX, read_las
+    from lzbench.pipeline.drift import map_cloud_intensity, source_name
 
     rule = _asprs_rule(args)
+    nominal = args.intensity_max or LAS_INTENSITY_MAX
+    lines: list[np.ndarray] = []
     cloud = read_las(
         args.inputs,
         chunk_size=args.chunk_size,
         origin=args.origin,
-        intensity_max=args.intensity_max or LAS_INTENSITY_MAX,
+        intensity_max=nominal,
         drop_withheld=not args.keep_withheld,
+        lines_out=lines,
     )
+    source = source_name("las", nominal, args.intensity_max)
+    intensity = map_cloud_intensity(cloud, nominal, mode=args.intensity, source=source, lines=lines)
     if not args.no_labels:
         cloud.labels = rule.apply(cloud.xyz, cloud.materials, source=args.inputs[0])
     tiles = _map_tiles(args, cloud)
@@ -414,6 +424,7 @@ def import_las(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any
         "poses": "tile centres",
         "classes": classes,
         "label_rule": {"rule": "none"} if args.no_labels else rule.to_dict(),
+        "intensity": intensity,
         "materials": materials,
         **_label_counts(cloud.labels),
         **split,
@@ -422,7 +433,9 @@ def import_las(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any
 
 def import_pointfile(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any]:
     from lzbench.io.pointfiles import read_point_file
+    from lzbench.pipeline.drift import clipped_warning, map_cloud_intensity, source_name
 
+    read_info: dict[str, Any] = {}
     cloud = read_point_file(
         args.inputs[0],
         intensity_field=args.intensity_field,
@@ -432,8 +445,15 @@ def import_pointfile(args: argparse.Namespace, seq_dir: Path, schema) -> dict[st
         intensity_max=args.intensity_max,
         nan=args.nan or "error",
         origin=args.origin,
+        info=read_info,
     )
     extra: dict[str, Any] = {}
+    divisor = float(read_info.get("intensity_divisor") or 1.0)
+    source = source_name(args.format, divisor, args.intensity_max)
+    mapped = map_cloud_intensity(cloud, divisor, mode=args.intensity, source=source)
+    extra["intensity"] = {"field": read_info.get("intensity_field"), **mapped}
+    if warning := clipped_warning(mapped, args.inputs[0]):
+        _warn(warning)
     if args.label_ids == "asprs":  # ASPRS classes in the file: the LAS rule makes the labels
         asprs = _asprs_rule(args)
         if not args.no_labels:
@@ -466,14 +486,17 @@ def import_pointfile(args: argparse.Namespace, seq_dir: Path, schema) -> dict[st
 def import_bag(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any]:
     from lzbench.io.rosbag import BagScans
     from lzbench.io.semantickitti import write_frame, write_poses
+    from lzbench.pipeline.drift import clipped_warning, source_name, stream_intensity
 
+    nominal = args.intensity_max or 255.0
     scans = BagScans(
         Path(args.inputs[0]),
         cloud_topic=args.cloud_topic,
         pose_topic=args.pose_topic,
         every=args.every,
         max_frames=args.max_frames,
-        intensity_max=args.intensity_max or 255.0,
+        intensity_max=1.0,  # raw values: mapped below onto the common scale
+        clip_intensity=False,
         min_range=args.min_range,
         nan=args.nan or "drop",
         pose_tolerance_s=args.pose_tolerance,
@@ -482,8 +505,13 @@ def import_bag(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any
     )
     from lzbench.progress import progress_bar
 
+    source = source_name("livox" if "CustomMsg" in scans.cloud_type else "pointcloud2", 255.0, args.intensity_max)
+    raws = lambda: (f.cloud.intensity for f in scans.frames() if f.cloud.intensity is not None)  # noqa: E731
+    stream = stream_intensity(args.intensity, source, nominal, raws)  # percentile: reads the bag twice
     poses, stamps = [], []
     for frame in progress_bar(scans.frames(), enabled=not args.no_progress, desc="import scans", unit="scan"):
+        if frame.cloud.intensity is not None:
+            frame.cloud.intensity = stream.map(frame.cloud.intensity)
         write_frame(seq_dir, frame.index, frame.cloud, schema)
         poses.append(frame.pose)
         stamps.append(frame.stamp)
@@ -494,7 +522,11 @@ def import_bag(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any
     if scans.stats["poses"] == "identity":
         _warn(f"{args.inputs[0]} has no pose topic; poses are identity (estimate them by registration before mapping)")
     sensor = "livox-avia" if "CustomMsg" in scans.cloud_type else "velodyne"
+    intensity = stream.record()
+    if warning := clipped_warning(intensity, args.inputs[0]):
+        _warn(warning)
     return {
+        "intensity": intensity,
         "origin": np.zeros(3),
         "frames": scans.stats["frames"],
         "points": scans.stats["points"],
@@ -508,6 +540,7 @@ def import_bag(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any
 
 def _dataset_json(args: argparse.Namespace, seq_info: dict[str, Any], existing: dict[str, Any] | None):
     import lzbench
+    from lzbench.pipeline.drift import dataset_intensity
 
     info = dict(existing or {})
     seqs = dict(info.get("sequences", {}))
@@ -534,6 +567,9 @@ def _dataset_json(args: argparse.Namespace, seq_info: dict[str, Any], existing: 
     )
     if "sensor" in seq_info:
         info["sensor"] = seq_info["sensor"]
+    if "intensity" in seq_info:  # each sequence's own record is in its entry; a dataset imported before
+        earlier = {"scale": "raw", "mode": "raw"} if (existing or {}).get("sequences") else None  # records: raw
+        info["intensity"] = dataset_intensity(info.get("intensity", earlier), seq_info["intensity"])
     if seq_info.get("materials"):
         merged = dict(info.get("materials", {}))
         merged.update(seq_info["materials"])
@@ -582,6 +618,8 @@ def _warn_about(out: Path, info: dict[str, Any], dataset: dict[str, Any]) -> Non
             f"{out}: only {share:.2%} of the labelled points are LZ ({counts.get('lz', 0):,} of {known:,}, "
             f"below {LOW_LZ_SHARE:.0%}): LZ IoU, recall and missed-LZ rate rest on very few points"
         )
+    if (dataset.get("intensity") or {}).get("scale") == "mixed":
+        _warn(f"{out}: its sequences hold intensity on different scales: import them with the same --intensity")
     splits = dataset.get("splits") or {}
     both = sorted(set(splits.get("train", [])) & set(splits.get("val", [])))
     if both:

@@ -76,6 +76,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--no-progress", action="store_true", help="no progress bars")
     g = p.add_argument_group("PLY/PCD and ROS bags")
     g.add_argument("--intensity-field", help="PLY/PCD intensity attribute (default: intensity, reflectivity, ...)")
+    g.add_argument(
+        "--intensity",
+        default="auto",
+        choices=["auto", "percentile", "reflectivity", "unit", "raw"],
+        help="map LAS/PLY/PCD intensity onto the common scale as `lzbench import` does (docs/interop.md; "
+        "default auto); raw: value / the format's maximum, as before",
+    )
     g.add_argument("--cloud-topic", help="bag: PointCloud2 or Livox topic (default: the only cloud topic)")
     g.add_argument("--pose-topic", help="bag: Odometry / PoseStamped topic (default: the only one)")
     g.add_argument("--scan-every", type=positive_int, default=1, help="scans: keep every N-th scan (1)")
@@ -121,6 +128,7 @@ def run(args: argparse.Namespace) -> int:
         raise DataError(None, f"two inputs would both write {dup}.*: predict them into separate --out folders")
     opts = ReadOptions(
         intensity_field=args.intensity_field,
+        intensity=args.intensity,
         cloud_topic=args.cloud_topic,
         pose_topic=args.pose_topic,
         scan_every=args.scan_every,

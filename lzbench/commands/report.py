@@ -4,12 +4,15 @@ self-contained report.html, tables/*.csv|*.tex and figures/*.png (or pdf, svg).
 
 Reads only results.json files (several are merged, timing-only records from `lzbench time` too) and,
 for the qualitative figures, each run folder's eval/ and predictions/ files. Records of several
-seeds of one cell are pooled (mean ± std). The report goes into the first RUN_DIR unless --out says
-otherwise; a folder holding the report of other results is not overwritten without --force.
+seeds of one cell are pooled (mean ± std), beside the 95 % interval over evaluation crops where the
+records hold one; records selected on the evaluation split are marked †. A RUN_DIR holding sweep.json
+(`lzbench sweep`) adds the sweep table and figures. The report goes into the first RUN_DIR unless
+--out says otherwise; a folder holding the report of other results is not overwritten without --force.
 
   lzbench report reports/quick
   lzbench report reports/quick jetson/results.json --out reports/merged --format md,html
   lzbench report reports/quick --out paper --fig-format pdf,png --dpi 300
+  lzbench report reports/sweep                      # a folder holding sweep.json
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from lzbench.cliargs import positive_int
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run folders or results.json files (merged)")
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run folders, results.json or sweep.json files (merged)")
     p.add_argument("--format", default="md,csv,tex,html", help="comma-separated: md, csv, tex, html (default: all)")
     p.add_argument("--out", default=None, help="folder for the report (default: the first RUN_DIR)")
     p.add_argument(
@@ -73,6 +76,8 @@ def run(args: argparse.Namespace) -> int:
         f"{len(rs.benchmark)} benchmark record(s), {len(rs.timing_only)} timing-only, from "
         f"{len(rs.sources)} file(s); data {data or '—'}; scale {scales or '—'}"
     )
+    if out.sweeps.records:
+        print(f"{len(out.sweeps.records)} sweep record(s) from {len(out.sweeps.sources)} sweep.json file(s)")
     for note in out.notes:
         print(f"note: {note}")
     print(f"wrote {len(out.written)} file(s) under {out.out_dir}")

@@ -72,6 +72,14 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
         "(repeatable; OPTION=VALUE sets it for every method of the command). Values are YAML (0.5, true, "
         "nearest, [1, 2]); options are part of the checkpoint key",
     )
+    p.add_argument(
+        "--selection",
+        default=None,
+        choices=["holdout", "val"],
+        help="where learned methods select epochs, thresholds and statistics: holdout (default: a spatially "
+        "separate part of the training split, lzbench.pipeline.holdout) or val (the paper's practice: the "
+        "evaluation split; marked in every record and table)",
+    )
     p.add_argument("--dump-config", action="store_true", help="print the resolved config (YAML) and exit")
 
 
@@ -89,6 +97,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--datasets",
         default=None,
         help="comma list; real data as semantickitti:PATH (default: the three synthetic presets)",
+    )
+    p.add_argument(
+        "--train-on",
+        default=None,
+        metavar="D[,D...]",
+        help="fit each method on these datasets and evaluate it on each of --datasets (a dataset with only a "
+        "val split is a valid evaluation target); default: each dataset is fitted on itself",
     )
     p.add_argument("--scale", default=None, help="smoke | quick | paper (default: quick)")
     p.add_argument(
@@ -145,6 +160,8 @@ def experiment_from_args(args: argparse.Namespace, methods: str | None, datasets
         scale=args.scale,
         seeds=seeds,
         metric_mode=getattr(args, "metric_mode", None),
+        selection=getattr(args, "selection", None),
+        train_on=[args.train_on] if getattr(args, "train_on", None) else None,
     )
     return merge(load_experiment(args.config) if args.config else Experiment(), flags)
 
@@ -174,11 +191,9 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.out is None:
         raise LzbenchError("`lzbench run` needs --out (the run folder)")
-    device = args.device
-    if device == "auto":
-        import torch
+    from lzbench.nn.trainer import resolve_device
 
-        device = "cuda" if torch.cuda.is_available() else "cpu"
+    device = resolve_device(args.device).type  # "auto": cuda when there is one
     config = RunConfig(
         methods=list(exp.methods),
         datasets=list(exp.datasets),
@@ -195,6 +210,8 @@ def run(args: argparse.Namespace) -> int:
         shard=args.shard,
         threads=args.threads or usable_cores(),
         metric_mode=exp.metric_mode,
+        selection=exp.selection,
+        train_on=list(exp.train_on) if exp.train_on else None,
         device=device,
         progress=not args.no_progress,
     )

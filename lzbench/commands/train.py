@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     device = ctx.device_for(resolve_device(args.device))
     ctx.setup(device)  # join the process group before any rank touches the data
     summaries = [
-        _train_one(args, ctx, str(device), name, dname, seed, exp.scale, exp.options.get(name, {}))
+        _train_one(args, ctx, str(device), name, dname, seed, exp.scale, exp.options.get(name, {}), exp.selection)
         for name in exp.methods
         for dname in exp.datasets
         for seed in exp.seeds
@@ -108,6 +108,7 @@ def _train_one(
     seed: int,
     scale_name: str,
     overrides: dict[str, Any],
+    selection: str = "holdout",
 ) -> dict[str, Any]:
     from lzbench.fsutil import cache_dir
     from lzbench.pipeline.splits import STREAMED_SCALES
@@ -123,16 +124,18 @@ def _train_one(
     ctx.barrier()
     dataset.ensure_ready(progress=False)
     # the same build (and so the same checkpoint key) as `lzbench run`; bad options raise OptionError
-    built = build_method(name, dataset, scale, seed, device, overrides)
+    built = build_method(name, dataset, scale, seed, device, overrides, selection)
     # clouds_of: a view that maps each cached crop when it is read (paper scale streams from disk)
     source = PipelineSource(progress=not args.no_progress and ctx.is_main)
     if ctx.distributed and scale.name in STREAMED_SCALES:  # rank 0 fills the crop cache, the others read it
         if ctx.is_main:
-            for split in ("train", "val"):
+            for split in built.splits:
                 source.items(dataset, built.method.input, split, scale, seed)
         ctx.barrier()
-    train = clouds_of(source.items(dataset, built.method.input, "train", scale, seed))
-    val = clouds_of(source.items(dataset, built.method.input, "val", scale, seed))
+    # the fit part and the held-out part of the training split (or train and val with --selection val)
+    fit_split, select_split = built.splits
+    train = clouds_of(source.items(dataset, built.method.input, fit_split, scale, seed))
+    val = clouds_of(source.items(dataset, built.method.input, select_split, scale, seed))
     fitter = FitRunner(
         cache_dir() / "checkpoints", args.retrain, not args.no_progress and ctx.is_main, save=ctx.is_main
     )

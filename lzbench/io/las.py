@@ -364,6 +364,24 @@ def default_origin(paths: Sequence[str | Path]) -> np.ndarray:
     return np.array([np.floor(mins[0]), np.floor(mins[1]), 0.0])
 
 
+# GPS-time gap that separates two passes of the aircraft (points of one pass are microseconds apart)
+LINE_GAP_S = 10.0
+
+
+def flight_lines(key: np.ndarray, by_time: bool = True, gap_s: float = LINE_GAP_S) -> np.ndarray:
+    """(N,) int64 flight-line ids 0, 1, ...: by GPS time (a new line after a gap over `gap_s`
+    seconds), or (`by_time=False`) by the point source id, the LAS field meant for it."""
+    key = np.asarray(key, np.float64)
+    if not len(key):
+        return np.zeros(0, np.int64)
+    if not by_time:
+        return np.unique(key, return_inverse=True)[1].astype(np.int64).ravel()
+    order = np.argsort(key, kind="stable")
+    ids = np.empty(len(key), np.int64)
+    ids[order] = np.concatenate([[0], np.cumsum(np.diff(key[order]) > gap_s)])
+    return ids
+
+
 def read_las(
     paths: str | Path | Sequence[str | Path],
     chunk_size: int = 2_000_000,
@@ -371,6 +389,7 @@ def read_las(
     intensity_max: float = LAS_INTENSITY_MAX,
     drop_withheld: bool = True,
     withheld_out: list[np.ndarray] | None = None,
+    lines_out: list[np.ndarray] | None = None,
 ) -> PointCloud:
     """Read one or more LAS/LAZ files into one float32 cloud in a shared local frame.
 
@@ -379,6 +398,8 @@ def read_las(
     flagged withheld ("should not be used", LAS spec) are dropped unless `drop_withheld=False`.
     `withheld_out`, a list, receives each file's (N,) withheld flags as read (`lzbench predict`
     keeps every point but gives the withheld ones to no method, without decoding the file twice).
+    `lines_out`, a list, receives each file's (N,) int64 flight-line ids of the kept points
+    (`flight_lines`: GPS-time passes, else point source ids), for per-line intensity scaling.
     Raises DataError on an unreadable, truncated or empty file.
     """
     import laspy
@@ -390,6 +411,7 @@ def read_las(
         raise DataError(None, f"chunk_size must be positive, got {chunk_size}")
     org = default_origin(files) if origin is None else np.asarray(origin, np.float64).reshape(3)
     parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    want_lines = lines_out is not None
     for path in files:
         with _open(path) as f:
             h = f.header
@@ -400,6 +422,9 @@ def read_las(
             inten = np.empty(cap, np.float32)
             cls = np.empty(cap, np.uint8)
             keep = np.ones(cap, bool)
+            dims = set(h.point_format.dimension_names)
+            line_dim = "gps_time" if "gps_time" in dims else "point_source_id"
+            line_key = np.empty(cap if want_lines else 0, np.float64)
             # offset - origin first, in float64: the int * scale part is then small and exact enough
             shift = np.asarray(h.offsets, np.float64) - org
             scale = np.asarray(h.scales, np.float64)
@@ -412,6 +437,8 @@ def read_las(
                     if at + m > cap:
                         cap = min(n, max(2 * cap, at + m))
                         xyz, inten, cls, keep = (_grown(a, cap) for a in (xyz, inten, cls, keep))
+                        if want_lines:
+                            line_key = _grown(line_key, cap)
                     sl = slice(at, at + m)
                     # a corrupt scale or offset can overflow float32: inf, refused by validate() below
                     with np.errstate(over="ignore", invalid="ignore"):
@@ -419,6 +446,8 @@ def read_las(
                             xyz[sl, axis] = np.asarray(chunk[name], np.float64) * scale[axis] + shift[axis]
                     inten[sl] = np.asarray(chunk["intensity"], np.float32)
                     cls[sl] = np.asarray(chunk["classification"], np.uint8)
+                    if want_lines:
+                        line_key[sl] = np.asarray(chunk[line_dim], np.float64)
                     if drop_withheld or withheld_out is not None:
                         keep[sl] = ~np.asarray(chunk["withheld"], bool)
                     at += m
@@ -432,6 +461,9 @@ def read_las(
             withheld_out.append(~keep[:at])
         if drop_withheld and not keep.all():
             xyz, inten, cls = xyz[keep], inten[keep], cls[keep]
+            line_key = line_key[keep] if want_lines else line_key
+        if lines_out is not None:
+            lines_out.append(flight_lines(line_key, by_time=line_dim == "gps_time"))
         parts.append((xyz, inten, cls))
     total = sum(len(p[0]) for p in parts)
     if total == 0:
@@ -451,6 +483,7 @@ def write_las(
     intensity: np.ndarray | None = None,
     scale: float = 0.01,
     point_format: int = 3,
+    gps_time: np.ndarray | None = None,
 ) -> None:
     """Write a LAS/LAZ file (LAZ when the suffix is .laz), atomically; for tests and fixtures."""
     import laspy
@@ -468,6 +501,8 @@ def write_las(
         las.classification = np.asarray(classification, np.uint8)
     if intensity is not None:
         las.intensity = np.asarray(intensity, np.uint16)
+    if gps_time is not None:
+        las.gps_time = np.asarray(gps_time, np.float64)
     with atomic_path(path) as tmp:
         # laspy picks the LAZ writer from the suffix, so write to a temp name that keeps it
         real_tmp = tmp.with_name(tmp.name + path.suffix)

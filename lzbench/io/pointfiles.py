@@ -34,6 +34,7 @@ import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -512,6 +513,7 @@ def read_point_file(
     intensity_max: float | None = None,
     nan: str = "error",
     origin: np.ndarray | Sequence[float] | None = None,
+    info: dict[str, Any] | None = None,
 ) -> PointCloud:
     """Read a PLY or PCD file into a float32 PointCloud in a local frame (world = xyz + origin).
 
@@ -519,6 +521,8 @@ def read_point_file(
     values up to 255 (8-bit reflectivity), else 65535. nan: "error" (DataError naming the first bad
     point) or "drop" (organised clouds mark missing returns with NaN). origin: None keeps
     coordinates when they fit float32 (|x|, |y| < 1e4 m), else uses floor(min x), floor(min y), 0.
+    info, a dict, receives the intensity field read ("intensity_field", None without one) and the
+    divisor used ("intensity_divisor"), so a caller can map the values to another scale.
     """
     path = Path(path)
     _format(path)
@@ -544,6 +548,10 @@ def read_point_file(
             top = float(inten[~bad_intensity].max(initial=0.0))
             scale = 1.0 if top <= 1.0 else 255.0 if top <= 255.0 else 65535.0
         kw["intensity"] = np.clip(inten / scale, 0.0, 1.0).astype(np.float32)
+        if info is not None:
+            info.update(intensity_field=i_name, intensity_divisor=float(scale))
+    elif info is not None:
+        info.update(intensity_field=None, intensity_divisor=None)
     target = "materials" if label_ids == "asprs" else "labels"
     if labels_txt is not None:
         kw[target] = convert_label_ids(read_labels_txt(labels_txt, len(xyz)), label_ids, labels_txt)

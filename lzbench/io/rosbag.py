@@ -423,6 +423,7 @@ class BagScans:
     every: int = 1
     max_frames: int | None = None
     intensity_max: float = 255.0
+    clip_intensity: bool = True  # False: intensity / intensity_max unclipped (the importer maps it itself)
     min_range: float = 0.0
     nan: str = "drop"
     pose_tolerance_s: float = 0.05
@@ -579,7 +580,8 @@ class BagScans:
                 pose, end_pose = np.eye(4), None
             inten = f.get("intensity")
             if inten is not None:
-                inten = np.clip(inten / self.intensity_max, 0, 1).astype(np.float32)
+                inten = inten / self.intensity_max
+                inten = (np.clip(inten, 0, 1) if self.clip_intensity else inten).astype(np.float32)
             cloud = PointCloud(
                 xyz=f["xyz"].astype(np.float32),
                 intensity=inten,

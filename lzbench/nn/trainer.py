@@ -26,6 +26,12 @@ What it does, after CENet's `modules/trainer.py` (docs/reference.md §1.5-1.6), 
   checkpoint is written for it; the report says `cut_short`;
 - on CUDA (or when asked): channels-last memory format for 4-D inputs and the model, and batches
   copied from pinned memory, asynchronously;
+- `max_samples`: the training budget in samples (steps x batch, lzbench.nn.budget), rounded down to
+  whole epochs (at least one): the run's epochs become that many, so the schedule spans the budget.
+  With `stop_at_plateau`, training stops after an epoch once half the budget is spent and the held-out
+  learning curve has plateaued (lzbench.nn.budget.PLATEAU_RULE). The report carries the budget, the
+  learning curve (held-out mIoU against steps, samples and training seconds, validation excluded) and
+  `converged`;
 - `micro_batch`: gradient accumulation. Each batch is run as slices of at most that many samples,
   each slice's loss scaled by its share of the batch and back-propagated before the next slice runs,
   so only one slice's activations are alive (CENet at paper scale: ~2.5 GiB per sample in fp32, a
@@ -98,6 +104,8 @@ class TrainConfig:
     channels_last: bool | None = None  # None: on CUDA only
     pin_memory: bool | None = None  # None: on CUDA only (pinning needs CUDA)
     micro_batch: int | None = None  # gradient accumulation over slices of this size (module docstring)
+    max_samples: int | None = None  # training budget in samples, rounded to whole epochs (module docstring)
+    stop_at_plateau: bool = True  # with max_samples: stop once past half the budget on a plateau
 
     def __post_init__(self) -> None:
         if self.optimizer not in OPTIMIZERS:
@@ -110,6 +118,8 @@ class TrainConfig:
             raise ValueError("epochs and batch_size must be positive")
         if self.max_steps is not None and self.max_steps < 1:
             raise ValueError(f"max_steps must be at least 1 (or None), got {self.max_steps}")
+        if self.max_samples is not None and self.max_samples < 1:
+            raise ValueError(f"max_samples must be at least 1 (or None), got {self.max_samples}")
         if self.micro_batch is not None and self.micro_batch < 1:
             raise ValueError(f"micro_batch must be at least 1 (or None), got {self.micro_batch}")
         self.aux_weights = tuple(self.aux_weights)
@@ -205,6 +215,15 @@ class Trainer:
         self.optimizer = self._make_optimizer()
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.use_amp)
         self.history: list[dict[str, Any]] = []
+        self.epochs = config.epochs  # max_samples may lower it once the epoch length is known
+
+    def _apply_budget(self, steps_per_epoch: int) -> None:
+        """The run's epochs from the budget (module docstring); without one, config.epochs."""
+        from lzbench.nn.budget import budget_epochs
+
+        cfg = self.config
+        if cfg.max_samples is not None:
+            self.epochs = budget_epochs(cfg.max_samples, steps_per_epoch, cfg.batch_size)
 
     # ---- pieces ---------------------------------------------------------------------------------
     def _make_optimizer(self) -> torch.optim.Optimizer:
@@ -229,7 +248,7 @@ class Trainer:
                     return scale * sched.lr_at(step)
 
             return _Scaled()
-        cycle_epochs = cfg.cycle_epochs or cfg.epochs
+        cycle_epochs = cfg.cycle_epochs or self.epochs
         cycle_steps = max(1, int(round(cycle_epochs * steps_per_epoch)))
         warmup_steps = min(int(round(cfg.warmup_epochs * steps_per_epoch)), cycle_steps - 1)
         return WarmupCosineRestarts(cfg.min_lr, cfg.lr, warmup_steps, cycle_steps, cfg.t_mult, cfg.gamma)
@@ -363,8 +382,10 @@ class Trainer:
             self.history = list(state["history"])
             resumed_from = start_epoch
 
+        if steps_per_epoch is not None:
+            self._apply_budget(steps_per_epoch)
         schedule = None if steps_per_epoch is None else self.make_schedule(steps_per_epoch)
-        total = None if steps_per_epoch is None else cfg.epochs * steps_per_epoch
+        total = None if steps_per_epoch is None else self.epochs * steps_per_epoch
         bar = progress_bar(
             total=total, initial=step, enabled=progress and self.dist.is_main, desc="train", unit="step", leave=False
         )
@@ -372,13 +393,17 @@ class Trainer:
         cut_short, step_seconds, estimated = False, None, None
         run_steps = 0  # steps taken by this call (not counting a resumed run's earlier ones)
         step_times: list[float] = []
+        stopped_at_plateau = False
+        train_seconds = float(self.history[-1].get("train_seconds", 0.0)) if self.history else 0.0
         try:
-            for epoch in range(start_epoch, cfg.epochs):
+            epoch = start_epoch - 1
+            while epoch + 1 < self.epochs:  # self.epochs is known once the first epoch's length is
+                epoch += 1
                 if cfg.max_steps is not None and step >= cfg.max_steps:
                     cut_short = True
                     break
                 t0 = time.perf_counter()
-                bar.set_description(f"train epoch {epoch + 1}/{cfg.epochs}")
+                bar.set_description(f"train epoch {epoch + 1}/{self.epochs}")
                 torch.manual_seed(cfg.seed + epoch)
                 batches = make_batches(epoch)
                 if steps_per_epoch is None:
@@ -387,8 +412,9 @@ class Trainer:
                     steps_per_epoch = max(1, len(batches))  # type: ignore[arg-type]
                     if world > 1:
                         steps_per_epoch = steps_per_rank(steps_per_epoch, world)
+                    self._apply_budget(steps_per_epoch)
                     schedule = self.make_schedule(steps_per_epoch)
-                    bar.total = cfg.epochs * steps_per_epoch
+                    bar.total = self.epochs * steps_per_epoch
                     bar.refresh()
                 batches = shard_batches(batches, rank, world, steps_per_epoch)
                 self.model.train()
@@ -414,10 +440,10 @@ class Trainer:
                         # the first step pays for lazy initialisation: time the later ones when there are
                         timed = step_times[1:] or step_times
                         step_seconds = sum(timed) / len(timed)
-                        total_steps = cfg.epochs * steps_per_epoch
+                        total_steps = self.epochs * steps_per_epoch
                         estimated = total_steps * step_seconds
                         if self.dist.is_main:
-                            self.log(estimate_line(total_steps, step_seconds, self.device, cfg.epochs))
+                            self.log(estimate_line(total_steps, step_seconds, self.device, self.epochs))
                     bar.update(1)
                     bar.set_postfix(
                         epoch=epoch,
@@ -444,6 +470,8 @@ class Trainer:
                     if self.dist.is_main:
                         self.log(f"train: stopped after {step} steps (max_steps={cfg.max_steps}), in epoch {epoch + 1}")
                     break
+                train_seconds += time.perf_counter() - t0  # the learning curve's x: training only
+                record.update(steps=step, samples=step * cfg.batch_size, train_seconds=train_seconds)
                 if validate is not None:
                     metrics = None
                     if self.dist.is_main:  # one rank validates; all select the same best epoch
@@ -485,6 +513,15 @@ class Trainer:
                         },
                     )
                 self.dist.barrier()  # no rank runs ahead of the checkpoint it may have to resume from
+                if (
+                    cfg.stop_at_plateau
+                    and validate is not None
+                    and learning_curve(self.history).may_stop_early(step * cfg.batch_size, cfg.max_samples)
+                ):
+                    stopped_at_plateau = True
+                    if self.dist.is_main:
+                        self.log(f"train: held-out mIoU plateaued after {step} steps (epoch {epoch + 1}): stopping")
+                    break
         finally:
             bar.close()
 
@@ -492,8 +529,12 @@ class Trainer:
             self.model.load_state_dict(best_state)
         self.model.eval()
         best = next((h for h in self.history if h["epoch"] == best_epoch), {})
+        from lzbench.nn.budget import fit_summary
+
         return {
-            "epochs": cfg.epochs,
+            **fit_summary(learning_curve(self.history), step, cfg.batch_size, cfg.max_samples),
+            "stopped_at_plateau": stopped_at_plateau,
+            "epochs": self.epochs,
             "steps": step,
             "steps_per_epoch": steps_per_epoch,
             "seconds": seconds,
@@ -514,6 +555,17 @@ class Trainer:
             "channels_last": self.channels_last,
             "history": copy.deepcopy(self.history),
         }
+
+
+def learning_curve(history: Sequence[dict[str, Any]]):
+    """The held-out learning curve of a trainer's history (validated epochs only)."""
+    from lzbench.nn.budget import LearningCurve
+
+    curve = LearningCurve()
+    for h in history:
+        if "val_miou" in h and "steps" in h:
+            curve.add(h["steps"], h["samples"], h.get("train_seconds", h["seconds"]), h["val_miou"])
+    return curve
 
 
 def _jsonable(obj: Any) -> Any:

@@ -6,6 +6,10 @@
 * `map_crops(dataset, "val", scale)`: `scale.val_crops` Algorithm-1 crops evenly spaced along the
   validation trajectory, cut in real time as the map grows (`crop.stream_crops`), so a crop holds only
   what was mapped up to its pose, as in flight. Empty crops are skipped.
+* `map_crops(dataset, "fit" | "holdout", scale, seed)`: the two spatially separate parts of the
+  training split (`lzbench.pipeline.holdout`): `scale.train_crops` random crops of the fit region and
+  `scale.val_crops` of the holdout region (at least half `scale.min_crop_points` points each: the
+  region is narrower than the map), each from its region's points alone.
 * `raw_scans(dataset, split, scale)`: at most `scale.max_eval_frames` raw scans of the split (in the
   sensor frame, with their poses), evenly spaced over the split's frames.
 
@@ -23,19 +27,34 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator, Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
-from lzbench.dataset import Dataset
+from lzbench.dataset import Dataset, has_flight
 from lzbench.errors import DataError
 from lzbench.pipeline import cropcache
 from lzbench.pipeline.crop import algorithm1_steps, stream_crops, training_crops
+from lzbench.pipeline.holdout import (
+    FIT,
+    GUARD_M,
+    HOLDOUT,
+    HOLDOUT_FRACTION,
+    PARTS,
+    Region,
+    RegionMap,
+    map_region,
+    scan_in_region,
+    scans_region,
+)
 from lzbench.pipeline.mapping import PointMap, build_map
 from lzbench.scales import Scale
 from lzbench.types import Crop, Frame
 
 LAG = 10  # Algorithm 1's pose lag
+TRAIN = "train"
+RANDOM_SPLITS = (TRAIN, FIT, HOLDOUT)  # splits of random crops, drawn by seed
 
 _MAPS: dict[tuple, PointMap] = {}
 _CROPS: dict[tuple, Sequence[Crop]] = {}
@@ -91,7 +110,7 @@ def map_crops(
         scale.val_crops,
         scale.min_crop_points,
         scale.crop_size_m,
-        seed if split == "train" else None,
+        seed if split in RANDOM_SPLITS else None,
         stream,
     )
     if key in _CROPS:
@@ -117,7 +136,8 @@ def crop_material(dataset: Dataset, split: str, scale: Scale, seed: int) -> dict
         "min_crop_points": scale.min_crop_points,
         "crop_size_m": scale.crop_size_m,
         "lag": LAG,
-        "seed": seed if split == "train" else None,
+        "seed": seed if split in RANDOM_SPLITS else None,
+        **({"holdout": {"fraction": HOLDOUT_FRACTION, "guard_m": GUARD_M}} if split in PARTS else {}),
     }
 
 
@@ -126,7 +146,7 @@ def _cached_crops(dataset: Dataset, split: str, scale: Scale, seed: int, progres
 
     material = crop_material(dataset, split, scale, seed)
     folder = cropcache.split_dir(dataset.name or "dataset", scale.name, split, material)
-    total = scale.train_crops if split == "train" else scale.val_crops
+    total = scale.train_crops if split in ("train", FIT) else scale.val_crops
 
     def build() -> Iterator[Crop]:
         progress_write(f"cutting {total} {split} crops of {dataset.name} into the crop cache {folder}")
@@ -150,9 +170,11 @@ def cut_crops(
 def _raw_crops(
     dataset: Dataset, split: str, scale: Scale, seed: int, keep_maps: bool, progress: bool
 ) -> Iterator[Crop]:
-    seqs = dataset.sequences(split)
+    seqs = dataset.sequences(TRAIN if split in PARTS else split)
     size = (scale.crop_size_m, scale.crop_size_m)
-    if split == "train":
+    if split in PARTS:
+        yield from _part_crops(dataset, split, scale, seed, keep_maps, progress)
+    elif split == "train":
         for j, (seq, n) in enumerate(zip(seqs, _even_counts(scale.train_crops, len(seqs)))):
             if keep_maps:
                 pmap = split_map(dataset, split, seq.name)
@@ -164,6 +186,8 @@ def _raw_crops(
             else:  # one crop alive at a time: a paper-scale sequence's 240 crops are ~5 GB together
                 yield from iter_training_crops(pmap, n, size=size, min_points=scale.min_crop_points, seed=crop_seed)
             del pmap
+    elif not has_flight(dataset.card()):
+        yield from _tile_crops(dataset, split, scale, keep_maps, progress)
     else:
         steps = [(s, k) for s in range(len(seqs)) for k, _ in algorithm1_steps(len(seqs[s]), LAG)]
         if steps:
@@ -179,6 +203,54 @@ def _raw_crops(
                     if keep_maps:  # the stream adds every frame, so the map is complete afterwards: keep it
                         pmap.compact()
                         _MAPS.setdefault((_dataset_key(dataset), split, seq.name), pmap)
+
+
+def _tile_crops(dataset: Dataset, split: str, scale: Scale, keep_maps: bool, progress: bool) -> Iterator[Crop]:
+    """Whole-tile evaluation of a map without a flight: crop-size tiles partitioning each sequence's
+    map (`lzbench.pipeline.tiles.tile_grid`, coverage 1), so every labelled point is scored once."""
+    from lzbench.pipeline.tiles import tile_grid
+
+    size = float(scale.crop_size_m)
+    for seq in dataset.sequences(split):
+        if keep_maps:
+            pmap = split_map(dataset, split, seq.name)
+        else:
+            pmap = build_map(seq.frames(labels=True), progress=progress, sequence=seq.name)
+        if not len(pmap):
+            continue
+        pts = pmap.points()
+        tiling = tile_grid(pts.xyz[:, :2], size, 1, source=str(seq.path))
+        z0 = float(pmap.z_min)
+        for centre, idx in zip(tiling.centres, tiling.indices):
+            tile = pts.subset(idx)
+            origin = np.array([centre[0], centre[1], z0])
+            local = replace(tile, xyz=(tile.xyz - origin).astype(np.float32), origin=origin)
+            yield Crop(cloud=local, centre=origin.copy(), size=(size, size), index=0, sequence=seq.name)
+        del pmap, pts
+
+
+def _part_crops(
+    dataset: Dataset, part: str, scale: Scale, seed: int, keep_maps: bool, progress: bool
+) -> Iterator[Crop]:
+    """Random crops of one region (fit or holdout) of each training sequence (module docstring)."""
+    seqs = dataset.sequences(TRAIN)
+    size = (scale.crop_size_m, scale.crop_size_m)
+    total = scale.train_crops if part == FIT else scale.val_crops
+    min_points = scale.min_crop_points if part == FIT else max(1, scale.min_crop_points // 2)
+    for j, (seq, n) in enumerate(zip(seqs, _even_counts(total, len(seqs)))):
+        if n == 0:
+            continue
+        if keep_maps:
+            pmap = split_map(dataset, TRAIN, seq.name)
+        else:
+            pmap = build_map(seq.frames(labels=True), progress=progress, sequence=seq.name)
+        view = RegionMap(pmap, map_region(pmap, part))
+        crop_seed = seed * 1009 + j + (0 if part == FIT else 7919)  # the two parts draw apart
+        if keep_maps:
+            yield from training_crops(view, n, size=size, min_points=min_points, seed=crop_seed)  # type: ignore[arg-type]
+        else:
+            yield from iter_training_crops(view, n, size=size, min_points=min_points, seed=crop_seed)  # type: ignore[arg-type]
+        del pmap, view
 
 
 def iter_training_crops(
@@ -217,7 +289,12 @@ def iter_training_crops(
 
 
 def raw_scans(dataset: Dataset, split: str, scale: Scale) -> list[Frame]:
-    """At most `scale.max_eval_frames` raw scans of the split, evenly spaced, in the sensor frame."""
+    """At most `scale.max_eval_frames` raw scans of the split, evenly spaced, in the sensor frame.
+
+    "fit" / "holdout": the training split's scans taken in that region, its points alone
+    (`lzbench.pipeline.holdout`); the holdout part has at most half as many scans."""
+    if split in PARTS:
+        return _part_scans(dataset, split, scale)
     seqs = dataset.sequences(split)
     index = [(s, i) for s, seq in enumerate(seqs) for i in range(len(seq))]
     if not index:
@@ -242,3 +319,22 @@ def raw_scans(dataset: Dataset, split: str, scale: Scale) -> list[Frame]:
             )
         )
     return frames
+
+
+def _part_scans(dataset: Dataset, part: str, scale: Scale) -> list[Frame]:
+    """The training scans (as split "train" picks them; half as many for the holdout part), each cut
+    to the part's region of its sequence (module docstring of lzbench.pipeline.holdout)."""
+    frames = raw_scans(dataset, TRAIN, scale)
+    if part == HOLDOUT:
+        keep = max(1, len(frames) // 2)
+        frames = [frames[i] for i in np.unique(np.linspace(0, len(frames) - 1, keep).round().astype(int))]
+    by_seq: dict[str, Region] = {}
+    for name in dict.fromkeys(f.sequence for f in frames):
+        mine = [f for f in frames if f.sequence == name]
+        by_seq[name] = scans_region([f.cloud for f in mine], [f.pose for f in mine], part)
+    out = []
+    for f in frames:
+        cloud = scan_in_region(f.cloud, f.pose, by_seq[f.sequence])
+        if len(cloud):
+            out.append(replace(f, cloud=cloud))
+    return out

@@ -1,5 +1,11 @@
 """Write a report: tables (md, csv, tex, html), figures, report.md and report.html, into one folder.
 
+Beside the paper's tables it shows how far the comparison can be trusted, where the records hold
+the fields (older results.json files simply lack those parts): intervals in every accuracy and
+safety cell, significance, training budgets and learning curves, the safety operating point, the
+cross-dataset matrix (lzbench.report.tables_trust, trust_figures), and the generalisation sweeps
+of a folder holding sweep.json (lzbench.report.sweep).
+
 Records the tables cannot show as they stand are listed, never dropped silently: each gets a line
 in the report's notes (and `lzbench report` prints it): a record without `metrics` that is not
 marked `"kind": "timing-only"` (a benchmark cell that lost its numbers: only its timing is shown,
@@ -27,8 +33,12 @@ from lzbench.report import render
 from lzbench.report.compare import bad_values, lacks_metrics
 from lzbench.report.pareto import pareto_figure
 from lzbench.report.style import DEFAULT_DPI, FigureOutput
+from lzbench.report.sweep import SweepSet, find_sweep, load_sweeps, sweep_figures, table_sweep
+from lzbench.report.table_base import ci_problems, cross_dataset
 from lzbench.report.tables import Table, all_tables, hardware_of
-from lzbench.results import ResultSet, load_results
+from lzbench.report.tables_trust import trust_tables
+from lzbench.report.trust_figures import trust_figures
+from lzbench.results import RESULTS_FILE, ResultSet, load_results
 
 FORMATS = ("md", "csv", "tex", "html")
 MANIFEST = "report-manifest.json"
@@ -41,6 +51,7 @@ class ReportOutput:
     results: ResultSet
     tables: list[Table]
     figures: list[render.Figure]
+    sweeps: SweepSet = field(default_factory=SweepSet)
     written: list[Path] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
 
@@ -89,7 +100,31 @@ def untabulated(rs: ResultSet) -> list[str]:
         bad = bad_values(r)
         if bad:
             notes.append(f"INVALID VALUES {where}: {', '.join(bad)}: not a measurement, shown as —")
+        bad_ci = ci_problems(r.raw)
+        if bad_ci:
+            notes.append(f"INVALID INTERVALS {where}: {'; '.join(bad_ci)}: shown without an interval")
+    cross = [r for r in rs.benchmark if cross_dataset(r)]
+    if cross:
+        notes.append(
+            f"{len(cross)} record(s) were trained on another dataset than the one they are scored on "
+            "(train_dataset): they are shown in the cross-dataset table and figure only, not in the "
+            "paper's, safety and timing tables"
+        )
     return notes
+
+
+def split_inputs(paths: Sequence[str | Path]) -> tuple[list[str | Path], list[Path]]:
+    """The results.json inputs and the sweep.json inputs of the report's arguments: a folder may
+    hold either or both; a folder with neither is a results input (whose error names it)."""
+    results: list[str | Path] = []
+    sweeps: list[Path] = []
+    for p in paths:
+        sweep = find_sweep(p)
+        if sweep is not None:
+            sweeps.append(sweep)
+        if sweep is None or (Path(p).is_dir() and (Path(p) / RESULTS_FILE).exists()):
+            results.append(p)
+    return results, sweeps
 
 
 def context(rs: ResultSet, title: str) -> render.ReportContext:
@@ -138,13 +173,24 @@ def _write_figures(
     rs = result.results
     jobs, notes = figs.qualitative_jobs(rs, crops)
     result.notes += notes
-    tasks: list[tuple[str, Any]] = [("radar", None), ("pareto", None), *(("qualitative", j) for j in jobs)]
+    tasks: list[tuple[str, Any]] = [
+        ("radar", None),
+        ("pareto", None),
+        ("trust", None),
+        ("sweep", None),
+        *(("qualitative", j) for j in jobs),
+    ]
     for kind, job in progress_bar(tasks, enabled=progress, total=len(tasks), desc="figures", unit="fig", leave=False):
         if kind == "radar":
             result.figures += figs.radar_figures(rs, fig_dir, output)
         elif kind == "pareto":
             fig = pareto_figure(rs, fig_dir, output)
             result.figures += [fig] if fig is not None else []
+        elif kind == "trust":
+            result.figures += trust_figures(rs, fig_dir, output)
+        elif kind == "sweep":
+            methods = [r.method for r in rs.benchmark]
+            result.figures += sweep_figures(result.sweeps, fig_dir, output, methods)
         else:
             q, seq, c = job
             fig, more = figs.qualitative_one(q, seq, c, fig_dir, vehicle, output)
@@ -169,6 +215,8 @@ def build_report(
 ) -> ReportOutput:
     """Read results.json files (or run folders), write the report, return what was written.
 
+    A folder (or file) holding sweep.json adds the sweep table and figures; one holding only
+    sweep.json gives a report of the sweep alone.
     out defaults to the first run folder. Figures need matplotlib; qualitative ones need the run
     folder's eval/ and predictions/ files, and are left out (with a note) when those are absent.
     fig_formats (png, pdf, svg) and dpi say how each figure is written; progress shows a bar over
@@ -178,14 +226,18 @@ def build_report(
         raise DataError(None, "no run folder or results.json given")
     formats = parse_formats(formats)
     output = FigureOutput.parse(fig_formats, dpi)
-    rs = load_results(paths)
-    out_dir = Path(out) if out is not None else rs.sources[0].parent
+    result_paths, sweep_paths = split_inputs(paths)
+    rs = load_results(result_paths) if result_paths else ResultSet()
+    sweeps = load_sweeps(sweep_paths)
+    first = rs.sources[0] if rs.sources else sweeps.sources[0]
+    out_dir = Path(out) if out is not None else first.parent
     with folder_lock(out_dir):  # one process per folder: a run, merge or report there is refused
-        return _write_report(rs, out_dir, formats, force, crops, vehicle, figures, title, output, progress)
+        return _write_report(rs, sweeps, out_dir, formats, force, crops, vehicle, figures, title, output, progress)
 
 
 def _write_report(
     rs: ResultSet,
+    sweeps: SweepSet,
     out_dir: Path,
     formats: list[str],
     force: bool,
@@ -196,12 +248,17 @@ def _write_report(
     output: FigureOutput,
     progress: bool,
 ) -> ReportOutput:
-    check_output(out_dir, rs.sources, force)
-    tables = all_tables(rs)
-    result = ReportOutput(out_dir, rs, tables, [], notes=untabulated(rs))
+    sources = [*rs.sources, *sweeps.sources]
+    check_output(out_dir, sources, force)
+    notes = untabulated(rs)
+    tables = [*all_tables(rs), *trust_tables(rs, notes)] if rs.records or not sweeps.records else []
+    if sweeps.records:
+        tables.append(table_sweep(sweeps))
+    result = ReportOutput(out_dir, rs, tables, [], sweeps=sweeps, notes=notes)
     if figures:
         _write_figures(result, out_dir / "figures", crops, vehicle, output, progress)
     ctx = context(rs, title)
+    ctx.sources += sweeps.sources
     ctx.notes += result.notes
     table_dir = out_dir / "tables"
     writers = {
@@ -231,7 +288,7 @@ def _write_report(
     write_json(
         out_dir / MANIFEST,
         {
-            "sources": [str(s) for s in rs.sources],
+            "sources": [str(s) for s in sources],
             "formats": formats,
             "written": [str(p.relative_to(out_dir)) if p.is_relative_to(out_dir) else str(p) for p in result.written],
         },

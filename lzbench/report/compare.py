@@ -6,11 +6,22 @@ vehicle's site metrics, or a metric) of the baseline is missing from the new res
 data kind, scale or metric mode differ (such numbers are not comparable). Time ratios (new /
 baseline) are always reported and gate only when `max_slowdown` is given: shared CI machines are noisy.
 
+Tolerance of mIoU, accuracy and unsafe-LZ rate, per cell: max(floor, k x half-width of the
+baseline record's 95 % bootstrap interval of that metric, its "ci95" (lzbench.stats)), with the
+floors of `Tolerances` (0.01 each) and k = `ci_scale` (default 1.0: a change no larger than the
+baseline's own uncertainty over evaluation crops passes; a drop past it moves the new figure out of
+a symmetric interval around the baseline's). A baseline without "ci95", or with a null interval for
+the metric, gates on the floor alone, as before intervals existed; k = 0 ignores the intervals.
+The site rates have no interval and keep their fixed tolerance.
+
 A gate must not pass by accident, so a file it cannot hold anything to is an input error
 (`DataError`, exit 2), not a pass: either file with no runs; a record with no `metrics` that is not
 marked `"kind": "timing-only"` (a benchmark cell that lost its numbers); a metric, site or timing
 value that is NaN or infinite, or a rate outside [0, 1]; a baseline cell whose mIoU or accuracy is
-null (it evaluated no labelled point); a baseline of timing-only records alone when no
+null (it evaluated no labelled point); a baseline cell that is a constant predictor, i.e. with a
+class IoU (iou_lz or iou_non_lz) of 0, or null while the other is defined: it gets a whole class
+wrong, so a learning regression in it could not be detected; a "ci95" interval that is not
+[lo, hi] with 0 <= lo <= hi <= 1; a baseline of timing-only records alone when no
 `max_slowdown` is given. Elsewhere null is a legitimate value (lzbench.metrics: undefined figures):
 a new mIoU or accuracy that is null where the baseline has a number is a regression; a null
 unsafe_lz_rate (no point predicted LZ) counts as 0 unsafe calls on either side.
@@ -25,6 +36,7 @@ from typing import Any
 
 from lzbench.errors import DataError
 from lzbench.results import TIMING_ONLY, RunRecord, read_results
+from lzbench.stats import CI_METRICS
 
 
 @dataclass(frozen=True)
@@ -34,6 +46,19 @@ class Tolerances:
     unsafe: float = 0.01
     unsafe_site: float = 0.05
     max_slowdown: float | None = None  # new / baseline runtime; None: report only
+    # k: a metric's tolerance is max(its floor above, k x the baseline's ci95 half-width)
+    ci_scale: float = 1.0
+
+    def limit(self, key: str, base: RunRecord) -> tuple[float, str]:
+        """(tolerance, how it was set) of a gated metric for one baseline cell."""
+        floor = {"miou": self.miou, "accuracy": self.accuracy, "unsafe_lz_rate": self.unsafe}[key]
+        ci = (base.raw.get("ci95") or {}).get(key)
+        if not ci or self.ci_scale <= 0:
+            return floor, f"{floor:g}"
+        scaled = self.ci_scale * (float(ci[1]) - float(ci[0])) / 2
+        if scaled <= floor:
+            return floor, f"{floor:g} (floor; {self.ci_scale:g} x ci95 half-width {scaled:.4f})"
+        return scaled, f"{scaled:.4f} = {self.ci_scale:g} x baseline ci95 half-width"
 
 
 @dataclass
@@ -43,6 +68,7 @@ class CellDiff:
     baseline: RunRecord | None
     new: RunRecord | None
     deltas: dict[str, float] = field(default_factory=dict)  # metric -> new - baseline
+    limits: dict[str, float] = field(default_factory=dict)  # gated metric -> its tolerance for this cell
     ratios: dict[str, float] = field(default_factory=dict)  # time field -> new / baseline
     reasons: list[str] = field(default_factory=list)
 
@@ -71,20 +97,50 @@ TIME_FIELDS = ("runtime_ms", "end_to_end_ms")
 
 
 # Ratios by definition: a value outside [0, 1] is a damaged file, whichever way it would move the gate.
-RATE_FIELDS = (
-    "miou",
-    "accuracy",
-    "iou_lz",
-    "iou_non_lz",
-    "precision",
-    "recall",
-    "f1",
-    "unsafe_lz_rate",
-    "missed_lz_rate",
-)
+RATE_FIELDS = CI_METRICS  # every metric with an interval is a rate
 SITE_RATE_FIELDS = ("unsafe_site_rate", "site_found_rate")
 # What the gate holds a cell to: a baseline cell where these are null would be skipped, i.e. pass.
 REQUIRED_METRICS = ("miou", "accuracy")
+CLASS_IOUS = {"iou_lz": "LZ", "iou_non_lz": "non-LZ"}
+
+
+def constant_predictor(metrics: dict[str, Any]) -> str | None:
+    """Why a cell's metrics are those of a constant predictor, or None: a class IoU of 0 (no point
+    of that class labelled right, e.g. every point labelled the other class), or a class IoU null
+    while the other is defined (the class neither in the ground truth nor predicted)."""
+    values = {k: metrics.get(k) for k in CLASS_IOUS}
+    if all(v is None for v in values.values()):
+        return None  # a record without per-class IoUs: nothing to tell
+    for key, v in values.items():
+        if v is None:
+            return f"metrics.{key} is null while the other class IoU is defined"
+        if float(v) == 0.0:
+            return f"metrics.{key} is 0 (no {CLASS_IOUS[key]} point labelled {CLASS_IOUS[key]})"
+    return None
+
+
+def ci_problems(rec: RunRecord) -> list[str]:
+    """Entries of a record's "ci95" that no bootstrap interval can be, each as `ci95.key = value`."""
+    ci = rec.raw.get("ci95")
+    if ci is None:
+        return []
+    if not isinstance(ci, dict):
+        return [f"ci95 = {ci!r} (not an object of metric -> [lo, hi])"]
+    out = []
+    for key, v in ci.items():
+        if v is None:
+            continue
+        ok = (
+            isinstance(v, list)
+            and len(v) == 2
+            and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
+        )
+        if ok:
+            lo, hi = float(v[0]), float(v[1])
+            ok = lo <= hi and (key not in RATE_FIELDS or (0.0 <= lo and hi <= 1.0))
+        if not ok:
+            out.append(f"ci95.{key} = {v!r}")
+    return out
 
 
 def lacks_metrics(rec: RunRecord) -> bool:
@@ -127,7 +183,7 @@ def check_gateable(path: Path, records: list[RunRecord], role: str, tol: Toleran
                 f'{where} has no \'metrics\' and is not marked "kind": "{TIMING_ONLY}": '
                 "a benchmark cell without metrics cannot be compared",
             )
-        bad = bad_values(r)
+        bad = bad_values(r) + ci_problems(r)
         if bad:
             raise DataError(
                 path, f"{where}: {', '.join(bad)} is not a valid measurement (NaN, infinite or out of range)"
@@ -140,6 +196,14 @@ def check_gateable(path: Path, records: list[RunRecord], role: str, tol: Toleran
                         f"{where}: metrics.{key} is null (no labelled point was evaluated): "
                         "a baseline cell without it holds the new results to nothing",
                     )
+            constant = constant_predictor(r.metrics)
+            if constant:
+                raise DataError(
+                    path,
+                    f"{where} is a constant predictor: {constant}. It gets a whole class wrong, so a "
+                    "learning regression in it cannot be detected; size its configuration until both "
+                    "class IoUs are above 0 and regenerate the baseline",
+                )
     if role == "baseline" and tol.max_slowdown is None and all(r.timing_only for r in records):
         raise DataError(
             path,
@@ -190,22 +254,20 @@ def compare_cells(base: RunRecord, new: RunRecord, tol: Tolerances) -> CellDiff:
         b_mode, n_mode = base.metrics.get("mode", "strict"), new.metrics.get("mode", "strict")
         if b_mode != n_mode:
             diff.reasons.append(f"metric mode differs: baseline {b_mode}, new {n_mode}")
-        # (metric, tolerance, +1 if higher is better)
-        for key, limit, better in (
-            ("miou", tol.miou, +1),
-            ("accuracy", tol.accuracy, +1),
-            ("unsafe_lz_rate", tol.unsafe, -1),
-        ):
+        # (metric, +1 if higher is better)
+        for key, better in (("miou", +1), ("accuracy", +1), ("unsafe_lz_rate", -1)):
             b, n = _gated(base.metrics, key), _gated(new.metrics, key)
             if b is None:
                 continue  # absent from an older baseline: nothing to hold the new run to
+            limit, how = tol.limit(key, base)
+            diff.limits[key] = limit
             if n is None:
                 diff.reasons.append(f"{key} missing in the new results (absent or null), baseline {b:.4f}")
                 continue
             diff.deltas[key] = n - b
             if better * (n - b) < -limit - 1e-12:
                 word = "dropped" if better > 0 else "rose"
-                diff.reasons.append(f"{key} {word} {b:.4f} -> {n:.4f} ({n - b:+.4f}, tolerance {limit:g})")
+                diff.reasons.append(f"{key} {word} {b:.4f} -> {n:.4f} ({n - b:+.4f}, tolerance {how})")
         for vehicle, site in base.sites.items():
             b = _value(site, "unsafe_site_rate")
             if b is None:
@@ -319,6 +381,12 @@ def format_comparison(cmp: Comparison, markdown: bool = False) -> str:
         f"tolerances: mIoU -{tol.miou:g}, accuracy -{tol.accuracy:g}, unsafe-LZ +{tol.unsafe:g}, unsafe site "
         f"+{tol.unsafe_site:g}, slowdown "
         + (f"{tol.max_slowdown:g}x" if tol.max_slowdown is not None else "not gated (ratios reported)"),
+        (
+            f"           (mIoU, accuracy, unsafe-LZ: floors; per cell max(floor, {tol.ci_scale:g} x the "
+            "baseline's ci95 half-width) where the baseline has intervals)"
+            if tol.ci_scale > 0
+            else "           (fixed: baseline intervals ignored)"
+        ),
         "",
     ]
     if markdown:

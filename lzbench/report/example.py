@@ -5,10 +5,17 @@ per-method predictions the qualitative figures read, for a made-up 100 m x 100 m
 a flat-roofed building, trees and a road. The numbers in results.json are computed from those
 files with lzbench.metrics, so they agree with the pictures. It is example data, marked as such
 (`env.note`): never a benchmark result.
+
+With `trust=True` the records also hold the fields of a trustworthy comparison (docs/contracts.md):
+`train_dataset`, `selection`, per-crop confusions and their bootstrap `ci95` (lzbench.stats), a
+made-up learning curve and training budget, a per-point LZ score's `pr_curve` and
+`operating_point` (lzbench.operating, on scores made from the example predictions), and
+`share_scored`; `seeds` writes a copy of every cell per seed.
 """
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -135,8 +142,13 @@ def write_example_run(
     hardware: str = "Example CPU (2 cores)",
     points: int = 20000,
     commit: str = "0000000example",
+    trust: bool = False,
+    seeds: tuple[int, ...] = (0,),
 ) -> Path:
-    """Write an example run folder under `out`; returns the path of its results.json."""
+    """Write an example run folder under `out`; returns the path of its results.json.
+
+    `trust` adds the trust fields (see the module docstring); `seeds` (with trust) one record per
+    seed of every cell, each seed's predictions drawn afresh (the figures read seed 0's files)."""
     out = Path(out)
     folder = RunFolder(out)
     runs: list[dict[str, Any]] = []
@@ -155,15 +167,22 @@ def write_example_run(
                 write_frame(folder.sequence(eval_rel), c, cloud)
                 clouds.append(cloud)
             for m_i, (method, errors) in enumerate(methods.items()):
-                for backend in BACKENDS.get(method, ["torch"] if method != "scherer" else ["numpy"]):
-                    pred_rel = folder.predictions_rel(method, dataset, backend)
+                backends = BACKENDS.get(method, ["torch"] if method != "scherer" else ["numpy"])
+                for seed, backend in itertools.product(seeds if trust else (0,), backends):
+                    pred_rel = folder.predictions_rel(method, dataset, backend, seed)
                     cm = ConfusionMatrix()
                     per_crop_sites = []
+                    crop_conf, preds = [], []
                     for c, cloud in enumerate(clouds):
                         # Backends agree on almost every label: same seed, so identical here.
-                        pred = _predict(cloud, errors, seed=1000 * d_i + 10 * m_i + c)
+                        pred = _predict(cloud, errors, seed=1000 * d_i + 10 * m_i + c + 7919 * seed)
                         write_predictions(folder.sequence(pred_rel), c, pred)
                         cm.update(pred, cloud.labels, cloud.materials)
+                        if trust:
+                            one = ConfusionMatrix()
+                            one.update(pred, cloud.labels)
+                            crop_conf.append(np.asarray(one.conf[:3, :3]).ravel().tolist())
+                            preds.append(pred)
                         site = _sites(cloud, pred)
                         if site is not None:
                             per_crop_sites.append(site)
@@ -175,7 +194,7 @@ def write_example_run(
                         "backend": backend,
                         "data": "synthetic",
                         "scale": scale,
-                        "seed": 0,
+                        "seed": seed,
                         "input": input_kind,
                         "config": {"example": True},
                         "params": 0 if method == "scherer" else 123_456,
@@ -189,7 +208,7 @@ def write_example_run(
                         },
                         "metrics": metrics,
                         "timing": _timing(method, backend, points, hardware, rng),
-                        "timing_csv": folder.timing_rel(method, dataset, backend),
+                        "timing_csv": folder.timing_rel(method, dataset, backend, seed),
                         "predictions": pred_rel,
                         "eval": eval_rel,
                     }
@@ -204,6 +223,8 @@ def write_example_run(
                         from lzbench.sites import aggregate_site_metrics
 
                         rec["sites"] = aggregate_site_metrics(per_crop_sites)
+                    if trust:
+                        _add_trust_fields(rec, crop_conf, clouds, preds, errors, seed)
                     if backend == "onnxruntime":
                         rec["parity"] = {
                             "reference_backend": "torch",
@@ -226,6 +247,67 @@ def write_example_run(
     }
     stamp = "2026-01-01T00:00:00Z"
     return write_results(folder.results, new_document(env, runs, created=stamp, updated=stamp))
+
+
+def _scores(cloud: PointCloud, pred: np.ndarray, sharpness: float, rng: np.random.Generator) -> np.ndarray:
+    """A made-up per-point LZ score in [0, 1] that agrees with the prediction (> 0.5 where LZ)."""
+    margin = rng.beta(sharpness, 1.0, len(pred)) * 0.5
+    return np.where(pred == LZ, 0.5 + margin, 0.5 - margin)
+
+
+def _add_trust_fields(
+    rec: dict[str, Any],
+    crop_conf: list[list[int]],
+    clouds: list[PointCloud],
+    preds: list[np.ndarray],
+    errors: tuple[float, float, bool],
+    seed: int,
+) -> None:
+    from lzbench.operating import operating_point, pr_curve
+    from lzbench.stats import bootstrap_ci
+
+    rec["train_dataset"] = rec["dataset"]
+    rec["selection"] = "holdout"
+    rec["crop_confusion"] = crop_conf
+    rec["ci95"] = bootstrap_ci(crop_conf, "strict", n_boot=200, seed=0)
+    rec["share_scored"] = 1.0
+    rng = np.random.default_rng(17 + seed + 31 * len(rec["method"]))
+    sharp = 1.0 / max(errors[0], 0.01)
+    scores = np.concatenate([_scores(c, p, sharp, rng) for c, p in zip(clouds, preds)])
+    gt = np.concatenate([c.labels for c in clouds])
+    half = len(gt) // 2  # the first half stands in for the held-out training part
+    rec["operating_point"] = operating_point(scores[:half], gt[:half], scores[half:], gt[half:], target=0.01)
+    rec["pr_curve"] = pr_curve(scores[half:], gt[half:])
+    if rec["method"] == "scherer":
+        rec["fit"]["converged"] = True
+        return
+    steps = 8 if rec["scale"] == "smoke" else 400
+    final = float(rec["metrics"]["miou"] or 0.0)
+    curve = []
+    for k in range(1, 9):
+        step = steps * k // 8
+        curve.append(
+            {
+                "step": step,
+                "samples": step * 8,
+                "seconds": round(0.5 * step * (1 + 0.2 * len(rec["method"]) % 3), 3),
+                "holdout_miou": round(final * (1 - 0.6 * np.exp(-k / 2)), 4),
+            }
+        )
+    rec["fit"].update(
+        {
+            "budget": {
+                "unit": "samples",
+                "steps": steps,
+                "batch_size": 8,
+                "samples": steps * 8,
+                "max_samples": steps * 8,
+            },
+            "learning_curve": curve,
+            "converged": curve[-1]["holdout_miou"] - curve[5]["holdout_miou"] < 0.01,
+            "plateau_rule": "the last quarter of training raised held-out mIoU by less than 0.01",
+        }
+    )
 
 
 def write_timing_only(

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from lzbench.report.render import Figure
 from lzbench.report.style import FigureOutput, pyplot
-from lzbench.report.table_base import SeedGroup, Stat, hardware_of, method_order, seed_groups
+from lzbench.report.table_base import SeedGroup, Stat, hardware_of, in_domain, method_order, seed_groups
 from lzbench.results import ResultSet
 
 BACKEND_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*", "h", "<", ">")
@@ -74,7 +74,7 @@ def pareto_front(pts: Sequence[Point]) -> list[Point]:
 def pareto_groups(rs: ResultSet) -> dict[tuple[str, str], list[Point]]:
     """(dataset, scale) -> its points, benchmark records only (timing-only ones have no mIoU)."""
     groups: dict[tuple[str, str], list[SeedGroup]] = {}
-    for r in seed_groups(rs.benchmark):
+    for r in seed_groups(in_domain(rs.benchmark)):
         groups.setdefault((r.dataset, r.scale), []).append(r)
     out = {key: points(recs) for key, recs in sorted(groups.items())}
     return {k: v for k, v in out.items() if v}

@@ -46,18 +46,34 @@ def format_cell(value: Any, spec: str | None = None) -> str:
     return str(value)
 
 
+def _columns(frame: pd.DataFrame | None, cols: Sequence[str]) -> dict[str, list[float]]:
+    """The float columns of a side frame (spread, ci_lo, ci_hi) among `cols`, as lists."""
+    if frame is None:
+        return {}
+    return {c: [float(v) for v in frame[c]] for c in cols if c in frame.columns}
+
+
 def table_rows(table: Table, columns: Sequence[str] | None = None) -> tuple[list[str], list[list[str]]]:
-    """Header and cells as text; a mean over several seeds reads "mean ± std" (Table.spread)."""
+    """Header and cells as text; a mean over several seeds reads "mean ± std" (Table.spread), a
+    value with a 95 % interval "value [lo, hi]" (Table.ci_lo / ci_hi, in the column's format), and
+    the row's mark (Table.marks, e.g. †) follows its `mark_column` cell."""
     cols = [str(c) for c in (table.df.columns if columns is None else columns)]
-    spread = table.spread
+    spread, ci_lo, ci_hi = (_columns(f, cols) for f in (table.spread, table.ci_lo, table.ci_hi))
+    nan = [math.nan] * len(table.df)
     rows = []
     for i, rec in enumerate(table.df[cols].itertuples(index=False, name=None)):
         row = []
         for c, v in zip(cols, rec):
-            text = format_cell(v, table.formats.get(c))
-            sd = spread[c].iat[i] if spread is not None and c in spread.columns else math.nan
-            if text != MISSING and isinstance(sd, float) and math.isfinite(sd):
-                text += " ± " + format_cell(sd, table.formats.get(c))
+            spec = table.formats.get(c)
+            text = format_cell(v, spec)
+            sd = spread.get(c, nan)[i]
+            if text != MISSING and math.isfinite(sd):
+                text += " ± " + format_cell(sd, spec)
+            lo, hi = ci_lo.get(c, nan)[i], ci_hi.get(c, nan)[i]
+            if text != MISSING and math.isfinite(lo) and math.isfinite(hi):
+                text += f" [{format_cell(lo, spec)}, {format_cell(hi, spec)}]"
+            if table.marks and c == table.mark_column:
+                text += table.marks[i]
             row.append(text)
         rows.append(row)
     return cols, rows
@@ -109,6 +125,9 @@ _TEX_SPECIAL = {
     "—": "--",
     "²": r"\textsuperscript{2}",
     "±": r"$\pm$",
+    "†": r"\textsuperscript{\textdagger}",
+    "−": r"$-$",
+    "×": r"$\times$",
 }
 
 
@@ -137,7 +156,8 @@ def latex_parts(table: Table, max_columns: int = LATEX_MAX_COLUMNS) -> tuple[lis
     if len(table.df) > 0:
         for c in cols:
             col = table.df[c]
-            if col.dtype.kind not in "fiu" and col.nunique(dropna=False) == 1:
+            marked = bool(table.marks) and c == table.mark_column  # a mark needs its cell
+            if col.dtype.kind not in "fiu" and col.nunique(dropna=False) == 1 and not marked:
                 constant[c] = format_cell(col.iat[0], table.formats.get(c))
     varying = [c for c in cols if c not in constant] or cols[:1]
     keys = _latex_keys(table, varying)
@@ -188,9 +208,14 @@ def _is_count(table: Table, column: str) -> bool:
     return spec.endswith(".0f") or spec.endswith("d")
 
 
+SELECTION_COLUMN = "Selection"
+
+
 def csv_table(table: Table) -> str:
     """Full precision; counts as integers (225907, not 225907.0); with several seeds, a
-    "COLUMN (std)" column beside each column that pools them."""
+    "COLUMN (std)" column beside each column that pools them; with intervals, "COLUMN_lo" and
+    "COLUMN_hi" beside each column that has them; with marked rows (selected on the evaluation
+    split), a "Selection" column ("val" on those rows)."""
     df = table.df.copy()
     for c in df.columns:
         col = df[c]
@@ -198,14 +223,18 @@ def csv_table(table: Table) -> str:
             finite = col.dropna()
             if len(finite) and (finite == finite.round()).all() and finite.abs().max() < 2**53:
                 df[c] = col.round().astype("Int64")
-    if table.spread is not None:
+    if table.spread is not None or table.ci_lo is not None:
         out = pd.DataFrame(index=df.index)
         for c in df.columns:
             out[c] = df[c]
-            sd = table.spread[c] if c in table.spread.columns else None
-            if sd is not None and sd.notna().any():
-                out[f"{c} (std)"] = sd
+            for frame, name in ((table.spread, f"{c} (std)"), (table.ci_lo, f"{c}_lo"), (table.ci_hi, f"{c}_hi")):
+                extra = frame[c] if frame is not None and c in frame.columns else None
+                if extra is not None and extra.notna().any():
+                    out[name] = extra
         df = out
+    if table.marks:
+        df = df.copy()
+        df[SELECTION_COLUMN] = ["val" if m else "" for m in table.marks]
     return df.to_csv(index=False, lineterminator="\n")
 
 
@@ -262,7 +291,9 @@ SECTIONS = (
             "table6_timing",
         ),
     ),
-    ("Safety (not in the paper)", ("safety_points", "safety_sites", "safety_materials")),
+    ("Safety (not in the paper)", ("safety_points", "safety_sites", "safety_materials", "operating_point")),
+    ("How far the comparison can be trusted", ("significance", "training_budget")),
+    ("Cross-dataset and generalisation", ("cross_dataset", "sweep")),
     ("All timings", ("timing_stages", "timing_all")),
 )
 
@@ -312,6 +343,10 @@ def render_markdown(ctx: ReportContext, tables: Sequence[Table], figures: Sequen
 FIGURE_SECTIONS = (
     ("Radar charts (Fig. 5)", "radar"),
     ("Accuracy against throughput", "pareto"),
+    ("Time to accuracy (learning curves)", "learning"),
+    ("Safety operating point", "operating"),
+    ("Cross-dataset", "cross"),
+    ("Generalisation sweeps", "sweep"),
     ("Qualitative results (Figs. 6-8)", "qualitative"),
 )
 EMBEDDABLE = {".png": "image/png", ".svg": "image/svg+xml"}

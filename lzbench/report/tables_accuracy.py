@@ -18,6 +18,7 @@ from lzbench.report.table_base import (
     paper_numbers,
     paper_value,
     primary_records,
+    row_marks,
     stat_of,
 )
 from lzbench.results import ResultSet, RunRecord
@@ -39,6 +40,7 @@ def table_i(rs: ResultSet) -> Table:
                 "Training crops": stat_of(r, "fit", "train_crops"),
                 "Validation crops": stat_of(r, "fit", "val_crops"),
                 "Epochs": stat_of(r, "fit", "epochs"),
+                **row_marks(r),
             }
         )
     paper = paper_numbers()["table_i"]
@@ -76,7 +78,13 @@ def table_ii(rs: ResultSet) -> Table:
         if r.method != HEURISTIC or not isinstance(r.fit.get("thresholds"), dict):
             continue
         th = r.fit["thresholds"]
-        row: dict[str, Any] = {"Source": "lzbench", "Dataset": r.dataset, "Data": r.data, "Scale": r.scale}
+        row: dict[str, Any] = {
+            "Source": "lzbench",
+            "Dataset": r.dataset,
+            "Data": r.data,
+            "Scale": r.scale,
+            **row_marks(r),
+        }
         for key, col in THRESHOLD_COLUMNS.items():
             # Rule 3 is a condition, not a tuned number: lzbench's heuristic always requires it.
             row[col] = th.get(key, True if key == "plane_fit" else NAN)
@@ -142,6 +150,7 @@ def table_iii(rs: ResultSet) -> Table:
                 "Accuracy": stat_of(r, "metrics", "accuracy"),
                 "Throughput (pts/s)": stat_of(r, "timing", "throughput_pts_s"),
                 "Hardware": hardware_of(r),
+                **row_marks(r),
             }
         )
     cols = [
@@ -207,6 +216,7 @@ def table_paper_vs_lzbench(rs: ResultSet) -> Table:
                         "lzbench scale": r.scale if r else "—",
                         "lzbench backend": r.backend if r else "—",
                         "lzbench hardware": hardware_of(r) if r else "—",
+                        **(row_marks(r) if r else {}),
                     }
                 )
     cols = [
@@ -257,7 +267,13 @@ def _proposed_rows(rs: ResultSet, paper: dict[str, dict], metrics: dict[str, str
             continue
         name = paper_dataset(r.dataset)
         p = paper.get(name or "", {})
-        row: dict[str, Any] = {"Dataset": r.dataset, "Data": r.data, "Scale": r.scale, "Backend": r.backend}
+        row: dict[str, Any] = {
+            "Dataset": r.dataset,
+            "Data": r.data,
+            "Scale": r.scale,
+            "Backend": r.backend,
+            **row_marks(r),
+        }
         row.update({c: stat_of(r, "metrics", key) for c, key in metrics.items()})
         row["Paper dataset"] = name or "—"
         row.update({f"{c} (paper)": num(p.get(key)) for c, key in metrics.items()})

@@ -5,7 +5,19 @@ from __future__ import annotations
 
 from typing import Any
 
-from lzbench.report.table_base import NAN, Table, make_table, method_order, num, primary_records, stat_of
+from lzbench.report.table_base import (
+    NAN,
+    VAL_MARK,
+    VAL_NOTE,
+    Table,
+    make_table,
+    method_order,
+    num,
+    primary_records,
+    row_marks,
+    selected_on_eval,
+    stat_of,
+)
 from lzbench.results import ResultSet
 
 # ---- Safety ----------------------------------------------------------------------------------
@@ -26,6 +38,7 @@ def table_safety(rs: ResultSet) -> Table:
                 "Precision": stat_of(r, "metrics", "precision"),
                 "Recall": stat_of(r, "metrics", "recall"),
                 "Mode": str(r.metrics.get("mode", "—")),
+                **row_marks(r),
             }
         )
     cols = [
@@ -72,6 +85,7 @@ def table_sites(rs: ResultSet) -> Table:
             "Data": r.data,
             "Scale": r.scale,
             "Crops": max((num(s.get("crops")) for s in r.sites.values()), default=NAN),
+            **row_marks(r),
         }
         for v in vehicles:
             row.update({f"{v} {label}": stat_of(r, "sites", v, key) for key, label in SITE_FIELDS.items()})
@@ -106,16 +120,21 @@ def table_materials(rs: ResultSet) -> Table:
     """Accuracy per material (rows) and method (columns), per dataset."""
     prim = primary_records(rs)
     methods = method_order(sorted({r.method for r in prim}))
+    # a method selected on the evaluation split (in any dataset) is marked in its column's name
+    val = {r.method for r in prim if selected_on_eval(r)}
+    name = {m: m + (VAL_MARK if m in val else "") for m in methods}
     cells: dict[tuple[str, str], dict[str, Any]] = {}
     for r in prim:
         for material in r.metrics.get("per_material") or {}:
-            row = cells.setdefault((r.dataset, material), {"Dataset": r.dataset, "Material": material})
-            row[r.method] = stat_of(r, "metrics", "per_material", material, "accuracy")
+            row = cells.setdefault(
+                (r.dataset, material), {"Dataset": r.dataset, "Data": r.data, "Scale": r.scale, "Material": material}
+            )
+            row[name[r.method]] = stat_of(r, "metrics", "per_material", material, "accuracy")
             # map-crop methods all see the same crops, so their point count is the material's size
             if r.input == "map-crop" and "Points (map crops)" not in row:
                 row["Points (map crops)"] = stat_of(r, "metrics", "per_material", material, "points")
     rows = [cells[k] for k in sorted(cells)]
-    cols = ["Dataset", "Material", "Points (map crops)", *methods]
+    cols = ["Dataset", "Data", "Scale", "Material", "Points (map crops)", *(name[m] for m in methods)]
     return make_table(
         "safety_materials",
         "Accuracy per material",
@@ -123,6 +142,6 @@ def table_materials(rs: ResultSet) -> Table:
         cols,
         "Fraction of points of each material labelled correctly (water, flat roofs, vegetation, ...): "
         "where a method fails matters more than how often. Raw-scan methods see other points than "
-        "map-crop ones.",
-        {"Points (map crops)": ",.0f", **{m: ".3f" for m in methods}},
+        "map-crop ones." + (" " + VAL_NOTE if val else ""),
+        {"Points (map crops)": ",.0f", **{name[m]: ".3f" for m in methods}},
     )

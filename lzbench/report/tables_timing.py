@@ -12,9 +12,11 @@ from lzbench.report.table_base import (
     UNOPTIMISED_BACKEND,
     Table,
     hardware_of,
+    in_domain,
     make_table,
     num,
     paper_numbers,
+    row_marks,
     seed_groups,
     stat_of,
     table_sort_key,
@@ -58,7 +60,7 @@ def table_vi(rs: ResultSet, method: str = PROPOSED) -> Table:
     """Per dataset and hardware: cropping, inference, runtime, throughput of the fastest backend, and
     the processing rate of `torch` (unoptimised) beside the fastest other backend (optimised)."""
     groups: dict[tuple[str, str, bool], list[RunRecord]] = {}
-    for r in seed_groups(r for r in rs.records if r.method == method and r.timing):
+    for r in seed_groups(r for r in in_domain(rs.records) if r.method == method and r.timing):
         groups.setdefault((r.dataset, r.hardware, r.timing_only), []).append(r)
     rows = []
     for (dataset, _hardware, timing_only), recs in sorted(groups.items()):
@@ -87,6 +89,7 @@ def table_vi(rs: ResultSet, method: str = PROPOSED) -> Table:
                 "End-to-end (Hz)": stat_of(shown, "timing", "end_to_end_hz"),
                 "Data": shown.data,
                 "Scale": shown.scale,
+                **row_marks(shown),
             }
         )
     pn = paper_numbers()
@@ -171,17 +174,20 @@ def record_kind(r: RunRecord) -> str:
 
 def table_timing(rs: ResultSet) -> Table:
     rows = []
-    for r in sorted(seed_groups(r for r in rs.records if r.timing), key=table_sort_key):
+    for r in sorted(seed_groups(r for r in in_domain(rs.records) if r.timing), key=table_sort_key):
         row: dict[str, Any] = {
             "Method": r.method,
             "Dataset": r.dataset,
+            "Data": r.data,
+            "Scale": r.scale,
             "Backend": r.backend,
             "Hardware": hardware_of(r),
             "Record": record_kind(r),
+            **row_marks(r),
         }
         row.update({col: stat_of(r, "timing", key) for key, col in TIMING_FIELDS.items()})
         rows.append(row)
-    cols = ["Method", "Dataset", "Backend", "Hardware", "Record", *TIMING_FIELDS.values()]
+    cols = ["Method", "Dataset", "Backend", "Hardware", "Record", "Data", "Scale", *TIMING_FIELDS.values()]
     fmts = {c: ".2f" for c in TIMING_FIELDS.values() if c.endswith("(ms)")}
     fmts.update(
         {
@@ -223,15 +229,22 @@ OPTIONAL_STAGES = ("sites_ms",)
 
 def table_stages(rs: ResultSet) -> Table:
     """Per method and backend: mean time per frame of each stage, from each record's "timing"."""
-    recs = sorted(seed_groups(r for r in rs.records if r.timing and not r.timing_only), key=table_sort_key)
+    recs = sorted(seed_groups(r for r in in_domain(rs.records) if r.timing and not r.timing_only), key=table_sort_key)
     fields = {k: c for k, c in STAGE_FIELDS.items() if k not in OPTIONAL_STAGES or any(k in r.timing for r in recs)}
     rows = []
     for r in recs:
-        row: dict[str, Any] = {"Method": r.method, "Dataset": r.dataset, "Backend": r.backend}
+        row: dict[str, Any] = {
+            "Method": r.method,
+            "Dataset": r.dataset,
+            "Data": r.data,
+            "Scale": r.scale,
+            "Backend": r.backend,
+            **row_marks(r),
+        }
         row.update({col: stat_of(r, "timing", key) for key, col in fields.items()})
         row["Throughput (pts/s)"] = stat_of(r, "timing", "throughput_pts_s")
         rows.append(row)
-    cols = ["Method", "Dataset", "Backend", *fields.values(), "Throughput (pts/s)"]
+    cols = ["Method", "Dataset", "Data", "Scale", "Backend", *fields.values(), "Throughput (pts/s)"]
     fmts = {c: ".2f" for c in fields.values()}
     fmts["Throughput (pts/s)"] = ",.0f"
     return make_table(

@@ -42,8 +42,9 @@ from lzbench.runner.evaluate import (
 )
 from lzbench.runner.fit import BuiltMethod, FitRunner, build_method
 from lzbench.runner.plan import Cell, plan_cells, shard_cells
-from lzbench.runner.sources import DataSource, EvalItem, PipelineSource, clouds_of
+from lzbench.runner.sources import DataSource, EvalItem, PipelineSource, clouds_of, raw_scan_refusal, scored_share
 from lzbench.runner.store import ResultsStore
+from lzbench.runner.trust import TrustFigures
 from lzbench.scales import get_scale
 from lzbench.timing import fix_threads, summarise, write_timing_csv
 
@@ -71,6 +72,10 @@ class RunConfig:
     options: dict[str, dict[str, Any]] = field(default_factory=dict)
     # the resolved experiment config (lzbench.experiment), stored in results.json as "config"
     experiment: dict[str, Any] | None = None
+    # where learned methods select (lzbench.pipeline.holdout): "holdout" (default) or "val" (the paper's)
+    selection: str = "holdout"
+    # fit on these datasets and evaluate on each of `datasets`; None: each dataset on itself
+    train_on: list[str] | None = None
 
     @property
     def run_seeds(self) -> list[int]:
@@ -97,7 +102,7 @@ class Benchmark:
             if b not in known_backends:
                 raise UnknownNameError("backend", b, known_backends)
         self.method_classes = {m: get_method_class(m) for m in config.methods}
-        check_dataset_slugs(config.datasets)  # again in run(), with the datasets a resumed OUT holds
+        check_dataset_slugs([*config.datasets, *(config.train_on or [])])  # again in run(), with a resumed OUT's
         self.source: DataSource = source or PipelineSource(progress=config.progress)
         self.site_fn: SiteFn | None = default_site_fn() if site_fn == "auto" else site_fn
         self.log: Callable[[str], None] = log or progress_write
@@ -106,7 +111,9 @@ class Benchmark:
             config.checkpoint_dir or cache_dir() / "checkpoints", config.retrain, config.progress, self.log
         )
         self.cells = shard_cells(
-            plan_cells(config.methods, config.datasets, config.backends, self.uses_backends, config.run_seeds),
+            plan_cells(
+                config.methods, config.datasets, config.backends, self.uses_backends, config.run_seeds, config.train_on
+            ),
             *config.shard,
         )
         self._check_backends(self.cells)
@@ -154,13 +161,18 @@ class Benchmark:
             if reason:
                 raise BackendUnavailableError(name, reason)
 
-    def _build(self, mname: str, dname: str, seed: int) -> tuple[Any, BuiltMethod]:
+    def _dataset(self, dname: str, seed: int) -> Dataset:
         from lzbench.registry import create_dataset
 
+        dataset = create_dataset(dname, scale=self.config.scale, seed=seed)
+        dataset.ensure_ready(progress=self.config.progress)
+        return dataset
+
+    def _build(self, mname: str, dname: str, seed: int) -> tuple[Any, BuiltMethod]:
         c = self.config
-        dataset = create_dataset(dname, scale=c.scale, seed=seed)
-        dataset.ensure_ready(progress=c.progress)
-        return dataset, build_method(mname, dataset, self.scale, seed, c.device, c.options.get(mname))
+        dataset = self._dataset(dname, seed)
+        built = build_method(mname, dataset, self.scale, seed, c.device, c.options.get(mname), c.selection)
+        return dataset, built
 
     # -- running
     def run(self) -> dict[str, Any]:
@@ -208,7 +220,7 @@ class Benchmark:
                 continue  # a skipped cell: nothing stored to compare
             key = cell.group
             if key not in current:
-                current[key] = self._build(cell.method, cell.dataset, cell.seed)[1]
+                current[key] = self._build(cell.method, cell.train_dataset, cell.seed)[1]
             built, theirs = current[key], rec["config"]
             ours = built.config
             if ours != theirs:
@@ -225,24 +237,71 @@ class Benchmark:
                 stale.append(cell)
         return stale
 
-    def _run_group(self, mname: str, dname: str, seed: int, group: list[Cell], bar: Any) -> None:
-        c = self.config
-        dataset, built = self._build(mname, dname, seed)
+    def _run_group(self, mname: str, fit_dname: str, seed: int, group: list[Cell], bar: Any) -> None:
+        """One fit (method, training dataset, seed), then every evaluation dataset and backend of it."""
+        dataset, built = self._build(mname, fit_dname, seed)
         method = built.method
         kind = method.input
-        self.log(f"{mname} / {dname} / seed {seed}: data {dataset.root}")
-        train = self.source.items(dataset, kind, "train", self.scale, seed)
-        val = self.source.items(dataset, kind, "val", self.scale, seed)
-        if not train or not val:
-            raise DataError(None, f"dataset {dname} gave {len(train)} train and {len(val)} val clouds for {kind}")
-        fit = self.fitter.run(built, clouds_of(train), clouds_of(val))
+        self.log(f"{mname} / {fit_dname} / seed {seed}: data {dataset.root}")
+        # the fit never reads the evaluation split under selection "holdout" (lzbench.pipeline.holdout):
+        # it gets the fit part and selects on the spatially separate held-out part of the training split
+        by_dataset: dict[str, list[Cell]] = {}
+        for cell in group:
+            by_dataset.setdefault(cell.dataset, []).append(cell)
+        targets: dict[str, Dataset] = {}
+        for dname, cells in by_dataset.items():  # refused before any fit: nothing is trained for nothing
+            eval_ds = dataset if dname == fit_dname else self._dataset(dname, seed)
+            refusal = raw_scan_refusal(method, eval_ds, dname)
+            if refusal:
+                for cell in cells:
+                    self.store.skip(cell, refusal)
+                    self.log(f"SKIPPED {cell}: {refusal}")
+                    bar.update(1)
+            else:
+                targets[dname] = eval_ds
+        if not targets:
+            return
+        fit_split, select_split = built.splits
+        train = self.source.items(dataset, kind, fit_split, self.scale, seed)
+        select = self.source.items(dataset, kind, select_split, self.scale, seed)
+        if not train or not select:
+            raise DataError(
+                None,
+                f"dataset {fit_dname} gave {len(train)} {fit_split} and {len(select)} {select_split} clouds for {kind}",
+            )
+        fit = self.fitter.run(built, clouds_of(train), clouds_of(select))
         how = "cached" if fit.get("cached") else "fitted now"
-        self.log(f"{mname} / {dname} / seed {seed}: checkpoint {fit.get('checkpoint')} ({how})")
+        self.log(f"{mname} / {fit_dname} / seed {seed}: checkpoint {fit.get('checkpoint')} ({how})")
+        holdout = select if built.selection == "holdout" else None
+        trust = TrustFigures(method, train, holdout)
+        for dname, eval_ds in targets.items():
+            cells = by_dataset[dname]
+            val = self.source.items(eval_ds, kind, "val", self.scale, seed)
+            if not val:
+                raise DataError(None, f"dataset {dname} gave no val clouds for {kind}")
+            self._evaluate_dataset(cells, method, built, fit, eval_ds, dname, val, train, trust, bar)
+
+    def _evaluate_dataset(
+        self,
+        cells: list[Cell],
+        method: Method,
+        built: BuiltMethod,
+        fit: dict[str, Any],
+        dataset: Dataset,
+        dname: str,
+        val: Sequence[EvalItem],
+        train: Sequence[EvalItem],
+        trust: TrustFigures,
+        bar: Any,
+    ) -> None:
+        c, kind, seed = self.config, method.input, built.seed
         eval_rel = self._write_eval(dataset, dname, kind, val, seed)
         runner = EvalRunner(self.scale.warmup_frames, c.metric_mode, dataset.material_names, self.site_fn, c.progress)
         reference: EvalResult | None = None
         common = {
             "dataset": dname,
+            "train_dataset": cells[0].train_dataset,
+            "selection": built.selection,
             "data": dataset.kind,
             "scale": c.scale,
             "seed": seed,
@@ -252,8 +311,10 @@ class Benchmark:
             "reference_params": int(getattr(method, "reference_params", 0)),
             "fit": fit,
             "eval": eval_rel,
+            "share_scored": scored_share(dataset, kind, val, self.scale),
+            "input_drift": trust.drift(val, self.log, f"{method.name} / {dname}"),
         }
-        for cell in group:
+        for cell in cells:
             try:
                 result, info = self._evaluate(method, cell, runner, train, val)
             except NotDeployable as exc:
@@ -272,11 +333,14 @@ class Benchmark:
                 reference = result
                 par = reference_parity(result)
             elif cell.backend != NO_NETWORK:
-                reference = reference or self._reference(method, dname, seed, runner, val)
+                reference = reference or self._reference(method, cell, runner, val)
                 par = parity(
                     result.predictions, reference.predictions, result.metrics["miou"], reference.metrics["miou"]
                 )
             record = self._record(cell, common, result, info, par)
+            record.update(trust.uncertainty(result, val, c.metric_mode, seed))
+            if cell.backend in (REFERENCE_BACKEND, NO_NETWORK):
+                record.update(trust.operating(val))
             self.store.put(record)
             bar.update(1)
             self._announce(cell, record)
@@ -295,12 +359,10 @@ class Benchmark:
         self._write_cell_files(cell, result)
         return result, info
 
-    def _reference(
-        self, method: Method, dname: str, seed: int, runner: EvalRunner, val: Sequence[EvalItem]
-    ) -> EvalResult:
+    def _reference(self, method: Method, of: Cell, runner: EvalRunner, val: Sequence[EvalItem]) -> EvalResult:
         """Eager fp32 labels to check another backend against: from this OUT if the torch cell is
         finished there, else computed now (not recorded)."""
-        cell = Cell(method.name, dname, REFERENCE_BACKEND, seed)
+        cell = Cell(method.name, of.dataset, REFERENCE_BACKEND, of.seed, of.train)
         rec = self.store.get(cell)
         # the folder the record names: an older single-seed file keeps its files where it wrote them
         pred_rel = str((rec or {}).get("predictions") or self._predictions_rel(cell))
@@ -315,10 +377,10 @@ class Benchmark:
 
     # -- files
     def _predictions_rel(self, cell: Cell) -> str:
-        return self.folder.predictions_rel(cell.method, cell.dataset, cell.backend, cell.seed)
+        return self.folder.predictions_rel(cell.method, cell.files_name, cell.backend, cell.seed)
 
     def _timing_rel(self, cell: Cell) -> str:
-        return self.folder.timing_rel(cell.method, cell.dataset, cell.backend, cell.seed)
+        return self.folder.timing_rel(cell.method, cell.files_name, cell.backend, cell.seed)
 
     def _write_eval(self, dataset: Dataset, dname: str, kind: str, val: Sequence[EvalItem], seed: int) -> str:
         rel = self.folder.eval_rel(dname, kind, seed)

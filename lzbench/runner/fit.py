@@ -18,7 +18,7 @@ from typing import Any
 
 from lzbench.checkpoints import read_checkpoint, save_checkpoint
 from lzbench.dataset import Dataset
-from lzbench.errors import DataError, LzbenchError
+from lzbench.errors import DataError, LzbenchError, UnknownNameError
 from lzbench.method import Method
 from lzbench.scales import Scale
 from lzbench.types import PointCloud
@@ -29,13 +29,15 @@ def keyed_card(dataset: Dataset, card: dict[str, Any]) -> dict[str, Any]:
     return {**card, "root": str(dataset.root)} if dataset.kind == "real" else card
 
 
-def checkpoint_key(method: Method, card: dict[str, Any], seed: int, scale: Scale) -> str:
+def checkpoint_key(method: Method, card: dict[str, Any], seed: int, scale: Scale, selection: str = "holdout") -> str:
     material = {
         "method": method.config(),
         "input": method.input,
         "dataset": card,
         "seed": int(seed),
         "scale": scale.as_dict(),
+        # what the fit saw: the fit part + holdout (lzbench.pipeline.holdout), or train + val
+        "selection": selection,
     }
     blob = json.dumps(material, sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:20]
@@ -50,6 +52,12 @@ class BuiltMethod:
     scale: Scale
     seed: int
     key: str
+    selection: str = "holdout"
+
+    @property
+    def splits(self) -> tuple[str, str]:
+        """The (fit, select) splits its fit reads: never the evaluation split under "holdout"."""
+        return fit_splits(self.selection)
 
     @property
     def config(self) -> dict[str, Any]:
@@ -64,15 +72,31 @@ def build_method(
     seed: int,
     device: str = "cpu",
     overrides: dict[str, Any] | None = None,
+    selection: str = "holdout",
 ) -> BuiltMethod:
-    """The method `name` as a run on `dataset` builds it: the dataset's options, then `overrides`."""
+    """The method `name` as a run on `dataset` builds it: the dataset's options, then `overrides`;
+    `selection` says where its fit selects (`fit_splits`), and keys the checkpoint."""
     from lzbench.registry import create_method, get_method_class
 
+    fit_splits(selection)  # an unknown selection fails here, before any data
     card = dataset.card()
     options = {**get_method_class(name).options_for_dataset(card), **(overrides or {})}
     method = create_method(name, scale=scale.name, seed=seed, device=device, **options)
     keyed = keyed_card(dataset, card)
-    return BuiltMethod(method, keyed, scale, int(seed), checkpoint_key(method, keyed, seed, scale))
+    key = checkpoint_key(method, keyed, seed, scale, selection)
+    return BuiltMethod(method, keyed, scale, int(seed), key, selection)
+
+
+def fit_splits(selection: str) -> tuple[str, str]:
+    """The splits a fit trains and selects on: ("fit", "holdout"), the two spatially separate parts of
+    the training split (default; lzbench.pipeline.holdout), or ("train", "val"), the paper's practice."""
+    from lzbench.pipeline.holdout import FIT, HOLDOUT, SELECTIONS
+
+    if selection == "holdout":
+        return FIT, HOLDOUT
+    if selection == "val":
+        return "train", "val"
+    raise UnknownNameError("selection", selection, list(SELECTIONS))
 
 
 class FitRunner:
@@ -116,6 +140,7 @@ class FitRunner:
             "seconds": seconds,
             "train_crops": len(train),
             "val_crops": len(val),
+            "selection": built.selection,
             "checkpoint_key": key,
         }
         if method.learned:  # a run stopped by max_steps says so in results.json's `fit`

@@ -19,19 +19,33 @@ class Cell:
     dataset: str
     backend: str
     seed: int = 0
+    train: str = ""  # the training dataset when it is not `dataset` (`run --train-on`), else ""
 
     @property
-    def key(self) -> tuple[str, str, str, int]:
+    def key(self) -> tuple[str, str, str, int, str]:
         """The cell's identity, as `lzbench.results.cell_key` gives it for a record."""
-        return (self.method, self.dataset, self.backend, self.seed)
+        return (self.method, self.dataset, self.backend, self.seed, self.train)
+
+    @property
+    def train_dataset(self) -> str:
+        return self.train or self.dataset
+
+    @property
+    def files_name(self) -> str:
+        """The dataset part of the cell's file paths (a cross-dataset cell's names both)."""
+        from lzbench.results import RunFolder
+
+        return RunFolder.cross_name(self.dataset, self.train)
 
     @property
     def group(self) -> tuple[str, str, int]:
-        """The cells that share one fit (and one checkpoint): every backend of a method, dataset and seed."""
-        return (self.method, self.dataset, self.seed)
+        """The cells that share one fit (and one checkpoint): every backend and evaluation dataset
+        of a method, training dataset and seed."""
+        return (self.method, self.train_dataset, self.seed)
 
     def __str__(self) -> str:
-        return f"{self.method} / {self.dataset} / {self.backend} / seed {self.seed}"
+        on = f" (trained on {self.train})" if self.train else ""
+        return f"{self.method} / {self.dataset}{on} / {self.backend} / seed {self.seed}"
 
 
 def plan_cells(
@@ -40,15 +54,18 @@ def plan_cells(
     backends: Sequence[str],
     uses_backends: Callable[[str], bool],
     seeds: Sequence[int] = (0,),
+    train_on: Sequence[str] | None = None,
 ) -> list[Cell]:
     """Every (method, dataset, seed, backend) cell, in canonical order; a method that uses no
-    backend gets one cell per seed."""
+    backend gets one cell per seed. `train_on`: every cell once per training dataset (a training
+    dataset equal to the evaluated one is the plain cell)."""
     cells = set()
     for m in methods:
         for d in datasets:
-            for s in seeds:
-                for b in backends if uses_backends(m) else [NO_NETWORK]:
-                    cells.add(Cell(m, d, b, int(s)))
+            for t in train_on or [d]:
+                for s in seeds:
+                    for b in backends if uses_backends(m) else [NO_NETWORK]:
+                        cells.add(Cell(m, d, b, int(s), "" if t == d else t))
     return sorted(cells, key=lambda c: cell_sort_key(*c.key))
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -92,3 +92,53 @@ def clouds_of(items: Sequence[EvalItem]) -> Sequence[PointCloud]:
     if isinstance(items, list):
         return [i.cloud for i in items]
     return ItemClouds(items)
+
+
+def raw_scan_refusal(method: Any, dataset: Dataset, name: str) -> str | None:
+    """Why a raw-scan method cannot be scored on `dataset` (an imported map has no raw scans), or None."""
+    from lzbench.dataset import has_flight
+
+    if method.input == "raw-scan" and not has_flight(dataset.card()):
+        return (
+            f"{method.name} reads raw sensor scans, and {name} is an imported map (tiles, no scans): "
+            "its spherical projection of a map tile is meaningless, so the cell is not run"
+        )
+    return None
+
+
+def scored_share(dataset: Dataset, input_kind: str, items: Sequence[EvalItem], scale: Scale) -> float | None:
+    """Share of the evaluation split's labelled points that the evaluation scores.
+
+    Map crops: the labelled points of each validation map that lie in at least one evaluation crop's
+    box (1.0 for the whole-tile evaluation of an imported map). Raw scans: the evaluated scans'
+    labelled points over the labelled points of every validation scan, estimated from the evaluated
+    scans' mean (reading every scan again would cost as much as evaluating it). None at streamed
+    scales (`--scale paper`), where the maps are not kept in memory.
+    """
+    from lzbench.pipeline import splits
+
+    if scale.name in splits.STREAMED_SCALES:
+        return None
+    labelled = [int(np.count_nonzero(i.cloud.labels)) for i in items if i.cloud.labels is not None]
+    if input_kind != "map-crop":
+        frames = sum(len(s) for s in dataset.sequences("val"))
+        if not labelled or not frames:
+            return None
+        return float(min(1.0, len(labelled) / frames))
+    crops = splits.map_crops(dataset, "val", scale)
+    covered, total = 0, 0
+    for seq in dataset.sequences("val"):
+        pts = splits.split_map(dataset, "val", seq.name).points()
+        mine = [c for c in crops if c.sequence == seq.name]
+        keep = np.flatnonzero(pts.labels != 0) if pts.labels is not None else np.arange(len(pts))
+        xy = pts.xyz[keep, :2]
+        total += len(keep)
+        if not mine or not len(xy):
+            continue
+        inside = np.zeros(len(xy), bool)
+        for c in mine:  # a box test per crop: quick scale has a dozen crops
+            half = np.asarray(c.size, np.float64) / 2
+            lo, hi = c.centre[:2] - half, c.centre[:2] + half
+            inside |= (xy[:, 0] >= lo[0]) & (xy[:, 0] < hi[0]) & (xy[:, 1] >= lo[1]) & (xy[:, 1] < hi[1])
+        covered += int(inside.sum())
+    return float(covered / total) if total else None

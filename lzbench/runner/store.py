@@ -151,4 +151,5 @@ class ResultsStore:
 
 
 def _cell_fields(cell: Cell) -> dict[str, Any]:
-    return {"method": cell.method, "dataset": cell.dataset, "backend": cell.backend, "seed": cell.seed}
+    fields = {"method": cell.method, "dataset": cell.dataset, "backend": cell.backend, "seed": cell.seed}
+    return {**fields, "train_dataset": cell.train} if cell.train else fields

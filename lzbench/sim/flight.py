@@ -139,12 +139,15 @@ def fly(
     tilt_deg_per_mps: float = 1.0,
     max_tilt_deg: float = 12.0,
     ds: float = 0.05,
+    max_bank_deg: float | None = None,
 ) -> Trajectory:
     """Fly `path_xy` (dense, ds apart) at `speed` and `altitude` above `ground_z` for `n_scans` scans.
 
     The path is flown from its start; if it is too short the vehicle hovers at its end (an
     approach-and-hover when `hover_s` is set or the path simply ends). Key poses are at every scan
-    start and one more at the end of the last scan.
+    start and one more at the end of the last scan. `max_bank_deg` caps the roll (an aircraft's
+    survey turns are flown wider than the lines' spacing; the simulated path keeps its turn, the
+    attitude stays what a pilot would fly); `tilt_deg_per_mps=0` flies level (a fixed-wing aircraft).
     """
     times = np.arange(n_scans + 1) * scan_period
     s_path = np.arange(len(path_xy)) * ds
@@ -162,6 +165,8 @@ def fly(
     moving = (speed * times < s_path[-1]).astype(np.float64)
     v = speed * moving
     roll = np.arctan(v * v * kappa / G)  # bank into the turn (positive kappa = left turn = roll left)
+    if max_bank_deg is not None:
+        roll = np.clip(roll, -np.radians(max_bank_deg), np.radians(max_bank_deg))
     pitch = np.radians(np.minimum(tilt_deg_per_mps * v, max_tilt_deg))  # nose down: +pitch about y
     # body-to-world: yaw about z, then pitch about y (nose down is positive rotation about +y for a
     # forward-x, left-y, up-z body), then roll about x (left wing down is negative roll)

@@ -4,7 +4,7 @@
                                   (as the sensor reports it: not motion compensated)
     sequences/NN/labels/*.label   0 / 44 / 70 (lzbench.labels): LZ 44, non-LZ 70
     sequences/NN/times/*.bin      float64 seconds from the scan start, per point
-    sequences/NN/rings/*.bin      uint16 VLP-16 ring (by elevation) or Avia line
+    sequences/NN/rings/*.bin      uint16 VLP-16 ring (by elevation), Avia line, or ALS return number
     sequences/NN/materials/*.bin  uint8 material id (legend in dataset.json)
     sequences/NN/poses.txt        sensor-to-world pose at each scan start (KITTI 3 x 4 rows)
     sequences/NN/times.txt        scan start times (s)
@@ -27,7 +27,7 @@ from __future__ import annotations
 import time
 import zlib
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -42,10 +42,11 @@ from lzbench.sim import flight as fl
 from lzbench.sim.groundtruth import LabelRule, label_points, lz_grid
 from lzbench.sim.materials import legend
 from lzbench.sim.presets import PRESETS, Part, Preset
+from lzbench.sim.randomise import Draw, apply_terrain
 from lzbench.sim.raycast import Heightfield
 from lzbench.sim.returns import respond
 from lzbench.sim.scene import Scene
-from lzbench.sim.sensors import SensorBase, make_sensor
+from lzbench.sim.sensors import ALSScanner, SensorBase, make_sensor
 from lzbench.types import LZ, PointCloud
 
 GENERATOR_VERSION = "1.1"  # 1.1: lighthouse snow drawn by share (layouts.SNOW_SHARE)
@@ -54,6 +55,9 @@ RAYS_PER_BATCH = 240_000
 # The generation's wall-clock time: kept apart from dataset.json (and named for what it is) so that
 # every other file of the tree is a pure function of (preset, scale, seed, options).
 TIMING_FILE = "generation-timing.json"
+# how each platform flies (lzbench.sim.flight.fly's keywords): a survey aircraft flies level, with
+# its bank capped in the turns between lines; the multirotors and the helicopter use fly's defaults
+PLATFORM_FLIGHT: dict[str, dict[str, float]] = {"aircraft": {"tilt_deg_per_mps": 0.0, "max_bank_deg": 20.0}}
 
 
 def get_preset(name: str) -> Preset:
@@ -71,6 +75,7 @@ class SequencePlan:
     sensor: SensorBase
     n_scans: int
     seed_key: tuple[int, ...]
+    draw: Draw | None = None  # the flight's domain-randomised settings (randomised presets only)
 
     @property
     def name(self) -> str:
@@ -86,22 +91,24 @@ def plan(preset: Preset, scale: str, seed: int, scans: int | None = None) -> lis
         for p_i, part in enumerate(preset.parts):
             idx = s_i * len(preset.parts) + p_i
             key = (int(seed), zlib.crc32(preset.name.encode()), zlib.crc32(part.name.encode()), s_i)
+            sensor = make_sensor(part.sensor, **part.sensor_overrides)
+            draw = None
+            if preset.randomise is not None:
+                draw = preset.randomise.draw(key)
+                # the altitude stays within the range gate (0.8 of it), so every draw sees the ground
+                altitude = min(part.altitude * draw.altitude_scale, 0.8 * sensor.max_range_m)
+                part = replace(part, altitude=round(altitude, 3), speed=round(part.speed * draw.speed_scale, 3))
+                sensor = replace(sensor, range_noise_m=round(draw.range_noise_m, 6))
             out.append(
-                SequencePlan(
-                    idx,
-                    split,
-                    part,
-                    p_i,
-                    make_sensor(part.sensor, **part.sensor_overrides),
-                    int(scans) if scans else part.scans[scale],
-                    key,
-                )
+                SequencePlan(idx, split, part, p_i, sensor, int(scans) if scans else part.scans[scale], key, draw)
             )
     return out
 
 
 def horizontal_reach(part: Part, sensor: SensorBase) -> float:
     """How far from the track the sensor can see the ground (sizes the scene around the path)."""
+    if isinstance(sensor, ALSScanner):
+        return part.altitude * np.tan(np.radians(sensor.fov_deg / 2)) * 1.1 + 20
     if sensor.name == "avia":
         return part.altitude * np.tan(np.radians(max(sensor.fov_h_deg, sensor.fov_v_deg) / 2)) * 1.15 + 10
     r = sensor.max_range_m
@@ -129,6 +136,7 @@ class World:
     sensor: SensorBase
     rule: LabelRule
     ground_z: float
+    draw: Draw | None = None
 
 
 def build_world(preset: Preset, sp: SequencePlan) -> World:
@@ -137,13 +145,31 @@ def build_world(preset: Preset, sp: SequencePlan) -> World:
     path = flight_path(part, sp.n_scans, sensor.scan_period)
     reach = horizontal_reach(part, sensor)
     lo, hi = path.min(axis=0) - reach, path.max(axis=0) + reach
+    if isinstance(sensor, ALSScanner):
+        # km-sized ALS scenes: vertex counts the FFT is fast at (a prime count made the terrain
+        # noise take seconds); the three drone presets keep their sizes (and their data)
+        from scipy.fft import next_fast_len
+
+        for a in range(2):
+            n = next_fast_len(int(round((hi[a] - lo[a]) / part.res)) + 1)
+            hi[a] = lo[a] + (n - 1) * part.res
     size = hi - lo
     path_local = path - lo
     origin = (sp.index * SEQUENCE_SPACING_M + lo[0], lo[1], 0.0)
     scene = Scene.flat(float(size[0]), float(size[1]), part.res, origin=origin, name=part.name)
     part.layout(scene, path_local, rng)
+    if sp.draw is not None:
+        apply_terrain(scene, sp.draw, sp.seed_key)
     ground_z = float(np.median(scene.sample_ground(path_local[:, 0], path_local[:, 1])))
-    traj = fl.fly(path_local, part.altitude, part.speed, sp.n_scans, sensor.scan_period, ground_z=ground_z)
+    traj = fl.fly(
+        path_local,
+        part.altitude,
+        part.speed,
+        sp.n_scans,
+        sensor.scan_period,
+        ground_z=ground_z,
+        **PLATFORM_FLIGHT.get(part.platform, {}),
+    )
     return World(
         scene=scene,
         hf=Heightfield(scene.height, scene.res),
@@ -152,6 +178,7 @@ def build_world(preset: Preset, sp: SequencePlan) -> World:
         sensor=sensor,
         rule=preset.label_rule,
         ground_z=ground_z,
+        draw=sp.draw,
     )
 
 
@@ -170,7 +197,22 @@ def simulate(world: World, seed_key: tuple[int, ...], progress: bool = False) ->
     n_scans = len(traj) - 1
     poses = traj.sensor_poses(mount, lever)
     template = sensor.firings(0.0) if sensor.name == "vlp16" else None
-    per_batch = max(1, RAYS_PER_BATCH // (len(template) if template is not None else 24_000))
+    per_scan = len(template) if template is not None else 24_000
+    if isinstance(sensor, ALSScanner):
+        per_scan = sensor.rays_per_scan
+    per_batch = max(1, RAYS_PER_BATCH // per_scan)
+    dr = world.draw
+    settings = (
+        {}
+        if dr is None
+        else {
+            "reflectance": dr.reflectance(),
+            "dropout": dr.dropout,
+            "intensity_gain": dr.intensity_gain,
+            "intensity_offset": dr.intensity_offset,
+        }
+    )
+    by_return = getattr(sensor, "ring_is_return_number", False)
     bar = progress_bar(total=n_scans, desc=f"  {scene.name}", unit="scan", leave=False, enabled=progress)
     for b0 in range(0, n_scans, per_batch):
         scans = range(b0, min(b0 + per_batch, n_scans))
@@ -188,14 +230,14 @@ def simulate(world: World, seed_key: tuple[int, ...], progress: bool = False) ->
             sl = slice(start, start + len(f))
             start += len(f)
             rng = np.random.default_rng([*seed_key, 2, s])
-            ret = respond(scene, world.hf, sensor, o[sl], d[sl], hits.t[sl], rng)
+            ret = respond(scene, world.hf, sensor, o[sl], d[sl], hits.t[sl], rng, **settings)
             xyz = (ret.range[:, None] * f.direction[ret.firing] + f.origin[ret.firing]).astype(np.float32)
             labels = label_points(scene, world.grid, ret.world[:, 0], ret.world[:, 1], ret.material)
             cloud = PointCloud(
                 xyz=xyz,
                 intensity=ret.intensity,
                 time=f.time[ret.firing].astype(np.float64),
-                ring=f.channel[ret.firing].astype(np.uint16),
+                ring=ret.return_number if by_return else f.channel[ret.firing].astype(np.uint16),
                 labels=labels,
                 materials=ret.material,
             )
@@ -266,8 +308,9 @@ def _write_tree(
         poses = np.asarray(poses)
         if len(poses) == 0:
             raise DataError(seq_dir, "no scans were simulated")
-        if pose_noise:
-            poses = fl.apply_pose_noise(poses, np.random.default_rng([*sp.seed_key, 3]))
+        if pose_noise or sp.draw is not None:
+            drift = sp.draw.pose_noise() if sp.draw is not None else {}
+            poses = fl.apply_pose_noise(poses, np.random.default_rng([*sp.seed_key, 3]), **drift)
         write_poses(seq_dir / "poses.txt", poses)
         write_text(seq_dir / "times.txt", "".join(f"{t:.6e}\n" for t in world.trajectory.times[:-1]))
         used_materials |= set(np.flatnonzero(counts).tolist())
@@ -289,6 +332,8 @@ def _write_tree(
             "scene_res_m": world.scene.res,
             "material_points": {str(m): int(counts[m]) for m in np.flatnonzero(counts)},
         }
+        if sp.draw is not None:
+            sequences[sp.name]["randomisation"] = sp.draw.describe()
         if keep_preview:
             preview_data = [np.concatenate(a) for a in zip(*keep_preview)]
     splits = {s: [n for n, v in sequences.items() if v["split"] == s] for s in ("train", "val")}
@@ -307,11 +352,32 @@ def _write_tree(
         "materials_present": sorted(int(m) for m in used_materials),
         "sensor": first.describe(),
         "label_rule": preset.label_rule.describe(),
-        "pose_noise": bool(pose_noise),
+        "pose_noise": bool(pose_noise or preset.randomise is not None),
         "points": int(totals[0]),
         "lz_share": round(float(totals[1]) / max(int(totals[0]), 1), 4),
         "sequences": sequences,
     }
+    # keys only the new presets have (the three original cards stay exactly as they were)
+    if preset.randomise is not None:
+        info["randomisation"] = {
+            "ranges": preset.randomise.describe(),
+            "text": "each sequence's draw is in sequences.NN.randomisation (lzbench.sim.randomise)",
+        }
+    if isinstance(first, ALSScanner):
+        # the common scale of imports (docs/interop.md): [0, 1] as 8-bit reflectivity / 255, here by a
+        # fixed divisor: 1.0 is a 100 % diffuse target at each part's reference range (its altitude)
+        info["intensity"] = {
+            "scale": "lzbench-reflectivity-v1",
+            "mode": "fixed",
+            "source": "als-16bit-sim",
+            "mapping": (
+                f"clip(DN / {first.intensity_full_scale_dn}, 0, 1), DN the simulated uint16 amplitude, "
+                f"{first.intensity_full_scale_dn} for a 100 % diffuse target at the reference range"
+            ),
+            "divisor": first.intensity_full_scale_dn,
+            "reference_range_m": {sp.name: sp.sensor.intensity_ref_range_m for sp in plans},  # type: ignore[attr-defined]
+        }
+        info["rings"] = "return number (1 = first return of the pulse)"
     write_json(root / "dataset.json", info)
     write_label_config(root, schema, splits)  # with split:, for semantic-kitti-api
     if preview_data is not None:

@@ -308,3 +308,73 @@ def layout_amtown(scene: Scene, path: np.ndarray, rng: Rng) -> None:
     scene.ground[river] = lvl - 1.0
     scene.height[river] = lvl
     scene.material[river] = mid("water_calm")
+
+
+# ---- airborne laser scanning (als-survey-sim): tiles as a national ALS archive holds them ------------
+def _canals(scene: Scene, rng: Rng, count: int, half_width: float) -> None:
+    """Straight canals across the scene (along x), level water a metre below their banks."""
+    W, H = scene.size
+    ny, _ = scene.shape
+    Y = np.arange(ny)[:, None] * scene.res
+    for _ in range(count):
+        yc = rng.uniform(0.15, 0.85) * H
+        canal = np.broadcast_to(np.abs(Y - yc) < half_width, scene.shape)
+        lvl = float(np.percentile(scene.ground[canal], 10)) - 1.0
+        scene.ground[canal] = lvl - 2.0
+        scene.height[canal] = lvl
+        scene.material[canal] = mid("water_calm")
+
+
+def layout_als_town(scene: Scene, path: np.ndarray, rng: Rng) -> None:
+    """A town as an ALS survey sees it: blocks of pitched-roof houses and flat-roofed buildings on a
+    street grid, parking, parks and lawns, squares, tree groups, ponds and two canals."""
+    base_terrain(scene, rng, relief=0.8)
+    parcels(
+        scene,
+        rng,
+        40.0,
+        {
+            "house": 2.5,
+            "block": 1.5,
+            "lawn": 2.5,
+            "parking": 1.2,
+            "concrete": 0.8,
+            "forest": 0.6,
+            "field": 1.2,
+            "pond": 0.2,
+        },
+        road_width=8.0,
+    )
+    _canals(scene, rng, 2, 6.0)
+
+
+def layout_farmland(scene: Scene, path: np.ndarray, rng: Rng) -> None:
+    """Open farmland on gently rolling ground: large grass and bare fields, woods, farmsteads with
+    orchards, rough pasture, ponds, a country road and a river."""
+    base_terrain(scene, rng, relief=1.5)
+    parcels(
+        scene,
+        rng,
+        60.0,
+        {
+            "field": 5.0,
+            "lawn": 1.0,
+            "forest": 1.5,
+            "house": 1.0,
+            "orchard": 0.8,
+            "rough": 1.0,
+            "pond": 0.4,
+            "rocks": 0.3,
+        },
+    )
+    W, H = scene.size
+    road(scene, rng, 0.0, H * 0.62, W, H * 0.58, width=7.0, traffic=0.01)
+    ny, nx = scene.shape
+    xs = np.arange(nx) * scene.res
+    yc = H * 0.3 + 20 * np.sin(xs / 90.0)
+    Y = np.arange(ny)[:, None] * scene.res
+    river = np.abs(Y - yc[None, :]) < 9
+    lvl = float(np.percentile(scene.ground[river], 10)) - 0.8
+    scene.ground[river] = lvl - 1.5
+    scene.height[river] = lvl
+    scene.material[river] = mid("water_calm")

@@ -15,6 +15,12 @@ paper (Section III-A) and the facts file:
     hkairport  a concrete runway at 80 m and 6 m/s, grass, fish ponds (Yuen Long), a club house
     amtown     a rural town at 12 m/s [altitude guess: 100 m]: houses, roads with traffic, gardens,
                orchards, fields, a river, fences and poles
+  als-survey-sim          airborne laser scanner (oscillating mirror, 100 kHz, 40 deg) on a survey aircraft
+    town       400 m, 45 m/s, survey lines: houses, flat-roofed blocks, streets, parking, parks, canals
+    farmland   600 m, 55 m/s, survey lines: fields, woods, farmsteads, ponds, a country road, a river
+Every preset is also registered as `<name>-dr`, its domain-randomised variant (lzbench.sim.randomise):
+each flight draws intensity gain/offset, reflectances, altitude, speed, range noise, dropout, pose
+drift, terrain roughness and slope; the plain presets are unchanged by it.
 Each part is flown twice over two different draws of its terrain (same recipe, different seeds):
 the first draw is the training sequence, the second the validation sequence, so validation
 measures generalisation to unseen terrain of the same kind.
@@ -32,20 +38,21 @@ lzbench.sim.layouts, built from the primitives in lzbench.sim.terrain.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from lzbench.sim import layouts
 from lzbench.sim.groundtruth import LabelRule
+from lzbench.sim.randomise import Randomisation
 from lzbench.sim.scene import Scene
 
 
 @dataclass(frozen=True)
 class Part:
     name: str
-    sensor: str  # "vlp16" | "avia"
-    platform: str  # "m600" | "m300" | "bell412"
+    sensor: str  # "vlp16" | "avia" | "als"
+    platform: str  # "m600" | "m300" | "bell412" | "aircraft"
     altitude: float  # m above the take-off ground
     speed: float  # m/s
     flight: str  # "survey" | "loop" | "line"
@@ -66,6 +73,7 @@ class Preset:
     label_rule: LabelRule
     description: str  # written to dataset.json (so part of the generated data)
     dataset_description: str  # the registered dataset's one line in `lzbench datasets`
+    randomise: Randomisation | None = None  # domain randomisation (lzbench.sim.randomise); None: off
 
 
 def _scans(smoke: int, quick: int, paper: int) -> dict[str, int]:
@@ -202,4 +210,67 @@ PRESETS: dict[str, Preset] = {
         description="Livox Avia on an M300: HKairport (runway, 80 m, 6 m/s) and AMtown (rural town, 12 m/s)",
         dataset_description="synthetic: Livox Avia on a quadrotor; concrete runway at 80 m, rural town at 12 m/s",
     ),
+    "als-survey-sim": Preset(
+        name="als-survey-sim",
+        parts=(
+            Part(
+                name="town",
+                sensor="als",
+                platform="aircraft",
+                altitude=400.0,
+                speed=45.0,
+                flight="survey",
+                scans=_scans(smoke=16, quick=200, paper=1500),
+                layout=layouts.layout_als_town,
+                res=0.5,
+                line_length=400.0,
+                line_spacing=200.0,
+                sensor_overrides={"intensity_ref_range_m": 400.0},  # intensity reads reflectivity at 400 m
+                description="town: houses, flat-roofed blocks, streets, parking, parks, canals; 400 m, 45 m/s",
+            ),
+            Part(
+                name="farmland",
+                sensor="als",
+                platform="aircraft",
+                altitude=600.0,
+                speed=55.0,
+                flight="survey",
+                scans=_scans(smoke=16, quick=200, paper=1500),
+                layout=layouts.layout_farmland,
+                res=0.5,
+                line_length=450.0,
+                line_spacing=300.0,
+                heading_deg=90.0,
+                sensor_overrides={"intensity_ref_range_m": 600.0},
+                description="rolling farmland: fields, woods, farmsteads, ponds, a road and a river; 600 m, 55 m/s",
+            ),
+        ),
+        label_rule=LabelRule(max_slope_deg=5.0, max_roughness_m=0.10, window_m=3.0, clearance_m=1.5),
+        description=(
+            "Airborne laser scanning: oscillating-mirror scanner (100 kHz, 40 deg) on a survey aircraft, "
+            "town at 400 m and farmland at 600 m, survey lines"
+        ),
+        dataset_description=(
+            "synthetic: airborne laser scanner (oscillating mirror) at 400-600 m; town with canals, farmland"
+        ),
+    ),
 }
+
+DR_SUFFIX = "-dr"
+
+
+def randomised(preset: Preset, ranges: Randomisation | None = None) -> Preset:
+    """The domain-randomised variant of a preset (lzbench.sim.randomise): its name + `-dr`."""
+    r = ranges or Randomisation()
+    return replace(
+        preset,
+        name=preset.name + DR_SUFFIX,
+        randomise=r,
+        description=preset.description + "; domain-randomised (sensor, flight, terrain; see randomisation)",
+        dataset_description=preset.dataset_description + "; domain-randomised",
+    )
+
+
+# every preset also as `<name>-dr`: the same parts, each flight drawn from Randomisation's ranges
+for _name in list(PRESETS):
+    PRESETS[_name + DR_SUFFIX] = randomised(PRESETS[_name])

@@ -12,7 +12,9 @@ Model [guess, after ../shared/reference/sensors-and-ground-truth.md 2.4]:
     part of the energy; the sensor's return mode keeps the strongest, the last, both, or all;
   - intensity in [0, 1] is rho_eff * energy * (10 m / R)^gamma times 8 % speckle (gamma small:
     the sensors report calibrated reflectivity); retro-reflective paint exceeds 100/255;
-  - range noise is Gaussian along the beam (3 cm VLP-16, 2 cm Avia).
+  - range noise is Gaussian along the beam (3 cm VLP-16, 2 cm Avia, 2.5 cm ALS);
+  - the ALS scanner reports an uncalibrated 16-bit amplitude instead (~ 1 / R^2, see
+    lzbench.sim.sensors.ALSScanner), kept on the common [0, 1] scale.
 Every return keeps the firing it came from (time, ring/line) and its true world position, from
 which the ground truth is looked up.
 """
@@ -43,6 +45,8 @@ class Returns:
     world: np.ndarray  # (M, 3) true hit position, scene-local
     intensity: np.ndarray  # (M,) float32 in [0, 1]
     material: np.ndarray  # (M,) uint8
+    return_number: np.ndarray | None = None  # (M,) uint16, 1 = the pulse's first kept return
+    returns_of_pulse: np.ndarray | None = None  # (M,) uint16, returns kept of that pulse
 
 
 def respond(
@@ -53,8 +57,17 @@ def respond(
     direction: np.ndarray,
     t_hit: np.ndarray,
     rng: np.random.Generator,
+    reflectance: np.ndarray | None = None,
+    dropout: float = DROPOUT,
+    intensity_gain: float = 1.0,
+    intensity_offset: float = 0.0,
 ) -> Returns:
-    """Returns for rays with first-surface distances `t_hit` (inf = nothing within range)."""
+    """Returns for rays with first-surface distances `t_hit` (inf = nothing within range).
+
+    `reflectance` (a (256,) table by material id), `dropout`, `intensity_gain` and
+    `intensity_offset` are the domain-randomised settings of one flight (lzbench.sim.randomise); the
+    defaults are the plain world's."""
+    table = REFLECTANCE if reflectance is None else reflectance
     hit = np.flatnonzero(np.isfinite(t_hit))
     o, d, t = origin[hit], direction[hit], t_hit[hit]
     p = o + t[:, None] * d
@@ -65,7 +78,7 @@ def respond(
     wall = _ROOFS[mat] & (nrm[:, 2] < 0.5)
     mat = np.where(wall, mid("building_wall"), mat).astype(np.uint8)
     kind = KIND[mat]
-    rho = REFLECTANCE[mat]
+    rho = table[mat]
     u = rng.random((len(hit), 6))
 
     parts_f, parts_t, parts_e, parts_m, parts_w = [], [], [], [], []
@@ -118,7 +131,7 @@ def respond(
         e_g = np.maximum(rem - np.where(inner, e_in, 0.0), 0.05)
         parts_f.append(vi)
         parts_t.append(tg)
-        parts_e.append(REFLECTANCE[mid("forest_floor")] * e_g)
+        parts_e.append(table[mid("forest_floor")] * e_g)
         parts_m.append(np.full(len(v), mid("forest_floor"), np.uint8))
         parts_w.append(o[v] + tg[:, None] * d[v])
         keep_list.append(reach)
@@ -132,7 +145,7 @@ def respond(
     # detection range and gate, dropouts
     r_det = sensor.range_at_10pct_m * np.sqrt(np.maximum(e, 1e-6) / 0.1)
     keep &= (rng_t <= np.minimum(r_det, sensor.max_range_m)) & (rng_t >= sensor.min_range_m)
-    keep &= rng.random(len(keep)) >= DROPOUT
+    keep &= rng.random(len(keep)) >= dropout
     firing, rng_t, e, m, w = firing[keep], rng_t[keep], e[keep], m[keep], w[keep]
 
     # return mode: order by firing, then range
@@ -156,6 +169,34 @@ def respond(
         firing, rng_t, e, m, w = firing[sel], rng_t[sel], e[sel], m[sel], w[sel]
 
     measured = rng_t + rng.normal(0.0, sensor.range_noise_m, len(rng_t))
-    gain = (10.0 / np.maximum(rng_t, 10.0)) ** sensor.intensity_range_exponent
-    inten = np.clip(e * gain * (1 + SPECKLE * rng.standard_normal(len(e))), 0.0, 1.0).astype(np.float32)
-    return Returns(firing=firing, range=measured, world=w, intensity=inten, material=m.astype(np.uint8))
+    full_scale = getattr(sensor, "intensity_full_scale_dn", None)
+    if full_scale is None:  # calibrated reflectivity with a small residual range dependence
+        gain = (10.0 / np.maximum(rng_t, 10.0)) ** sensor.intensity_range_exponent
+        raw = e * gain * (1 + SPECKLE * rng.standard_normal(len(e)))
+        if intensity_gain != 1.0 or intensity_offset != 0.0:
+            raw = raw * intensity_gain + intensity_offset
+        inten = np.clip(raw, 0.0, 1.0).astype(np.float32)
+    else:  # ALS: an uncalibrated 16-bit amplitude, stored as DN / full scale (lzbench.sim.sensors.ALSScanner)
+        ref = sensor.intensity_ref_range_m  # type: ignore[attr-defined]
+        amp = e * (ref / np.maximum(rng_t, 1.0)) ** sensor.intensity_range_exponent
+        amp = amp * (1 + SPECKLE * rng.standard_normal(len(e))) * intensity_gain + intensity_offset
+        dn = np.clip(np.rint(amp * full_scale), 0, 65535)
+        inten = np.minimum(dn / full_scale, 1.0).astype(np.float32)
+    # return number (1 = first) and number of returns of each return's pulse
+    if len(firing):
+        start = np.r_[True, firing[1:] != firing[:-1]]
+        first = np.flatnonzero(start)
+        group = np.cumsum(start) - 1
+        number = (np.arange(len(firing)) - first[group] + 1).astype(np.uint16)
+        count = np.diff(np.r_[first, len(firing)]).astype(np.uint16)[group]
+    else:
+        number = count = np.zeros(0, np.uint16)
+    return Returns(
+        firing=firing,
+        range=measured,
+        world=w,
+        intensity=inten,
+        material=m.astype(np.uint8),
+        return_number=number,
+        returns_of_pulse=count,
+    )

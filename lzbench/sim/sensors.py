@@ -19,6 +19,9 @@ over successive frames as the real one does. Sensor frame: x along the
 optical axis, y left, z up; the pattern's 77 degree extent is vertical (FOV 70.4 H x 77.2 V), and
 the few rays the thin-prism model sends past the datasheet's box are dropped.
 
+ALS (`ALSScanner`): an airborne laser scanner with an oscillating mirror sweeping one beam across
+the track at 300-1500 m above ground (see the class).
+
 Each model returns `Firings`: per-firing time (s from the scan start), unit direction and beam
 origin in the sensor frame, and the channel ids. Mounting (sensor to body) is a separate rotation,
 `mount_rpy_deg`, so any tilt can be simulated (MUN-FRL's mount is not documented; a drone's VLP-16
@@ -219,7 +222,73 @@ class LivoxAvia(SensorBase):
         )
 
 
-SENSORS = {"vlp16": VLP16, "avia": LivoxAvia}
+@dataclass(frozen=True)
+class ALSScanner(SensorBase):
+    """An airborne laser scanner with an oscillating mirror (Leica ALS / Optech style): one beam
+    swept across the track, at `pulse_rate_hz`, by a mirror oscillating `mirror_hz` times a second
+    (two scan lines per period) over `fov_deg`. `pattern` "zigzag" is the linearised mirror (constant
+    angular rate, the usual ALS setting), "sine" the free-running one (dense at the swath edges).
+    The mirror phase runs on absolute time, so consecutive frames continue the pattern.
+
+    Sensor frame: x forward (along the body's x), y left, z up; the beam at mirror angle a points
+    (0, sin a, -cos a), so the mount is the identity: the scanner looks down through the floor.
+    Ground point density ~ pulse_rate / (swath x speed), swath = 2 h tan(fov / 2): 100 kHz over a
+    40 degree swath at 500 m and 50 m/s is 5.5 pts/m2 per strip, more under strip overlap and in
+    vegetation (several returns per pulse).
+
+    Intensity: the receiver's 16-bit amplitude (DN), uncalibrated: DN = rho_eff x energy x
+    (intensity_ref_range_m / R)^2 x intensity_full_scale_dn, rounded and clipped to 0-65535, as a LAS
+    file would hold it. What is stored is the project's common [0, 1] scale, DN /
+    intensity_full_scale_dn clipped to 1: 1.0 is a 100 % diffuse target at the reference range
+    (dataset.json `intensity` records the mapping). Returns: every return of a pulse ("all": crown,
+    inside the crown, the ground beneath); the `rings` file holds each point's return number (1 = first).
+    """
+
+    name: str = "als"
+    pulse_rate_hz: float = 100_000.0
+    mirror_hz: float = 40.0
+    fov_deg: float = 40.0
+    pattern: str = "zigzag"
+    max_range_m: float = 2500.0
+    range_at_10pct_m: float = 1800.0
+    min_range_m: float = 50.0
+    range_noise_m: float = 0.025
+    return_mode: str = "all"
+    intensity_range_exponent: float = 2.0
+    intensity_ref_range_m: float = 500.0
+    intensity_full_scale_dn: int = 40_000
+    frame_rate_hz: float = 10.0
+
+    # the `rings` channel holds the return number (generate.simulate reads this)
+    ring_is_return_number = True
+
+    @property
+    def scan_rate_hz(self) -> float:
+        return self.frame_rate_hz
+
+    @property
+    def rays_per_scan(self) -> int:
+        return int(round(self.pulse_rate_hz * self.scan_period))
+
+    def mirror_angle(self, t_abs: np.ndarray) -> np.ndarray:
+        """Across-track mirror angle (radians) at absolute times."""
+        half = np.radians(self.fov_deg) / 2
+        phase = np.mod(np.asarray(t_abs, np.float64) * self.mirror_hz, 1.0)
+        if self.pattern == "zigzag":
+            return half * (4.0 * np.abs(phase - 0.5) - 1.0)
+        if self.pattern == "sine":
+            return half * np.sin(2 * np.pi * phase)
+        raise ValueError(f"unknown ALS scan pattern {self.pattern!r}: expected 'zigzag' or 'sine'")
+
+    def firings(self, scan_start: float = 0.0) -> Firings:
+        n = self.rays_per_scan
+        t = np.arange(n) / self.pulse_rate_hz
+        a = self.mirror_angle(scan_start + t)
+        direction = np.stack([np.zeros(n), np.sin(a), -np.cos(a)], axis=1)
+        return Firings(time=t, direction=direction, origin=np.zeros((n, 3)), channel=np.zeros(n, np.uint16))
+
+
+SENSORS = {"vlp16": VLP16, "avia": LivoxAvia, "als": ALSScanner}
 
 
 def make_sensor(name: str, **overrides) -> SensorBase:
@@ -227,4 +296,4 @@ def make_sensor(name: str, **overrides) -> SensorBase:
     return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in overrides.items()})
 
 
-__all__ = ["VLP16", "LivoxAvia", "Firings", "make_sensor", "rpy_matrix", "SENSORS"]
+__all__ = ["VLP16", "LivoxAvia", "ALSScanner", "Firings", "make_sensor", "rpy_matrix", "SENSORS"]
