@@ -5,10 +5,13 @@ BIN     := $(VENV)/bin
 SCALE   ?= quick
 OUT     ?= reports/quick
 BACKENDS ?= torch,onnxruntime
+# make bench SEEDS=0,1,2: every cell once per seed; the report gives mean +- std over seeds beside
+# each cell's bootstrap interval (the README's table comes from such a run)
+SEEDS   ?= 0
 STAMP   := $(VENV)/.installed
 export LZBENCH_CACHE ?= $(CURDIR)/.cache/lzbench
 
-.PHONY: setup bench test test-fast lint typecheck smoke-gate benchmarks baseline clean paper-smoke
+.PHONY: sim2real setup bench test test-fast lint typecheck smoke-gate benchmarks baseline clean paper-smoke
 
 setup: $(STAMP)
 
@@ -26,7 +29,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 bench: $(STAMP)
-	$(BIN)/lzbench run --scale $(SCALE) --backend $(BACKENDS) --out $(OUT) --resume
+	$(BIN)/lzbench run --scale $(SCALE) --backend $(BACKENDS) --seeds $(SEEDS) --out $(OUT) --resume
 	$(BIN)/lzbench report $(OUT) --format md,csv,html
 	@echo "report: $(OUT)/report.md  and  $(OUT)/report.html"
 
@@ -85,3 +88,21 @@ paper-smoke: $(STAMP)
 
 clean:
 	rm -rf .cache reports/quick
+
+# Sim-to-real (issue 14, not in CI): the six real classified airborne tiles in tests/data (provenance in
+# its README) imported with --splits val=00, then every map-crop method fitted on each synthetic preset
+# (the checkpoints `make bench` cached; SIM2REAL_TRAIN=...-dr for the domain-randomised presets) and
+# evaluated on each whole tile; scherer with its published thresholds (untuned) beside them.
+# Raw-scan methods are skipped cells: a map tile has no scans.
+SIM2REAL_OUT   ?= reports/sim2real
+SIM2REAL_DATA  ?= .cache/sim2real
+SIM2REAL_TRAIN ?= holyrood-paradise-sim,lighthouse-bell412-sim,hkairport-amtown-sim
+SIM2REAL_METHODS ?= scherer,convpoint,cenet-ortho
+SIM2REAL_TILES := $(basename $(notdir $(wildcard tests/data/*.laz)))
+sim2real: $(STAMP)
+	@for t in $(SIM2REAL_TILES); do test -f $(SIM2REAL_DATA)/$$t/dataset.json || \
+	  $(BIN)/lzbench import las tests/data/$$t.laz --out $(SIM2REAL_DATA)/$$t --splits val=00 --no-progress || exit 1; done
+	$(BIN)/lzbench run --methods $(SIM2REAL_METHODS) --train-on $(SIM2REAL_TRAIN) --scale $(SCALE) --resume \
+	  --datasets $$(for t in $(SIM2REAL_TILES); do printf 'semantickitti:%s,' $(SIM2REAL_DATA)/$$t; done | sed 's/,$$//') \
+	  --set scherer.tune=false --out $(SIM2REAL_OUT)
+	$(BIN)/lzbench report $(SIM2REAL_OUT) --format md,csv

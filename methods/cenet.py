@@ -70,6 +70,7 @@ NUM_CLASSES = 3  # unlabeled, LZ, non-LZ: the reference keeps an output for the 
 IN_CHANNELS = 5  # range, x, y, z, intensity
 STATE_FORMAT = "lzbench-cenet/1"
 KEEP_VAL_POINTS = 20_000_000  # validation inputs are kept between epochs up to this many points
+_QUICK_RECIPE = {"optimizer": "adamw", "lr": 0.003, "ortho_scale": "metric"}  # won the quick sweeps (scale-presets.md)
 STEP_REPORT = ("cut_short", "max_steps", "step_seconds", "estimated_seconds", "stopped_at_plateau")  # from the trainer
 STEP_REPORT += ("budget", "learning_curve", "converged", "plateau_rule")  # the budget fields: lzbench.nn.budget
 
@@ -582,23 +583,14 @@ class CENetOrtho(_CENetMethod):
     Options: ClassVar[type[MethodOptions]] = CENetOrthoOptions
     settings: CENetOrthoOptions
     SCALES: ClassVar[dict[str, dict[str, Any]]] = {
-        # seconds: a few steps of a narrow net on small images (tests, CI)
-        "smoke": {"width": 0.125, "size": 64, "epochs": 16, "batch_size": 2, "cycle_epochs": None},
+        # seconds: a narrow net on small images (tests, CI), with quick's recipe: the gate needs a net that learns
+        "smoke": {"width": 0.125, "size": 64, "epochs": 16, "batch_size": 2, "cycle_epochs": None, **_QUICK_RECIPE}
+        | {"pixel_m": 100.0 / 64},
         # minutes on 2 CPU cores: a narrow net on a smaller image. AdamW and metric pixels (the
         # in-flight validation crops are partial, which min-max would stretch) won the quick sweeps:
         # docs/perf/scale-presets.md. Paper scale keeps min-max, as the paper and its code.
-        "quick": {
-            "width": 0.125,
-            "size": 128,
-            "epochs": 12,
-            "batch_size": 4,
-            "cycle_epochs": None,
-            "warmup_epochs": 1.0,
-            "optimizer": "adamw",
-            "lr": 0.003,
-            "ortho_scale": "metric",
-            "pixel_m": 100.0 / 128,
-        },
+        "quick": {"width": 0.125, "size": 128, "epochs": 12, "batch_size": 4, "cycle_epochs": None, **_QUICK_RECIPE}
+        | {"warmup_epochs": 1.0, "pixel_m": 100.0 / 128, "max_samples": 576},  # ~75 s: training-budget.md
         # the defaults are the paper's (docs/reference.md §1.6: full width, 300 x 300, 100 epochs,
         # batch 6, two cosine cycles); a GPU run also builds its batches on 6 threads
         "paper": {"workers": 6},
@@ -651,8 +643,9 @@ class CENetSpherical(_CENetMethod):
     # CPU presets narrow the image of a 360-degree sensor (W_div); a narrow-FOV sensor such as the
     # Livox Avia keeps its full (already small) image. The defaults are the paper's (as cenet-ortho).
     SCALES: ClassVar[dict[str, dict[str, Any]]] = {
-        "smoke": {"width": 0.125, "W_div": 8, "epochs": 2, "batch_size": 2, "cycle_epochs": None},
-        "quick": {"width": 0.125, "W_div": 2, "epochs": 12, "batch_size": 4, "cycle_epochs": None},
+        "smoke": {"width": 0.125, "W_div": 8, "epochs": 16, "batch_size": 2, "cycle_epochs": None}
+        | {"optimizer": "adamw", "lr": 0.003},
+        "quick": {"width": 0.125, "W_div": 2, "epochs": 12, "batch_size": 4, "cycle_epochs": None, "max_samples": 864},
         "paper": {"workers": 6},
     }
 
