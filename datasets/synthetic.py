@@ -8,7 +8,10 @@
 
 Each generates its SemanticKITTI tree on first use (lzbench.sim.generate) into
 cache_dir()/data/<name>/<scale>-seed<seed>/ and then reads it back through exactly the code path
-real data takes. Generation goes to a temporary sibling folder renamed into place at the end, so
+real data takes. `sensor=NAME` (one of SENSORS) generates the same preset with another sensor
+(lzbench.sim.presets.with_sensor: the sensor swap of `lzbench sweep`, docs/sweeps.md) into
+cache_dir()/data/<name>/<scale>-seed<seed>-<sensor>/; the preset's own sensor is the native tree.
+Generation goes to a temporary sibling folder renamed into place at the end, so
 an interrupted run never leaves a half tree; a finished tree is reused.
 """
 
@@ -26,13 +29,31 @@ from lzbench.sim.presets import PRESETS
 class SyntheticDataset(Dataset):
     kind = "synthetic"
     preset: str = ""
+    # the sensors the generator can swap in (lzbench.runner.sweep.sensor_dataset reads this)
+    SENSORS: tuple[str, ...] = ("vlp16", "avia", "als")
 
-    def __init__(self, root: str | Path | None = None, scale: str = "quick", seed: int = 0, **kw):
+    def __init__(
+        self,
+        root: str | Path | None = None,
+        scale: str = "quick",
+        seed: int = 0,
+        sensor: str | None = None,
+        **kw,
+    ):
         # scans: override the scale's scans per sequence (tests, quick looks)
         self.scans = kw.pop("scans", None)
         super().__init__(root=root, scale=scale, seed=seed, **kw)
+        if sensor is not None and sensor not in self.SENSORS:
+            from lzbench.errors import UnknownNameError
+
+            raise UnknownNameError("sensor", sensor, list(self.SENSORS))
+        native = PRESETS.get(self.preset or self.name)
+        if sensor is not None and native is not None and all(p.sensor == sensor for p in native.parts):
+            sensor = None  # the preset's own sensor: the native tree (with_sensor would change nothing)
+        self.sensor = sensor
         if self._root is None:
-            self._root = cache_dir() / "data" / self.name / f"{scale}-seed{int(seed)}"
+            tail = f"-{sensor}" if sensor else ""
+            self._root = cache_dir() / "data" / self.name / f"{scale}-seed{int(seed)}{tail}"
 
     def ensure_ready(self, progress: bool = True) -> Path:
         from lzbench.sim.generate import GENERATOR_VERSION
@@ -66,6 +87,7 @@ class SyntheticDataset(Dataset):
                 force=True,
                 progress=progress,
                 scans=self.scans,
+                sensor=self.sensor,
             )
         return self.root
 

@@ -330,7 +330,7 @@ class Method(ABC):
         """(labels (N,) uint8, scores (N,) float32 P(LZ) in [0, 1]) from one pass through the stages.
 
         The labels are exactly `predict(cloud)`'s. The scores are the method's `scores` hook; where
-        that gives None (the default, e.g. convpoint) they come from the labels: 1.0 LZ, 0.0 otherwise.
+        that gives None (the default) they come from the labels: 1.0 LZ, 0.0 otherwise.
         """
         check_cloud(cloud)
         inputs = self.prepare(cloud)

@@ -13,13 +13,14 @@ output point counts 2048/1024/256/64/16/8 and 6 decoder convs back to the input 
 followed by BatchNorm and ReLU, skip concatenations, dropout 0.5 and a per-point linear layer. With
 one constant input feature and 2 outputs it has exactly 2,328,754 parameters (``width=1``).
 
-Neighbourhoods and sampling are computed in torch (chunked ``torch.cdist`` + ``topk``) or with
-scipy's cKDTree (``knn_backend="kdtree"``): no compiled extension. The reference's reduction
-sampler (nanoflann ``knn_batch_distance_pick``) repeatedly picks a random point among those used
-least, adds 1 to its K neighbours' counts and 100 to its own; ``sampler="least-used"`` (default)
-is that greedy procedure, batched over the clouds of a batch, with fixed random per-point tie
-breaks (the reference draws a fresh random choice each pick, time-seeded); ``"fps"`` (farthest
-point sampling) and ``"random"`` are faster approximations.
+Neighbourhoods and sampling: torch (chunked ``torch.cdist`` + ``topk``) or scipy's cKDTree
+(``knn_backend="kdtree"``: one tree, one multi-threaded query per batch), no compiled extension; the
+input points' 16-neighbourhoods are computed once per forward. The reference's reduction sampler
+(nanoflann ``knn_batch_distance_pick``) repeatedly picks a random point among those used least, adds 1
+to its K neighbours' counts and 100 to its own; ``sampler="least-used"`` (default) is that procedure,
+batched and resolved in vectorised phases (`lzbench.nn.ptconv.least_used_sample`: the same picks in the
+same order as one pick per step) with fixed random per-point tie breaks (the reference draws afresh
+each pick, time-seeded); ``"fps"`` (farthest point sampling) and ``"random"`` are faster approximations.
 
 Training (docs/reference.md §4.3): a random cloud, a random point, the points within a 16 m x 16 m box
 around it (z unbounded), ``npoints`` of them drawn with replacement, a random rotation about z,
@@ -29,23 +30,24 @@ used 8,192 / 16 (``npoints=8192, batch_size=16``). The LZ code fine-tuned a Sema
 SegBig with Adam lr 1e-4; no pretrained weights are available offline, so we train from scratch
 with ConvPoint's own lr 1e-3 (``lr`` option).
 
-Inference by sliding blocks: block centres on a grid of ``test_step`` (``grid="reference"``:
-``trunc(xy / step) * step`` of every point, as the code; ``"centred"``: the cells' centres), each
-block's points sampled with replacement to ``npoints``, raw logits summed per point over every
-sample (``accumulate="logits"``, the reference; ``"softmax"`` sums probabilities). Unlike the
-reference's ``scores[idx] += logits`` (numpy drops repeated indices within one assignment) every
-sample counts. Points never sampled take the scores of their nearest sampled point. The LZ test
-script's step is 8 m (the default); the ROS node and ConvPoint use 0.8 m (``test_step=0.8``).
+Inference by sliding blocks: centres on a grid of ``test_step`` (``grid="reference"``: ``trunc(xy / step)
+* step`` of every point, as the code; ``"centred"``: the cells' centres; ``"fit"``: per axis the fewest
+blocks at most a step apart spanning the crop, the quick default, ~20 % fewer: docs/perf/convpoint.md), each
+block's points sampled with replacement to ``npoints``, raw logits summed per point over every sample
+(``accumulate="logits"``, the reference; ``"softmax"`` sums probabilities). Unlike the reference's
+``scores[idx] += logits`` (numpy drops repeated indices in one assignment) every sample counts. Points
+never sampled take their nearest sampled point's. Step: 8 m as the LZ test script; 0.8 m in ConvPoint.
 
-BatchNorm warm start (``bn_warm_start``, on by default): the first training batch sets the running
-statistics instead of PyTorch's initial mean 0 / variance 1, which short runs would otherwise carry
-into eval mode (see `ConvPoint.fit`); training steps are unchanged.
+BatchNorm warm start (``bn_warm_start``, default on): the first training batch sets the running statistics
+instead of PyTorch's initial 0 / 1, which short runs would carry into eval mode (`ConvPoint.fit`).
 
-Output classes: network class 0 is LZ (internal label 1), class 1 non-LZ (internal 2); points
-labelled 0 (unlabeled) are ignored in the loss and the metrics.
+Budget and learning curve (lzbench.nn.budget, as the shared trainer): ``max_samples`` sets the epochs;
+each validation adds a learning-curve point; ``stop_at_plateau`` stops past half the budget on a plateau.
 
-Export: the reduction sampler is a sequential, data-dependent loop, so SegBig does not live in a
-fixed ONNX graph; `network()` returns None and the method runs on the torch backend only.
+Output classes: network class 0 is LZ (internal 1), class 1 non-LZ (internal 2); label 0 is ignored.
+
+Export: the reduction sampler is a data-dependent loop, so SegBig has no fixed ONNX graph; `network()`
+returns None and the method runs on the torch backend only.
 """
 
 from __future__ import annotations
@@ -96,8 +98,7 @@ class ConvPointOptions(LearnedOptions):
     dropout: float = 0.5
     lr: float = 1e-3
     knn_backend: Literal["auto", "torch", "kdtree"] = "auto"  # kdtree on CPU (several times faster), torch on CUDA
-    # reference width, the paper's 3,000 points / batch 24, 100 epochs of 100 iterations (the LZ
-    # code's iterations per epoch; the paper trains every method 100 epochs)
+    # reference width, the paper's 3,000 points / batch 24, 100 epochs of 100 iterations (LZ code)
     width: float = 1.0
     npoints: int = 3000
     batch_size: int = 24
@@ -106,10 +107,11 @@ class ConvPointOptions(LearnedOptions):
     schedule: tuple[int, ...] = option(REFERENCE_SCHEDULE, normalise=tuple)
     sampler: Literal["least-used", "fps", "random"] = "least-used"
     val_every: int = 1
+    stop_at_plateau: bool = True  # with max_samples: stop once past half the budget on a plateau
     max_val_crops: int | None = None
     val_step: float = 8.0
     test_step: float = 8.0
-    grid: Literal["reference", "centred"] = "reference"
+    grid: Literal["reference", "centred", "fit"] = "reference"
 
     def complete(self, method: str) -> ConvPointOptions:
         super().complete(method)
@@ -195,14 +197,29 @@ class SegBig(nn.Module):
         return F.relu(self.norms[name](y.transpose(1, 2)).transpose(1, 2))
 
     def _reduce(
-        self, pts: torch.Tensor, k: int, m: int | None, generator: torch.Generator | None
+        self,
+        pts: torch.Tensor,
+        k: int,
+        m: int | None,
+        generator: torch.Generator | None,
+        tables: dict[tuple[int, int], torch.Tensor],
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """(next points, their K neighbours among pts) for a reduction to m points (None: none)."""
+        """(next points, their K neighbours among pts) for a reduction to m points (None: none).
+
+        `tables` keeps the self-neighbourhoods computed in this forward pass by (id of the points,
+        K): cv0 and cv1's sampler both need the input points' 16 nearest, computed once."""
         b, n, _ = pts.shape
+
+        def self_table() -> torch.Tensor:
+            key = (id(pts), k)
+            if key not in tables:
+                tables[key] = knn(pts, pts, k, backend=self.knn_backend)
+            return tables[key]
+
         if m is None:
-            return pts, knn(pts, pts, k, backend=self.knn_backend)
+            return pts, self_table()
         if self.sampler == "least-used":
-            table = knn(pts, pts, k, backend=self.knn_backend)
+            table = self_table()
             pick = least_used_sample(table, m, generator)
             return gather_points(pts, pick), gather_points(table, pick)
         pick = (
@@ -218,10 +235,11 @@ class SegBig(nn.Module):
         if pts.shape[1] < self.schedule[0]:
             raise ValueError(f"SegBig needs at least {self.schedule[0]} points per block, got {pts.shape[1]}")
         levels, feats = [pts], []
+        tables: dict[tuple[int, int], torch.Tensor] = {}  # the points stay alive in `levels` meanwhile
         for name, _, _, k, level in self.ENCODER:
             source = levels[-1]
             target = None if level == 0 else self.schedule[level - 1]
-            nxt, nbr = self._reduce(source, k, target, generator)
+            nxt, nbr = self._reduce(source, k, target, generator, tables)
             x = self._block(name, x, source, nbr, nxt)
             if level > 0:
                 levels.append(nxt)
@@ -260,9 +278,16 @@ def box_members(xy: np.ndarray, cx: float, cy: float, half: float) -> np.ndarray
     return members[np.argsort(x[members], kind="stable")]
 
 
-def block_centres(xy: np.ndarray, step: float, grid: str = "reference") -> np.ndarray:
-    """(B, 2) sliding-block centres: the code's ``unique(int(xy / step)) * step`` (truncation
-    toward zero, grid corners) for ``grid="reference"``, or the occupied cells' centres."""
+def block_centres(xy: np.ndarray, step: float, grid: str = "reference", block: float | None = None) -> np.ndarray:
+    """(B, 2) sliding-block centres.
+
+    ``grid="reference"``: the code's ``unique(int(xy / step)) * step`` (truncation toward zero, grid
+    corners); ``"centred"``: the occupied cells' centres; ``"fit"``: a grid fitted to the cloud's x-y
+    extent, per axis the fewest blocks of size `block` (default: step) whose centres are at most
+    `step` apart and that span the extent from edge to edge, so no block sticks out past the cloud
+    (docs/perf/convpoint.md: ~20 % fewer blocks than "centred" on the quick crops, none of them a
+    sliver of a few points). The caller drops blocks that hold no point.
+    """
     if step <= 0:
         raise ValueError(f"test step must be positive, got {step}")
     if grid == "reference":
@@ -271,7 +296,22 @@ def block_centres(xy: np.ndarray, step: float, grid: str = "reference") -> np.nd
     if grid == "centred":
         cells = np.unique(np.floor(xy / step).astype(np.int64), axis=0)
         return (cells.astype(np.float64) + 0.5) * step
-    raise ValueError(f"grid must be 'reference' or 'centred', got {grid!r}")
+    if grid == "fit":
+        size = float(step if block is None else block)
+        if len(xy) == 0:
+            return np.zeros((0, 2))
+        pad = 1e-3 * size  # the box is strict: keep the extreme points inside the edge blocks
+        lo, hi = xy.min(axis=0) - pad, xy.max(axis=0) + pad
+        axes = []
+        for a in range(2):
+            span = float(hi[a] - lo[a])
+            n = 1 if span <= size else int(np.ceil((span - size) / step - 1e-9)) + 1
+            axes.append(
+                np.array([(lo[a] + hi[a]) / 2]) if n == 1 else np.linspace(lo[a] + size / 2, hi[a] - size / 2, n)
+            )
+        gx, gy = np.meshgrid(axes[0], axes[1], indexing="ij")
+        return np.column_stack([gx.ravel(), gy.ravel()])
+    raise ValueError(f"grid must be 'reference', 'centred' or 'fit', got {grid!r}")
 
 
 def accumulate_block_scores(
@@ -304,7 +344,8 @@ def fill_unsampled(xyz: np.ndarray, scores: np.ndarray, counts: np.ndarray) -> n
     if not sampled.any():
         raise ValueError("no point was sampled")
     out = scores.copy()
-    _, j = cKDTree(np.asarray(xyz, np.float64)[sampled]).query(np.asarray(xyz, np.float64)[~sampled], k=1)
+    pts = np.asarray(xyz, np.float64)
+    _, j = cKDTree(pts[sampled]).query(pts[~sampled], k=1, workers=-1)
     out[~sampled] = scores[sampled][j]
     return out
 
@@ -328,35 +369,17 @@ class ConvPoint(Method):
     # toward zero) leaves the ring around 0 uncovered (a double-width cell there), so those scales use the
     # cells' centres.
     SCALES: ClassVar[dict[str, dict[str, Any]]] = {
-        "smoke": {
-            "width": 0.25,
-            "npoints": 512,
-            "batch_size": 4,
-            "epochs": 2,
-            "iters_per_epoch": 4,
-            "schedule": (256, 128, 64, 32, 16, 8),
-            "sampler": "random",
-            "val_every": 1,
-            "max_val_crops": 2,
-            "val_step": 16.0,
-            "test_step": 16.0,
-            "grid": "centred",
-        },
-        # sized so that `make bench` (all methods x three presets) stays within 30 minutes on 2 cores
-        "quick": {
-            "width": 0.25,
-            "npoints": 3000,
-            "batch_size": 8,
-            "epochs": 4,
-            "iters_per_epoch": 8,
-            "schedule": REFERENCE_SCHEDULE,
-            "sampler": "least-used",
-            "val_every": 3,
-            "max_val_crops": 2,
-            "val_step": 16.0,
-            "test_step": 16.0,
-            "grid": "centred",
-        },
+        # smoke: 80 steps of batch 4: both class IoUs above 0.2 on holyrood-paradise-sim (8 steps predicted
+        # one class), ~30 CPU-seconds of fitting (docs/perf/convpoint.md)
+        "smoke": {"width": 0.25, "npoints": 512, "batch_size": 4, "epochs": 8, "iters_per_epoch": 10}
+        | {"schedule": (256, 128, 64, 32, 16, 8), "sampler": "random", "val_every": 2, "max_val_crops": 2}
+        | {"val_step": 16.0, "test_step": 16.0, "grid": "centred"},
+        # quick: the training budget of about 75 CPU-seconds per preset, as every learned method
+        # (docs/perf/training-budget.md), validated after every epoch on 2 held-out crops;
+        # grid "fit": ~20 % fewer blocks than "centred" (docs/perf/convpoint.md)
+        "quick": {"width": 0.25, "npoints": 3000, "batch_size": 8, "epochs": 4, "iters_per_epoch": 8}
+        | {"schedule": REFERENCE_SCHEDULE, "sampler": "least-used", "val_every": 1, "max_val_crops": 2}
+        | {"val_step": 16.0, "test_step": 16.0, "grid": "fit", "max_samples": 256},
         "paper": {},  # the defaults
     }
     settings: ConvPointOptions
@@ -385,7 +408,7 @@ class ConvPoint(Method):
         """logits (B, S, 2) of blocks pts (B, S, 3), in batches of test_batch."""
         out = []
         tb = int(self.settings.test_batch)
-        with torch.no_grad():
+        with torch.inference_mode():
             for s in range(0, len(pts), tb):
                 p = torch.from_numpy(pts[s : s + tb]).to(self.device)
                 ones = torch.ones((*p.shape[:2], 1), device=self.device)  # the constant feature
@@ -395,7 +418,7 @@ class ConvPoint(Method):
     def _sliding_blocks(self, cloud: PointCloud, step: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
         """(sample indices (B, S), block-centred coordinates (B, S, 3) float32) of the sliding window."""
         xyz = np.asarray(cloud.xyz, np.float64)
-        centres = block_centres(xyz[:, :2], step, self.settings.grid)
+        centres = block_centres(xyz[:, :2], step, self.settings.grid, float(self.settings.block_size))
         index = BlockIndex(xyz[:, :2])
         half = float(self.settings.block_size) / 2
         s = int(self.settings.npoints)
@@ -412,9 +435,16 @@ class ConvPoint(Method):
         pts[..., :2] -= np.asarray(kept)[:, None, :]  # translation-invariant net: centring is for float32
         return idx, pts.astype(np.float32)
 
-    def _labels_from_logits(self, cloud: PointCloud, idx: np.ndarray, logits: np.ndarray) -> np.ndarray:
+    def _point_scores(self, cloud: PointCloud, idx: np.ndarray, logits: np.ndarray) -> np.ndarray:
+        """(N, 2) per-point score sums over every block sample, divided by the point's sample count
+        (the same argmax as the reference's sums), never-sampled points given their nearest sampled
+        point's (`fill_unsampled`)."""
         scores, counts = accumulate_block_scores(len(cloud), idx, logits, self.settings.accumulate)
-        scores = fill_unsampled(cloud.xyz, scores, counts)
+        mean = scores / np.maximum(counts, 1)[:, None]
+        return fill_unsampled(cloud.xyz, mean, counts)
+
+    def _labels_from_logits(self, cloud: PointCloud, idx: np.ndarray, logits: np.ndarray) -> np.ndarray:
+        scores = self._point_scores(cloud, idx, logits)
         return np.where(scores[:, 0] >= scores[:, 1], LZ, NON_LZ).astype(np.uint8)
 
     # ---- prediction --------------------------------------------------------------------------
@@ -429,6 +459,18 @@ class ConvPoint(Method):
 
     def finish(self, outputs: Any, inputs: dict[str, Any], cloud: PointCloud) -> np.ndarray:
         return self._labels_from_logits(cloud, inputs["sample_idx"], np.asarray(outputs))
+
+    def scores(self, outputs: Any, inputs: dict[str, Any], cloud: PointCloud) -> np.ndarray:
+        """P(LZ) per point: the softmax of its mean block logits (``accumulate="softmax"``: its mean
+        probability), so a point's score does not depend on how many samples it got."""
+        from lzbench.methods.lz_scores import agree
+
+        mean = self._point_scores(cloud, inputs["sample_idx"], np.asarray(outputs))
+        if self.settings.accumulate == "softmax":
+            prob = mean[:, 0] / np.maximum(mean.sum(axis=1), 1e-12)
+        else:
+            prob = 1.0 / (1.0 + np.exp(np.clip(mean[:, 1] - mean[:, 0], -80.0, 80.0)))
+        return agree(prob, np.where(mean[:, 0] >= mean[:, 1], LZ, NON_LZ))  # finish's labels
 
     # ---- training ----------------------------------------------------------------------------
     def _training_batch(
@@ -501,7 +543,14 @@ class ConvPoint(Method):
         model = self.model
         opt = torch.optim.Adam(model.parameters(), lr=float(self.settings.lr))
         gen = torch.Generator().manual_seed(self.seed)
+        from lzbench.nn.budget import LearningCurve, budget_epochs, fit_summary
+
+        iters, max_samples = int(self.settings.iters_per_epoch), self.settings.max_samples
+        batch = int(self.settings.batch_size)
         epochs, every = int(self.settings.epochs), max(1, int(self.settings.val_every))
+        if max_samples is not None:  # the budget sets the epochs (lzbench.nn.budget), as the shared trainer
+            epochs = budget_epochs(int(max_samples), iters, batch)
+        curve, train_seconds, stopped_at_plateau = LearningCurve(), 0.0, False
         best, best_state, history = -1.0, None, []
         bar = _progress(epochs, progress)
         norms = [mod for mod in model.modules() if isinstance(mod, nn.modules.batchnorm._BatchNorm)]
@@ -515,7 +564,7 @@ class ConvPoint(Method):
                 mod.momentum = 1.0
         from lzbench.nn.trainer import ESTIMATE_AFTER, estimate_line, log_line
 
-        iters, max_steps = int(self.settings.iters_per_epoch), self.settings.max_steps
+        max_steps = self.settings.max_steps
         step, cut_short, step_seconds = 0, False, None
         step_times: list[float] = []
         for epoch in range(epochs):
@@ -544,6 +593,7 @@ class ConvPoint(Method):
                     mod.momentum = 0.1  # PyTorch's default, as the reference
                 step += 1
                 step_times.append(time.perf_counter() - t_step)
+                train_seconds += step_times[-1]
                 if step_seconds is None and (len(step_times) >= ESTIMATE_AFTER or step == max_steps):
                     step_seconds = float(np.mean(step_times[1:] or step_times))  # the first one warms up
                     log_line(estimate_line(epochs * iters, step_seconds, torch.device(self.device), epochs))
@@ -554,9 +604,14 @@ class ConvPoint(Method):
             if (epoch + 1) % every == 0 or epoch == epochs - 1:
                 model.eval()
                 entry.update(self._validate(model, val))
+                entry.update(steps=step, samples=step * batch, train_seconds=train_seconds)
+                curve.add(step, step * batch, train_seconds, entry["miou"])
                 if entry["miou"] > best:
                     best, best_state = entry["miou"], copy.deepcopy(model.state_dict())
             history.append(entry)
+            if self.settings.stop_at_plateau and curve.may_stop_early(step * batch, max_samples):
+                stopped_at_plateau = True  # past half the budget on a plateau (lzbench.nn.budget)
+                break
             if bar is not None:
                 bar.set_postfix(loss=f"{entry['loss']:.3f}", miou=f"{best:.3f}")
                 bar.update(1)
@@ -570,6 +625,8 @@ class ConvPoint(Method):
             with atomic_path(Path(workdir) / "convpoint.pt") as tmp:
                 torch.save(self.state_dict(), tmp)
         return {
+            **fit_summary(curve, step, batch, max_samples),
+            "stopped_at_plateau": stopped_at_plateau,
             "epochs": epochs,
             "seconds": float(time.perf_counter() - start),
             "best_val_miou": float(best),
@@ -579,7 +636,7 @@ class ConvPoint(Method):
             "params": self.num_params(),
             "first_loss": history[0]["loss"],
             "last_loss": history[-1]["loss"],
-            "iterations": epochs * int(self.settings.iters_per_epoch),
+            "iterations": epochs * iters,
             "npoints": int(self.settings.npoints),
             "batch_size": int(self.settings.batch_size),
             "steps": step,

@@ -205,7 +205,15 @@ class FiDNet(Method):
     # costs ~2 CPU-seconds: every layer before layer2 runs at the full 32,768 pixels); the image stays
     # 16 x 2048 (the network's input is fixed).
     SCALES: ClassVar[dict[str, dict[str, Any]]] = {
-        "smoke": {"width": 0.0625, "epochs": 16, "batch_size": 2, "max_train_scans": 4, "max_val_scans": 2},
+        # smoke: 48 steps at a raised rate, so the regression gate sees a net that beats a constant predictor
+        "smoke": {
+            "width": 0.0625,
+            "epochs": 24,
+            "batch_size": 2,
+            "max_train_scans": 4,
+            "max_val_scans": 2,
+            "lr": 0.008,
+        },
         # CPU preset: every quick raw scan of the split (24), 12 epochs, statistics of the training
         # images (the code's KITTI values scale aerial ranges and heights badly; docs/perf/scale-presets.md)
         "quick": {

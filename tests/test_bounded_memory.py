@@ -24,7 +24,8 @@ import pytest
 from lzbench.methods.scherer import cell_statistics
 
 from lzbench.errors import DataError
-from lzbench.io.las import AsprsLabelRule, height_above_ground, split_tiles, write_las
+from lzbench.io.asprs import AsprsLabelRule, height_above_ground
+from lzbench.io.las import split_tiles, write_las
 from lzbench.io.semantickitti import write_bin, write_label
 from lzbench.pipeline.grids import GridTooLarge, dense_cell_limit
 from lzbench.pipeline.mapping import PointMap

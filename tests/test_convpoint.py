@@ -20,7 +20,16 @@ from lzbench.methods.convpoint import (
 )
 
 from lzbench.errors import DataError, OptionError
-from lzbench.nn.ptconv import PtConv, farthest_point_sample, knn, least_used_sample, random_sample
+from lzbench.nn.budget import PLATEAU_RULE
+from lzbench.nn.ptconv import (
+    PtConv,
+    farthest_point_sample,
+    kdtree_knn,
+    knn,
+    least_used_sample,
+    least_used_sample_loop,
+    random_sample,
+)
 from lzbench.registry import create_method, get_method_class
 from lzbench.types import LZ, NON_LZ, PointCloud
 
@@ -59,6 +68,44 @@ def test_knn_matches_brute_force(backend):
     want = d.topk(5, dim=2, largest=False).indices
     assert got.shape == (2, 70, 5)
     assert torch.equal(got, want)
+
+
+def test_batched_kdtree_keeps_every_cloud_apart():
+    # clouds of very different sizes and places share one tree: each point's neighbours must still be
+    # its own cloud's nearest, exactly as brute force finds them
+    rng = np.random.default_rng(4)
+    ref = rng.uniform(0, 1, (3, 400, 3)) * np.array([[[16.0]], [[0.5]], [[300.0]]]) + np.array(
+        [[[0.0]], [[-40.0]], [[5e3]]]
+    )
+    query = ref[:, :90] + rng.normal(0, 0.01, (3, 90, 3))
+    got = kdtree_knn(query, ref, 7)
+    d = ((query[:, :, None] - ref[:, None]) ** 2).sum(-1)
+    assert np.array_equal(got, np.argsort(d, axis=2, kind="stable")[:, :, :7])
+
+
+@pytest.mark.parametrize(
+    ("b", "n", "k", "m"), [(2, 30, 3, 8), (3, 300, 16, 250), (2, 3000, 16, 2048), (4, 64, 8, 16), (2, 16, 4, 16)]
+)
+def test_least_used_sampler_equals_the_one_pick_loop(b, n, k, m):
+    # the phase-parallel picker must give the loop's picks in the loop's order, duplicates included
+    g = torch.Generator().manual_seed(n)
+    pts = torch.rand((b, n, 3), generator=g) * torch.tensor([16.0, 16.0, 2.0])
+    pts[:, n // 2 :] = pts[:, : n - n // 2]  # exact duplicates, as sampling with replacement gives
+    table = knn(pts, pts, k)
+    want = least_used_sample_loop(table, m, torch.Generator().manual_seed(7))
+    got = least_used_sample(table, m, torch.Generator().manual_seed(7))
+    assert torch.equal(got, want)
+    assert all(len(set(row.tolist())) == m for row in got)
+
+
+def test_least_used_sampler_on_a_block_of_few_distinct_points():
+    # an edge block of 5 points sampled to 3,000 with replacement: every neighbourhood is duplicates
+    g = torch.Generator().manual_seed(3)
+    pts = (torch.rand((1, 5, 3), generator=g) * 16)[:, torch.randint(0, 5, (3000,), generator=g)]
+    table = knn(pts, pts, 16)
+    got = least_used_sample(table, 2048, torch.Generator().manual_seed(0))
+    assert torch.equal(got, least_used_sample_loop(table, 2048, torch.Generator().manual_seed(0)))
+    assert len(set(got[0].tolist())) == 2048
 
 
 def test_knn_rejects_too_many_neighbours():
@@ -156,6 +203,24 @@ def test_block_grid_and_box_queries():
     assert sorted(index.box(4.0, 0.0, 20.0).tolist()) == [0, 1, 2, 3]
 
 
+def test_fitted_grid_covers_every_point_with_fewer_blocks():
+    # a partial crop (as in flight): 36 m x 100 m of points, 16 m blocks tiling it
+    rng = np.random.default_rng(2)
+    xy = rng.uniform([-50.0, -50.0], [-14.0, 50.0], (20000, 2))
+    fit = block_centres(xy, 16.0, "fit", 16.0)
+    inside = (np.abs(xy[:, None, :] - fit[None]) < 8.0).all(axis=2)
+    assert inside.any(axis=1).all()  # every point lies in a block
+    assert len(fit) == 3 * 7 < len(block_centres(xy, 16.0, "centred"))
+    assert (fit.min(axis=0) - 8.0 >= xy.min(axis=0) - 0.1).all()  # no block sticks out past the cloud
+    # overlapping blocks (step 8 m of a 16 m block): centres at most a step apart
+    over = block_centres(xy, 8.0, "fit", 16.0)
+    assert len(over) == 4 * 12  # ceil((36 - 16) / 8) + 1 by ceil((100 - 16) / 8) + 1
+    assert np.diff(np.unique(over[:, 1])).max() <= 8.0
+    assert block_centres(xy[:1], 16.0, "fit", 16.0).tolist() == [xy[0].tolist()]
+    with pytest.raises(ValueError, match="grid must be"):
+        block_centres(xy, 16.0, "other")
+
+
 def test_box_members_equals_the_block_index():
     rng = np.random.default_rng(0)
     grid = (rng.integers(-400, 400, (4000, 2)) / 25).astype(np.float32)  # ties in x, points on box edges
@@ -200,6 +265,22 @@ def test_a_streamed_split_names_a_bad_crop_when_drawn():
         method.fit(_View([bad]), _View([]), progress=False)
 
 
+def test_fit_reports_its_budget_and_learning_curve():
+    train, val = [rough_and_flat_crop(s, size=20.0) for s in range(2)], [rough_and_flat_crop(9, size=20.0)]
+    # 24 samples of batch 4 = 6 steps = 3 epochs of 2 iterations, validated after each
+    method = create_method("convpoint", scale="smoke", seed=1, max_samples=24, iters_per_epoch=2, val_every=1)
+    report = method.fit(train, val, progress=False)
+    assert report["epochs"] == 3 and report["steps"] == 6
+    assert report["budget"] == {"unit": "samples", "steps": 6, "batch_size": 4, "samples": 24, "max_samples": 24}
+    curve = report["learning_curve"]
+    assert [p["step"] for p in curve] == [2, 4, 6] and [p["samples"] for p in curve] == [8, 16, 24]
+    assert all(0.0 <= p["holdout_miou"] <= 1.0 for p in curve)
+    assert all(a["seconds"] < b["seconds"] for a, b in zip(curve, curve[1:]))
+    assert max(p["holdout_miou"] for p in curve) == pytest.approx(report["best_val_miou"])
+    assert report["converged"] is False  # fewer than four validations never count as a plateau
+    assert report["plateau_rule"] == PLATEAU_RULE and report["stopped_at_plateau"] is False
+
+
 def test_prediction_labels_every_point():
     method = ConvPoint(scale="smoke", seed=0)
     crop = rough_and_flat_crop(3)
@@ -228,11 +309,11 @@ def test_fit_rejects_bad_input():
 def test_short_training_learns_flat_versus_rough():
     train = [rough_and_flat_crop(s) for s in range(3)]
     val = [rough_and_flat_crop(10)]
-    method = create_method("convpoint", scale="smoke", seed=0, epochs=6, iters_per_epoch=6, val_every=3)
+    method = create_method("convpoint", scale="smoke", seed=0, epochs=6, val_every=3)  # 60 steps
     report = method.fit(train, val, progress=False)
     assert report["last_loss"] < 0.8 * report["first_loss"]
     assert report["best_val_miou"] > 0.8  # a constant label gives at most ~0.34
-    assert report["iterations"] == 36 and report["params"] == method.num_params()
+    assert report["iterations"] == 60 and report["params"] == method.num_params()
     pred = method.predict(val[0])
     labelled = val[0].labels > 0
     assert (pred[labelled] == val[0].labels[labelled]).mean() > 0.9
@@ -248,3 +329,19 @@ def test_training_is_deterministic_under_a_seed():
         states.append(method.state_dict()["model"])
     assert all(torch.equal(states[0][k], states[1][k]) for k in states[0])
     assert not all(torch.equal(states[0][k], states[2][k]) for k in states[0])
+
+
+def test_scores_are_mean_logit_probabilities_that_agree_with_the_labels():
+    method = ConvPoint(scale="smoke", seed=0)
+    crop = rough_and_flat_crop(4)
+    labels, scores = method.predict_scores(crop)
+    assert np.array_equal(labels, method.predict(crop))
+    assert scores.dtype == np.float32 and 0 <= scores.min() and scores.max() <= 1
+    assert np.array_equal(scores > 0.5, labels == LZ)
+    inputs = method.prepare(crop)
+    logits = method.forward(inputs)
+    sums, counts = accumulate_block_scores(len(crop), inputs["sample_idx"], logits)
+    hit = np.flatnonzero(counts > 0)[:50]
+    mean = sums[hit] / counts[hit, None]
+    want = 1 / (1 + np.exp(mean[:, 1] - mean[:, 0]))  # softmax of the mean logits, class 0 = LZ
+    np.testing.assert_allclose(scores[hit], want, rtol=1e-5, atol=1e-6)

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from lzbench.errors import DataError
-from lzbench.io.las import AsprsLabelRule, height_above_ground, read_las, split_tiles, write_las
+from lzbench.io.asprs import AsprsLabelRule, height_above_ground
+from lzbench.io.las import read_las, split_tiles, write_las
 from lzbench.types import LZ, NON_LZ, UNLABELED, PointCloud
 
 DATA = Path(__file__).parent / "data"
@@ -124,7 +125,11 @@ def _fake_prelabel(geometric: np.ndarray, monkeypatch) -> list:
     return calls
 
 
-def test_rule_combines_class_and_geometry(monkeypatch):
+# the earlier default, kept as a named option: prelabel's 3 m patches, with road surface landable
+PATCH_RULE = {"geometry": "prelabel", "landable_classes": (2, 11)}
+
+
+def test_prelabel_geometry_combines_class_and_geometry(monkeypatch):
     # ground, road, ground(geom unsafe), ground(geom unknown), building(flat), water, low veg 0.1 m,
     # veg 1 m, high veg, unassigned, never classified, bridge, wire, tower, rail, user 64, noise, noise
     classes = np.array([2, 11, 2, 2, 6, 9, 3, 3, 5, 1, 0, 17, 13, 15, 10, 64, 7, 18])
@@ -134,18 +139,98 @@ def test_rule_combines_class_and_geometry(monkeypatch):
     kept = 16  # the two noise points do not reach prelabel
     geometric = np.array([LZ, LZ, NON_LZ, UNLABELED] + [LZ] * (kept - 4), np.uint8)
     calls = _fake_prelabel(geometric, monkeypatch)
-    labels = AsprsLabelRule().apply(xyz, classes)
+    labels = AsprsLabelRule(**PATCH_RULE).apply(xyz, classes)
     expected = [LZ, LZ, NON_LZ, NON_LZ, NON_LZ, NON_LZ, LZ, NON_LZ] + [NON_LZ] * 8 + [UNLABELED] * 2
     np.testing.assert_array_equal(labels, expected)
     assert calls[0][0] == kept and calls[0][1]["origin"] == (0.0, 0.0)
     # unknown="ignore": a landable point in a sparse patch becomes 0 instead of non-LZ
-    labels = AsprsLabelRule(unknown="ignore").apply(xyz, classes)
+    labels = AsprsLabelRule(**PATCH_RULE, unknown="ignore").apply(xyz, classes)
     assert labels[3] == UNLABELED and labels[2] == NON_LZ
     # no vegetation allowance: the 0.1 m vegetation point is non-LZ too
-    assert AsprsLabelRule(low_vegetation_m=0.0).apply(xyz, classes)[6] == NON_LZ
+    assert AsprsLabelRule(**PATCH_RULE, low_vegetation_m=0.0).apply(xyz, classes)[6] == NON_LZ
     # configurable classes: treat 9 as ignored and 6 as landable
-    labels = AsprsLabelRule(landable_classes=(2, 11, 6), ignore_classes=(7, 18, 9)).apply(xyz, classes)
+    labels = AsprsLabelRule(geometry="prelabel", landable_classes=(2, 11, 6), ignore_classes=(7, 18, 9)).apply(
+        xyz, classes
+    )
     assert labels[4] == LZ and labels[5] == UNLABELED
+
+
+# (class, height above the ground, own label, keeps its clearance) for one point on flat ground
+WINDOW_CASES = [
+    (2, 0.0, LZ, False),  # ground
+    (11, 0.0, NON_LZ, True),  # road surface: not landable by default, an obstacle at ground level
+    (6, 0.0, NON_LZ, True),  # building
+    (9, 0.0, NON_LZ, True),  # water
+    (17, 0.0, NON_LZ, True),  # bridge deck
+    (3, 0.1, LZ, False),  # vegetation under 0.3 m counts as ground
+    (3, 1.0, NON_LZ, True),  # a shrub
+    (5, 0.3, NON_LZ, True),  # vegetation at the limit is not low
+    (1, 0.0, NON_LZ, False),  # a stray unassigned point lying on the ground
+    (1, 1.5, NON_LZ, True),  # a car-high unassigned point
+    (0, 0.0, NON_LZ, False),  # never classified, on the ground
+    (64, 2.0, NON_LZ, True),  # a user-defined structure (pole)
+    (7, 30.0, UNLABELED, False),  # noise: ignored, no effect on the geometry
+]
+
+
+def test_window_geometry_combines_class_and_geometry():
+    """The default rule on flat ground with one point of each class 8 m apart: its own label, and
+    whether the ground around it keeps the 1.5 m clearance. Distances are between 0.5 m cells, so a
+    ground point within 1.5 - 0.71 m of an obstacle is surely non-LZ, one beyond 1.5 + 0.71 m surely LZ."""
+    ys, xs = np.mgrid[0:48:0.25, 0:40:0.25]
+    xyz = np.column_stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)])
+    classes = np.full(len(xyz), 2, np.uint8)
+    spots = [(x, y) for y in (8.0, 16.0, 24.0, 32.0) for x in (8.0, 16.0, 24.0, 32.0)][: len(WINDOW_CASES)]
+    dist = np.stack([np.hypot(xyz[:, 0] - x, xyz[:, 1] - y) for x, y in spots])
+    at = dist.argmin(axis=1)
+    for k, (c, h, _, _) in enumerate(WINDOW_CASES):
+        classes[at[k]] = c
+        xyz[at[k], 2] = h
+    rule = AsprsLabelRule()
+    labels = rule.apply(xyz, classes)
+    others = np.ones(len(xyz), bool)
+    others[at] = False
+    for k, (c, h, own, obstacle) in enumerate(WINDOW_CASES):
+        assert labels[at[k]] == own, (c, h)
+        ring = others & (dist[k] < 1.5 - 0.5 * np.sqrt(2) * 0.5)
+        assert ring.any() and np.all(labels[ring] == (NON_LZ if obstacle else LZ)), (c, h)
+    clear = others & np.all(dist > 1.5 + np.sqrt(0.5), axis=0)
+    assert np.all(labels[clear] == LZ)
+    # road surface landable again: no obstacle, LZ itself
+    road = int(at[1])
+    assert AsprsLabelRule(landable_classes=(2, 11)).apply(xyz, classes)[road] == LZ
+    # clearance 0: the ground next to the water (outside its 0.5 m cell, which holds it) is LZ
+    near_water = others & (dist[3] > 0.75) & (dist[3] < 1.0)
+    assert near_water.any() and np.all(labels[near_water] == NON_LZ)
+    assert np.all(AsprsLabelRule(clearance_m=0.0).apply(xyz, classes)[near_water] == LZ)
+    # a slope limit below the ground's tilt: everything non-LZ
+    tilted = xyz.copy()
+    tilted[:, 2] += np.tan(np.radians(4.0)) * tilted[:, 0]
+    assert (AsprsLabelRule().apply(tilted, classes) == LZ).sum() > 0.5 * len(xyz)
+    assert not (AsprsLabelRule(max_slope_deg=3.0).apply(tilted, classes) == LZ).any()
+    # a sparse cloud: every window holds 15 points or fewer, unknown
+    sparse = np.column_stack([np.arange(0, 40, 2.0), np.zeros(20), np.zeros(20)])
+    got = AsprsLabelRule().apply(sparse, np.full(20, 2))
+    assert np.all(got == NON_LZ)
+    assert np.all(AsprsLabelRule(unknown="ignore").apply(sparse, np.full(20, 2)) == UNLABELED)
+    assert np.all(AsprsLabelRule(min_points=0).apply(sparse, np.full(20, 2)) == LZ)
+
+
+def test_rule_defaults_are_the_synthetic_rules():
+    """One owner of the numbers: lzbench.pipeline.lzrule's constants are the defaults of both rules."""
+    from lzbench.pipeline import lzrule
+    from lzbench.sim.groundtruth import LabelRule
+
+    rule = AsprsLabelRule()
+    assert rule.geometry == "window" and rule.landable_classes == (2,)
+    assert rule.label_rule() == LabelRule()
+    assert (rule.max_slope_deg, rule.max_roughness_m, rule.window_m, rule.clearance_m) == (
+        lzrule.MAX_SLOPE_DEG,
+        lzrule.MAX_ROUGHNESS_M,
+        lzrule.WINDOW_M,
+        lzrule.CLEARANCE_M,
+    )
+    assert (rule.cell_m, rule.min_points) == (lzrule.CELL_M, lzrule.MIN_POINTS)
 
 
 def test_rule_rejects_bad_configuration():
@@ -153,8 +238,31 @@ def test_rule_rejects_bad_configuration():
         AsprsLabelRule(unknown="maybe")
     with pytest.raises(DataError, match="both landable and ignored"):
         AsprsLabelRule(landable_classes=(2, 7))
-    rule = AsprsLabelRule(low_vegetation_m=0.5, ignore_classes=(7, 18, 65, 66))
+    with pytest.raises(DataError, match="geometry='patches'"):
+        AsprsLabelRule(geometry="patches")
+    for bad in (
+        {"cell_m": 0.0},
+        {"window_m": -3.0},
+        {"max_roughness_m": float("nan")},
+        {"ground_cell_m": 0},
+        {"clearance_m": -1.0},
+        {"max_slope_deg": 90.0},
+        {"min_points": -1},
+        {"min_points": 2.5},
+        {"window_m": 0.5},  # under two cells of 0.5 m
+    ):
+        with pytest.raises(DataError, match=next(iter(bad)).split("_")[0]):
+            AsprsLabelRule(**bad)
+    with pytest.raises(DataError, match="need geometry='prelabel'"):
+        AsprsLabelRule(prelabel={"max_std": 0.2})
+    rule = AsprsLabelRule(low_vegetation_m=0.5, ignore_classes=(7, 18, 65, 66), max_slope_deg=8.0, clearance_m=1.0)
     assert AsprsLabelRule.from_dict(rule.to_dict()) == rule
+    patches = AsprsLabelRule(**PATCH_RULE, prelabel={"max_std": 0.2})
+    assert AsprsLabelRule.from_dict(patches.to_dict()) == patches
+    assert "prelabel()" in patches.to_dict()["description"] and "clearance_m" in rule.to_dict()["description"]
+    # a record written before the window geometry existed was labelled by prelabel's patches
+    legacy = {k: v for k, v in patches.to_dict().items() if k in ("landable_classes", "prelabel", "unknown")}
+    assert AsprsLabelRule.from_dict(legacy).geometry == "prelabel"
 
 
 def test_height_above_ground_fills_cells_without_ground():
@@ -185,7 +293,7 @@ def _scene() -> tuple[np.ndarray, np.ndarray]:
 def test_rule_with_the_real_prelabel_on_a_known_scene():
     pytest.importorskip("lzbench.pipeline.prelabel")
     xyz, cls = _scene()
-    labels = AsprsLabelRule().apply(xyz, cls)
+    labels = AsprsLabelRule(**PATCH_RULE).apply(xyz, cls)
     n = 48 * 48  # points per 12 x 12 m region
     assert np.bincount(labels, minlength=3).tolist() == [10, n, 3 * n + 36 * 48 - n]
     np.testing.assert_array_equal(labels[:n], LZ)  # flat ground: LZ
@@ -193,6 +301,24 @@ def test_rule_with_the_real_prelabel_on_a_known_scene():
     np.testing.assert_array_equal(labels[n + 36 * 48 : 2 * n + 36 * 48], NON_LZ)  # water
     np.testing.assert_array_equal(labels[2 * n + 36 * 48 : -10], NON_LZ)  # steep bank
     np.testing.assert_array_equal(labels[-10:], UNLABELED)  # noise
+
+
+def test_window_rule_on_a_known_scene():
+    """The default rule on the same scene. The 3 m gap between the ground (x < 12) and the roof
+    (x >= 15) has no points: its cells take the nearest cell's height, so the surface steps up 6 m
+    half way across (x = 13.5). The windows (half width 1.5 m) of the cells centred from 12.25 on
+    reach the step and fail, and 1.5 m of clearance from them leaves the ground at x < 10.5 LZ."""
+    xyz, cls = _scene()
+    labels = AsprsLabelRule().apply(xyz, cls)
+    n = 48 * 48
+    ground = labels[:n]
+    np.testing.assert_array_equal(ground[xyz[:n, 0] < 10.5], LZ)
+    np.testing.assert_array_equal(ground[xyz[:n, 0] > 10.5], NON_LZ)
+    np.testing.assert_array_equal(labels[n:-10], NON_LZ)  # roof, water and the steep bank
+    np.testing.assert_array_equal(labels[-10:], UNLABELED)  # noise
+    # the gap is what makes the ground's edge non-LZ: the ground alone is LZ to its edges
+    alone = AsprsLabelRule().apply(xyz[:n], cls[:n])
+    np.testing.assert_array_equal(alone, LZ)
 
 
 def test_rule_on_the_real_tile(tile):
@@ -695,7 +821,8 @@ def test_import_las_writes_a_semantickitti_tree_readable_as_a_dataset(tmp_path, 
     assert info["kind"] == "real" and info["format"] == "las"
     assert info["origin"] == [770500.0, 6277500.0, 0.0]
     assert info["source"] == [str(LAZ.resolve())]
-    assert info["label_rule"]["rule"] == "asprs" and info["label_rule"]["landable_classes"] == [2, 11]
+    assert info["label_rule"]["rule"] == "asprs" and info["label_rule"]["landable_classes"] == [2]
+    assert info["label_rule"]["geometry"] == "window"  # the synthetic ground truth's definition (lzrule)
     assert info["materials"]["6"] == {"name": "building", "landable": False}
     assert info["sequences"]["00"]["classes"] == {str(k): v for k, v in TILE_CLASSES.items()}
     assert info["splits"] == {"train": ["00"], "val": ["00"]}
@@ -921,8 +1048,10 @@ def test_import_ply_with_asprs_classes_applies_the_las_rule(tmp_path):
     out = tmp_path / "ds"
     assert _cli("import", "ply", str(ply), "--out", str(out), "--label-ids", "asprs", "--tile-size", "0") == 0
     info = json.loads((out / "dataset.json").read_text())
-    n = 48 * 48
-    assert info["sequences"]["00"]["labels"] == {"unlabeled": 10, "lz": n, "non_lz": 2 * n + 36 * 48}
+    # the default rule's labels of this scene (test_window_rule_on_a_known_scene): ground at x < 10.5
+    expected = np.bincount(AsprsLabelRule().apply(xyz, cls), minlength=3).tolist()
+    assert expected[LZ] == 42 * 48
+    assert info["sequences"]["00"]["labels"] == dict(zip(("unlabeled", "lz", "non_lz"), expected))
     assert info["label_rule"]["rule"] == "asprs" and info["materials"]["9"]["name"] == "water"
     mats = np.fromfile(out / "sequences" / "00" / "materials" / "000000.bin", np.uint8)
     np.testing.assert_array_equal(np.bincount(mats), np.bincount(cls))

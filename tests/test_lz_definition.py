@@ -1,16 +1,18 @@
-"""One definition of a landing zone on both sides: the synthetic ground truth (lzbench.sim.groundtruth)
-and the ASPRS import rule applied to a synthetic map whose materials are mapped to ASPRS classes
-(lzbench.sim.asprs) agree on at least 95 % of the points (docs/synthetic-world.md)."""
+"""One definition of a landing zone on both sides (lzbench.pipeline.lzrule): the synthetic ground truth
+(lzbench.sim.groundtruth) and the ASPRS import rule (lzbench.io.asprs.AsprsLabelRule) applied to a
+synthetic map whose materials are mapped to ASPRS classes (lzbench.sim.asprs) agree on at least 95 %
+of the points (docs/synthetic-world.md)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from lzbench.pipeline.lzrule import LabelRule, point_lz_labels
 from lzbench.sim import scene as sc
 from lzbench.sim.asprs import ASPRS_CLASS, asprs_classes, window_labels
 from lzbench.sim.generate import generate, get_preset
-from lzbench.sim.groundtruth import LabelRule, label_points, lz_grid, point_lz_labels
+from lzbench.sim.groundtruth import label_points, lz_grid
 from lzbench.sim.materials import MATERIALS, mid
 from lzbench.types import LZ, NON_LZ
 
@@ -119,14 +121,18 @@ def test_import_rule_agrees_with_the_synthetic_ground_truth(preset, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="AsprsLabelRule's defaults still use prelabel's 3 m patches and count road surface (11) as "
-    "landable; the h5 report gives the change (geometry by point_lz_labels, landable_classes=(2,))",
-)
-def test_asprs_rule_defaults_agree_with_the_synthetic_ground_truth(tmp_path):
-    from lzbench.io.las import AsprsLabelRule
+@pytest.mark.parametrize("preset", ["holyrood-paradise-sim", "als-survey-sim"])
+def test_asprs_rule_defaults_agree_with_the_synthetic_ground_truth(preset, tmp_path):
+    """`AsprsLabelRule()` as an import uses it, on the presets whose limits are the defaults (5 deg):
+    the same >= 95 % agreement as `window_labels` (it is the same labelling)."""
+    from lzbench.io.asprs import AsprsLabelRule
 
-    for _name, xyz, mats, truth in _train_map("holyrood-paradise-sim", tmp_path):
+    assert get_preset(preset).label_rule == LabelRule()  # the defaults are these presets' rule
+    agree = total = 0
+    for name, xyz, mats, truth in _train_map(preset, tmp_path):
         got = AsprsLabelRule().apply(xyz, asprs_classes(mats))
-        assert (got == truth).mean() >= 0.95
+        np.testing.assert_array_equal(got, window_labels(xyz, asprs_classes(mats), LabelRule()))
+        assert (got == truth).mean() >= 0.95, name
+        agree += int((got == truth).sum())
+        total += len(truth)
+    assert agree / total >= 0.95, agree / total

@@ -392,6 +392,5 @@ def test_sweep_command_end_to_end_with_scherer(tmp_path, capsys):
     # scherer is geometric: intensity does not move it, 10 cm of range noise does
     assert recs[("intensity_gain", 10.0)]["metrics"] == base
     assert recs[("range_noise_m", 0.1)]["metrics"]["miou"] != base["miou"]
-    if ("sensor", "als") not in recs:  # until the generator offers the swap, it is a skipped point with its reason
-        assert any(s["value"] == "als" and s["reason"] for s in doc["skipped"])
+    assert recs[("sensor", "als")]["sensor"] == "als" and not any(s["value"] == "als" for s in doc["skipped"])
     assert "sweep:" in capsys.readouterr().out

@@ -19,7 +19,18 @@ from lzbench.cliargs import non_negative_int, positive_int
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from lzbench.scales import SCALES
 
-    p.add_argument("preset", help="holyrood-paradise-sim, lighthouse-bell412-sim or hkairport-amtown-sim")
+    p.add_argument(
+        "preset",
+        help="holyrood-paradise-sim, lighthouse-bell412-sim, hkairport-amtown-sim, als-survey-sim, "
+        "or any of them with -dr (domain-randomised; docs/synthetic-world.md)",
+    )
+    p.add_argument(
+        "--sensor",
+        choices=["vlp16", "avia", "als"],
+        default=None,
+        help="generate the preset with another sensor (lzbench.sim.presets.with_sensor; dataset.json records "
+        "sensor_swap; docs/sweeps.md)",
+    )
     p.add_argument("--scale", default="quick", choices=list(SCALES), help="size (default quick)")
     p.add_argument("--seed", type=non_negative_int, default=0, help="random seed (default 0)")
     p.add_argument("--out", required=True, help="output folder (the dataset root)")
@@ -60,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
         pose_noise=args.pose_noise,
         preview=args.preview,
         scans=args.scans,
+        sensor=args.sensor,
     )
     info = json.loads((root / "dataset.json").read_text())
     secs = json.loads((root / TIMING_FILE).read_text())["seconds"]

@@ -7,20 +7,15 @@
 
 Each format is a sub-command with its own options: `lzbench import las --help` lists the LAS ones.
 
-What is written (DIR/):
-  sequences/NN/velodyne/*.bin, labels/*.label, materials/*.bin (LAS: ASPRS class), times/ and rings/
-  (bags), poses.txt; dataset.json (kind "real", source files, origin offset, label rule, intensity
-  scale (--intensity: docs/interop.md), per-sequence counts); labels.yaml (the LZ label schema, ids
-  0 / 44 / 70, and `split:` for semantic-kitti-api).
+Written (DIR/): sequences/NN/{velodyne,labels,materials,times,rings}/, poses.txt; dataset.json (kind
+"real", sources, origin, label rule, intensity scale (--intensity: docs/interop.md), counts); labels.yaml.
 
-LAS/LAZ and PLY/PCD clouds are maps, not scans: they are cut into --tile-size squares (100 m, the
-paper's crop size; 0 = one scan holding everything), ordered boustrophedon like a survey flight.
-Each tile is one "scan" whose points are relative to the tile centre and whose pose is a
-translation to that centre in the dataset's local frame; world = local + the origin in
-dataset.json. LAS ground truth comes from the ASPRS-class rule (lzbench.io.las): ground/road AND
-geometrically safe -> LZ; water, buildings, tall vegetation, structures, unclassified -> non-LZ;
-noise ignored. Bag scans stay in the sensor frame with interpolated poses (lzbench.io.rosbag) and
-no labels (label them with `lzbench prelabel`).
+LAS/LAZ and PLY/PCD clouds are maps: cut into --tile-size squares (100 m; 0 = one scan holding
+everything), boustrophedon like a survey; each tile is one "scan" relative to its centre, its pose a
+translation to it (world = local + dataset.json's origin). LAS ground truth: the ASPRS-class rule
+(lzbench.io.asprs): ground AND the shared landing-zone definition (lzbench.pipeline.lzrule) -> LZ;
+water, buildings, tall vegetation, structures, unclassified -> non-LZ; noise ignored. Bag scans stay
+in the sensor frame with interpolated poses (lzbench.io.rosbag), unlabelled (`lzbench prelabel`).
 
 Honest splits (maps): --val-fraction F puts whole blocks of --val-block x --val-block tiles into a
 validation sequence (--val-sequence, default the next number: 00 -> 01) and the rest into the
@@ -31,9 +26,8 @@ tile is one 100 m tile, which no split can cut: without --tile-size, --val-fract
 edge (down to 12.5 m) until the map holds at least 4 blocks, and dataset.json records the size used.
 Without --val-fraction, name the splits with --splits; one sequence in both train and val is warned about.
 
-DIR is never overwritten without --force, and a failed import leaves nothing behind: the tree is
-built in a hidden sibling folder and renamed into place at the end. --append adds one sequence to an
-existing DIR instead.
+DIR is never overwritten without --force; a failed import leaves nothing behind (built in a hidden
+sibling, renamed at the end). --append adds one sequence to an existing DIR.
 """
 
 from __future__ import annotations
@@ -203,7 +197,14 @@ def _add_map_options(p: argparse.ArgumentParser) -> None:
 
 def _add_asprs_rule(p: argparse.ArgumentParser, title: str) -> None:
     g = p.add_argument_group(title)
-    g.add_argument("--landable-classes", type=_ints, default=(2, 11), help="LZ candidates (2,11)")
+    g.add_argument("--landable-classes", type=_ints, default=(2,), help="LZ candidates (2; add 11 for road surface)")
+    g.add_argument(
+        "--geometry",
+        choices=("window", "prelabel"),
+        default="window",
+        help="window: the synthetic ground truth's rule (3 m plane fit, 1.5 m clearance; lzbench.pipeline.lzrule); "
+        "prelabel: the paper's 3 m patches",
+    )
     g.add_argument("--vegetation-classes", type=_ints, default=(3, 4, 5), help="vegetation (3,4,5)")
     g.add_argument(
         "--low-vegetation",
@@ -372,10 +373,11 @@ def _write_map(args: argparse.Namespace, seq_dir: Path, tiles: list, schema) -> 
 
 
 def _asprs_rule(args: argparse.Namespace):
-    from lzbench.io.las import AsprsLabelRule
+    from lzbench.io.asprs import AsprsLabelRule
 
     return AsprsLabelRule(
         landable_classes=args.landable_classes,
+        geometry=args.geometry,
         vegetation_classes=args.vegetation_classes,
         low_vegetation_m=args.low_vegetation,
         ignore_classes=args.ignore_classes,
@@ -384,7 +386,7 @@ def _asprs_rule(args: argparse.Namespace):
 
 
 def _materials(classes: np.ndarray | None, rule, source: Path) -> tuple[dict[str, dict], dict[str, int]]:
-    from lzbench.io.las import asprs_name
+    from lzbench.io.asprs import asprs_name
 
     if classes is None:
         raise DataError(source, "no ASPRS classification to build the material legend from")

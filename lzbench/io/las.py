@@ -1,5 +1,4 @@
-"""LAS/LAZ reading (laspy with lazrs) and the ASPRS-class rule that turns classified airborne LiDAR
-into landing-zone ground truth.
+"""LAS/LAZ reading and writing (laspy with lazrs): chunked reads, CRS records, prediction dimensions.
 
 Reading is chunked (`laspy.open(...).chunk_iterator`), so a large file is decompressed piece by piece
 into compact arrays (float32 local x, y, z, intensity, class: 17 bytes per point) rather than into
@@ -7,26 +6,7 @@ laspy's full record with every dimension. Coordinates are shifted to a local ori
 to float32: UTM/Lambert coordinates (7e5, 6e6 m) would keep only ~0.5 m in float32. The float64
 origin is `PointCloud.origin` (world = local + origin) and the importer records it in dataset.json.
 
-The ASPRS rule (`AsprsLabelRule`, defaults from the reference's suggested mapping, LAS 1.4 R15 codes):
-
-- **LZ** only where the class is a landable surface, ground (2) or road surface (11), AND the point
-  is geometrically safe: `lzbench.pipeline.prelabel.prelabel` (the paper's Section III-C rule:
-  3 x 3 m patches, std(z) < 0.5 m, max z deviation < 6 m, > 15 points, slope < 5 deg) calls its patch
-  LZ. Ground in a patch that also holds a tree, a wall or a steep bank is therefore non-LZ.
-- Vegetation (3, 4, 5) lower than `low_vegetation_m` (0.3 m) above the local ground is treated like
-  ground (short grass classified as vegetation); taller vegetation is non-LZ.
-- **Non-LZ**: everything else, notably water (9, a flat but unlandable surface, and one the
-  geometric rule misses: the paper's reason for manual correction), buildings (6) even when flat
-  (a flat roof passes the geometric rule), rail (10), wires (13, 14), towers (15), connectors (16),
-  bridge decks (17), reserved (19-63) and user-defined codes (64+: structures, vehicles), and
-  never-classified / unassigned points (0, 1), whose surface is not known.
-- **Ignored** (label 0): noise, low point (7) and high noise (18). IGN LiDAR HD's artefacts (65) and
-  virtual points (66) can be added with `ignore_classes`.
-- A landable-class point whose patch is empty or sparse (prelabel's "unknown") is non-LZ by default
-  (`unknown="non-lz"`: unknown is not safe), or ignored with `unknown="ignore"`.
-
-Patches are evaluated on all non-ignored points together, so noise does not spoil a patch but every
-real object in it does.
+The ASPRS-class rule that turns the classes into landing-zone ground truth is `lzbench.io.asprs`.
 """
 
 from __future__ import annotations
@@ -34,37 +14,14 @@ from __future__ import annotations
 import re
 import struct
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from lzbench.errors import DataError
-from lzbench.types import LZ, NON_LZ, UNLABELED, PointCloud
-
-# ASPRS LAS 1.4 R15 standard classes (codes 19-63 reserved, 64-255 user definable).
-ASPRS_CLASSES: dict[int, str] = {
-    0: "never classified",
-    1: "unassigned",
-    2: "ground",
-    3: "low vegetation",
-    4: "medium vegetation",
-    5: "high vegetation",
-    6: "building",
-    7: "low point (noise)",
-    8: "reserved (model key)",
-    9: "water",
-    10: "rail",
-    11: "road surface",
-    12: "reserved (overlap)",
-    13: "wire, guard",
-    14: "wire, conductor",
-    15: "transmission tower",
-    16: "wire-structure connector",
-    17: "bridge deck",
-    18: "high noise",
-}
+from lzbench.types import PointCloud
 
 # LAS intensity is "normalised to a 16-bit unsigned value" (LAS 1.4 spec), so 65535 maps it to [0, 1].
 LAS_INTENSITY_MAX = 65535.0
@@ -79,195 +36,6 @@ _READ_ERRORS: tuple[type[BaseException], ...] = (
     struct.error,
     OverflowError,
 )
-
-
-def asprs_name(code: int) -> str:
-    if code in ASPRS_CLASSES:
-        return ASPRS_CLASSES[code]
-    return "reserved" if code < 64 else "user defined"
-
-
-@dataclass
-class AsprsLabelRule:
-    """ASPRS class + geometry -> internal labels (0 ignored, 1 LZ, 2 non-LZ); see the module doc."""
-
-    landable_classes: tuple[int, ...] = (2, 11)
-    vegetation_classes: tuple[int, ...] = (3, 4, 5)
-    low_vegetation_m: float = 0.3
-    ignore_classes: tuple[int, ...] = (7, 18)
-    unknown: str = "non-lz"  # a landable point in an empty/sparse patch: "non-lz" or "ignore"
-    ground_cell_m: float = 1.0  # grid cell of the ground surface used for height above ground
-    prelabel: dict[str, Any] = field(default_factory=dict)  # overrides of prelabel()'s parameters
-
-    def __post_init__(self) -> None:
-        self.landable_classes = tuple(int(c) for c in self.landable_classes)
-        self.vegetation_classes = tuple(int(c) for c in self.vegetation_classes)
-        self.ignore_classes = tuple(int(c) for c in self.ignore_classes)
-        if self.unknown not in ("non-lz", "ignore"):
-            raise DataError(None, f"unknown={self.unknown!r}: expected 'non-lz' or 'ignore'")
-        if not self.ground_cell_m > 0:
-            raise DataError(None, f"ground_cell_m must be positive, got {self.ground_cell_m}")
-        both = set(self.landable_classes) & set(self.ignore_classes)
-        if both:
-            raise DataError(None, f"classes {sorted(both)} are both landable and ignored")
-
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["rule"] = "asprs"
-        d["description"] = (
-            "LZ = class in landable_classes (or vegetation under low_vegetation_m above "
-            "ground) AND prelabel() calls its 3 x 3 m patch LZ; ignore_classes -> 0; "
-            "every other class (water, buildings, structures, unclassified) -> non-LZ"
-        )
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> AsprsLabelRule:
-        keys = {
-            "landable_classes",
-            "vegetation_classes",
-            "low_vegetation_m",
-            "ignore_classes",
-            "unknown",
-            "ground_cell_m",
-            "prelabel",
-        }
-        return cls(**{k: v for k, v in d.items() if k in keys})
-
-    def candidates(self, xyz: np.ndarray, classes: np.ndarray, source: str | Path | None = None) -> np.ndarray:
-        """Points whose class allows a landing: landable classes and vegetation lower than the limit."""
-        cand = np.isin(classes, self.landable_classes)
-        veg = np.isin(classes, self.vegetation_classes)
-        if veg.any() and self.low_vegetation_m > 0:
-            ground = np.isin(classes, (2, *self.landable_classes))
-            hag = height_above_ground(xyz, ground, self.ground_cell_m, source)
-            cand |= veg & (hag < self.low_vegetation_m)
-        return cand
-
-    def apply(self, xyz: np.ndarray, classes: np.ndarray, source: str | Path | None = None) -> np.ndarray:
-        """(N,) uint8 internal labels for points `xyz` (local frame, metres) with ASPRS `classes`."""
-        from lzbench.pipeline.prelabel import prelabel
-
-        xyz = np.asarray(xyz)
-        classes = np.asarray(classes)
-        if len(xyz) != len(classes):
-            raise DataError(source, f"{len(classes)} classes for {len(xyz)} points")
-        labels = np.full(len(xyz), NON_LZ, np.uint8)
-        ignored = np.isin(classes, self.ignore_classes)
-        labels[ignored] = UNLABELED
-        kept = ~ignored
-        if not kept.any():
-            return labels
-        # patches anchored at the local origin, so they do not move with whichever points are ignored
-        try:
-            geometric = np.asarray(prelabel(xyz[kept], **{"origin": (0.0, 0.0), **self.prelabel}))
-        except DataError as exc:  # prelabel knows no file name
-            raise type(exc)(source, exc.problem) from exc
-        if geometric.shape != (int(kept.sum()),):
-            raise DataError(source, f"prelabel gave {geometric.shape} labels for {int(kept.sum())} points")
-        cand = self.candidates(xyz[kept], classes[kept], source)
-        sub = labels[kept]
-        sub[cand & (geometric == LZ)] = LZ
-        if self.unknown == "ignore":
-            sub[cand & (geometric == UNLABELED)] = UNLABELED
-        labels[kept] = sub
-        return labels
-
-
-def height_above_ground(
-    xyz: np.ndarray, ground: np.ndarray, cell: float = 1.0, source: str | Path | None = None
-) -> np.ndarray:
-    """Height of every point above the lowest ground point of its grid cell.
-
-    Cells without ground take the nearest cell that has some (Euclidean distance transform), so
-    vegetation under a canopy gap still gets a height. With no ground point at all, heights are +inf
-    (nothing can be called low).
-
-    The grid spans the points' bounding box, anchored at their minimum x and y. When it would hold
-    more than `lzbench.pipeline.grids.dense_cell_limit(N)` cells (a far outlier, or tiles far apart),
-    the cloud is cut along empty strips (`_split_at_gaps`) and each piece is treated as a cloud of its
-    own, recursively, until every piece fits: ground is then looked up within a piece only, and a piece
-    without ground gets +inf. The piece holding everything but a far outlier is the cloud without it,
-    so its heights are exactly those of that cloud. A piece over the limit that has no empty strip
-    (points spread thinly over a huge area) is a `GridTooLarge` error.
-    """
-    from lzbench.pipeline.grids import check_dense, check_span, dense_cell_limit
-
-    xyz = np.asarray(xyz, dtype=np.float64)
-    ground = np.asarray(ground, bool)
-    if not ground.any():
-        return np.full(len(xyz), np.inf)
-    out = np.full(len(xyz), np.inf)
-    pending: list[np.ndarray | None] = [None]  # point indices of the pieces to do; None = all (no copy)
-    while pending:
-        idx = pending.pop()
-        pts, gnd = (xyz, ground) if idx is None else (xyz[idx], ground[idx])
-        if not gnd.any():
-            continue  # +inf: no ground in this piece
-        lo = pts[:, :2].min(axis=0)
-        hi = pts[:, :2].max(axis=0)
-        check_span(lo[0], hi[0], cell, "x", source, "height-above-ground grid")
-        check_span(lo[1], hi[1], cell, "y", source, "height-above-ground grid")
-        ij = np.floor((pts[:, :2] - lo) / cell).astype(np.int64)
-        shape = (int(ij[:, 0].max()) + 1, int(ij[:, 1].max()) + 1)
-        if shape[0] * shape[1] <= dense_cell_limit(len(pts)):
-            h = _height_dense(pts, gnd, ij, shape)
-            if idx is None:
-                return h
-            out[idx] = h
-            continue
-        pieces = _split_at_gaps(ij)
-        if pieces is None:
-            check_dense(shape, len(pts), cell, source, "height-above-ground grid", "remove far outliers")
-        assert pieces is not None  # check_dense raised otherwise
-        pending.extend(piece if idx is None else idx[piece] for piece in pieces)
-    return out
-
-
-def _height_dense(xyz: np.ndarray, ground: np.ndarray, ij: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """height_above_ground on one dense grid (`ij` the cell of every point, `shape` the grid's)."""
-    from scipy import ndimage
-
-    flat = ij[:, 0] * shape[1] + ij[:, 1]
-    ground_z = np.full(shape[0] * shape[1], np.inf)
-    np.minimum.at(ground_z, flat[ground], xyz[ground, 2])
-    grid = ground_z.reshape(shape)
-    empty = ~np.isfinite(grid)
-    if empty.any():
-        _, (ni, nj) = ndimage.distance_transform_edt(empty, return_indices=True)
-        grid = grid[ni, nj]
-    return xyz[:, 2] - grid.ravel()[flat]
-
-
-# An over-limit cloud is cut at every empty strip this many cells wide at once (parts that far apart
-# are unrelated for a ground lookup), else at its widest strip: a chain of outliers at growing
-# distances then costs a few passes, not one pass per outlier.
-_ALWAYS_SPLIT_CELLS = 2048
-
-
-def _split_at_gaps(ij: np.ndarray) -> list[np.ndarray] | None:
-    """Index arrays of the pieces of a cloud cut along empty cell rows or columns, or None if none.
-
-    On the axis with the widest empty strip: cut at every strip at least `_ALWAYS_SPLIT_CELLS` wide,
-    or, when there is none that wide, at the widest one.
-    """
-    best: tuple[int, int, np.ndarray] | None = None  # (widest gap, axis, occupied coordinates)
-    for axis in (0, 1):
-        used = np.unique(ij[:, axis])
-        if len(used) > 1:
-            widest = int(np.diff(used).max())
-            if widest > 1 and (best is None or widest > best[0]):
-                best = (widest, axis, used)
-    if best is None:
-        return None
-    widest, axis, used = best
-    gaps = np.diff(used)
-    cut = gaps >= min(widest, _ALWAYS_SPLIT_CELLS)
-    edges = used[1:][cut]  # the first occupied coordinate after each cut
-    piece = np.searchsorted(edges, ij[:, axis], side="right")
-    order = np.argsort(piece, kind="stable")  # stable: each piece keeps the points' order
-    bounds = np.searchsorted(piece[order], np.arange(len(edges) + 2))
-    return [order[a:b] for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
 
 # ---- reading -----------------------------------------------------------------------------------------

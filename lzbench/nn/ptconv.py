@@ -25,7 +25,8 @@ def knn(
 
     Nearest first. ``backend="torch"`` computes exact squared distances in query chunks of at most
     `max_elements` distances (so memory stays bounded for large N), ``"kdtree"`` uses scipy's
-    cKDTree per cloud; ``"auto"`` picks kdtree for CPU tensors, torch on CUDA.
+    cKDTree, one tree and one multi-threaded query per batch (`kdtree_knn`); ``"auto"`` picks
+    kdtree for CPU tensors, torch on CUDA.
     Raises ValueError if k exceeds the number of reference points.
     """
     if query.ndim != 3 or ref.ndim != 3 or query.shape[0] != ref.shape[0] or query.shape[2] != ref.shape[2]:
@@ -37,12 +38,9 @@ def knn(
     if backend == "auto":
         backend = "torch" if query.is_cuda else "kdtree"
     if backend == "kdtree":
-        qn, rn = query.detach().cpu().double().numpy(), ref.detach().cpu().double().numpy()
-        out = np.empty((b, m, k), np.int64)
-        for i in range(b):  # one tree per cloud of the batch
-            _, idx = cKDTree(rn[i]).query(qn[i], k=k)
-            out[i] = idx.reshape(m, k)
-        return torch.from_numpy(out).to(query.device)
+        return torch.from_numpy(kdtree_knn(query.detach().cpu().numpy(), ref.detach().cpu().numpy(), k)).to(
+            query.device
+        )
     if backend != "torch":
         raise ValueError(f"knn backend must be one of {KNN_BACKENDS}, got {backend!r}")
     with torch.no_grad():
@@ -61,6 +59,27 @@ def knn(
         return torch.cat(parts, dim=1)
 
 
+def kdtree_knn(query: np.ndarray, ref: np.ndarray, k: int, workers: int = -1) -> np.ndarray:
+    """`knn` with scipy's cKDTree: (B, M, 3) and (B, N, 3) arrays -> (B, M, k) int64, nearest first.
+
+    One tree for the whole batch: each cloud is moved to its own slot along x, sqrt(D) + 1.5 times
+    the largest extent apart, so every point's k nearest lie in its own cloud (any point of its
+    cloud is nearer than sqrt(D) extents, any other cloud's point farther than sqrt(D) + 0.5), and
+    one query on all cores answers every cloud at once instead of a tree and a query per cloud.
+    """
+    b, m, d = query.shape
+    n = ref.shape[1]
+    q, r = np.asarray(query, np.float64), np.asarray(ref, np.float64)
+    lo = np.minimum(q.min(axis=1, initial=np.inf), r.min(axis=1))[:, None, :]  # (B, 1, D)
+    q, r = q - lo, r - lo
+    extent = max(float(q.max(initial=0.0)), float(r.max(initial=0.0)), 1.0)
+    shift = np.zeros((b, 1, d))
+    shift[:, 0, 0] = np.arange(b) * (np.sqrt(d) + 1.5) * extent
+    _, idx = cKDTree((r + shift).reshape(-1, d)).query((q + shift).reshape(-1, d), k=k, workers=workers)
+    idx = np.asarray(idx, np.int64).reshape(b, m, k) - (np.arange(b, dtype=np.int64) * n)[:, None, None]
+    return idx
+
+
 def gather_points(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     """x (B, N, C) gathered at idx (B, ...) -> (B, ..., C).
 
@@ -77,9 +96,80 @@ def gather_points(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
 def least_used_sample(neighbours: torch.Tensor, m: int, generator: torch.Generator | None = None) -> torch.Tensor:
     """The reference's spatially spread picker (module docstring), batched: (B, N, K) -> (B, m).
 
+    The same picks, in the same order, as the one-pick-per-step `least_used_sample_loop` (its
+    specification), computed in phases and rounds instead of m sequential steps. Use counts only
+    grow, so the loop works through phases: while some unpicked point has count c (the lowest), it
+    picks those with count c in the order of their tie-break key (the float32 sum c + tie, then the
+    index, as its argmin does), skipping any that an earlier pick of the phase has as a neighbour
+    (that pick raised its count to c + 1). One phase is therefore a greedy independent set in key
+    order of the graph "q lists p as a neighbour", which the rounds below resolve in parallel: a
+    point is picked once every earlier candidate that lists it is decided and none was picked, and
+    dropped as soon as one was picked. The last phase is cut to the picks still missing, in key
+    order. Exact while no unpicked point is listed by 100 picks (the loop could then pick a point
+    twice, this version never does); the tests include a block of 5 distinct positions sampled to
+    3,000 points, where they still agree.
+    """
+    b, n, k = neighbours.shape
+    if m > n:
+        raise ValueError(f"cannot pick {m} points among {n}")
+    tie = torch.rand((b, n), generator=generator).numpy().reshape(-1)  # the loop's draw: < 1, never beats a count
+    # numpy: its boolean compaction and bincount are several times faster on CPU than torch's
+    # (B * N, K): flat index of every point each point lists
+    dst = (neighbours.cpu().numpy().astype(np.int64) + (np.arange(b, dtype=np.int64) * n)[:, None, None]).reshape(-1, k)
+    size = b * n
+    used = np.zeros(size, np.int64)
+    picked = np.zeros(size, bool)
+    order = np.full(size, -1, np.int64)  # pick position of each point
+    count = np.zeros(b, np.int64)
+    cols = np.broadcast_to(np.arange(n), (b, n))
+    while (count < m).any():
+        free = ~picked & np.repeat(count < m, n)
+        low = np.where(free, used, np.iinfo(np.int64).max).reshape(b, n).min(axis=1)  # the phase's count
+        cand = free & (used == np.repeat(low, n))
+        # the loop's argmin order: float32 (count + tie), then the index
+        key = np.where(cand, used.astype(np.float32) + tie, np.float32(np.inf)).reshape(b, n)
+        ranks = np.empty((b, n), np.int64)
+        np.put_along_axis(ranks, np.argsort(key, axis=1, kind="stable"), cols, axis=1)
+        rank = ranks.reshape(-1)
+        # entries (lister q, listed p) among candidates where q comes first and would block p
+        lister = np.flatnonzero(cand)
+        listed = dst[lister]  # (candidates, K)
+        edge = cand[listed] & (rank[lister][:, None] < rank[listed])
+        e_src, e_dst = np.broadcast_to(lister[:, None], listed.shape)[edge], listed[edge]
+        undecided, chosen = cand.copy(), np.zeros(size, bool)
+        while undecided.any():
+            # per candidate: undecided earlier listers and chosen ones
+            waiting = np.bincount(e_dst, weights=undecided[e_src], minlength=size)
+            blocked = undecided & (np.bincount(e_dst, weights=chosen[e_src], minlength=size) > 0)
+            now = undecided & (waiting == 0) & ~blocked
+            chosen |= now
+            undecided &= ~(blocked | now)
+            keep = undecided[e_dst]  # edges into decided points are done with
+            e_src, e_dst = e_src[keep], e_dst[keep]
+        # the phase's picks in key order, cut to what each cloud still misses
+        pos = np.where(chosen, rank, n).reshape(b, n)
+        place = np.empty((b, n), np.int64)
+        np.put_along_axis(place, np.argsort(pos, axis=1, kind="stable"), cols, axis=1)
+        within = place.reshape(-1)
+        take = chosen & (within < np.repeat(m - count, n))
+        order = np.where(take, np.repeat(count, n) + within, order)
+        picked |= take
+        used += np.bincount(dst[np.flatnonzero(take)].reshape(-1), minlength=size)
+        count += take.reshape(b, n).sum(axis=1)
+    picks = np.empty((b, m), np.int64)
+    got = order.reshape(b, n)
+    rows, where = np.nonzero(got >= 0)
+    picks[rows, got[rows, where]] = where
+    return torch.from_numpy(picks).to(neighbours.device)
+
+
+def least_used_sample_loop(neighbours: torch.Tensor, m: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    """The reference's spatially spread picker (module docstring), one pick per step: (B, N, K) -> (B, m).
+
     Each pick is a point with the lowest use count (ties broken by a fixed random order per cloud);
     its K neighbours' counts grow by 1 and its own by 100, so the next picks avoid its neighbourhood.
-    The loop runs over picks (it is sequential by nature), each step vectorised over the batch.
+    The loop runs over picks, each step vectorised over the batch. `least_used_sample` gives the
+    same picks in the same order in a few dozen vectorised rounds; this is its specification.
     """
     b, n, k = neighbours.shape
     if m > n:
@@ -142,11 +232,11 @@ class PtConv(nn.Module):
         self.centers = nn.Parameter(_unit_ball(n_centers).T.contiguous())  # (dim, n_centers)
         self.mlp = nn.Sequential(
             nn.Linear(dim * n_centers, 2 * n_centers),
-            nn.ReLU(),
+            nn.ReLU(inplace=True),
             nn.Linear(2 * n_centers, n_centers),
-            nn.ReLU(),
+            nn.ReLU(inplace=True),
             nn.Linear(n_centers, n_centers),
-            nn.ReLU(),
+            nn.ReLU(inplace=True),
         )
 
     def forward(
@@ -154,26 +244,30 @@ class PtConv(nn.Module):
     ) -> torch.Tensor:
         """x (B, N, Cin) features at pts (B, N, 3); neighbours (B, M, K) indices into pts of each of
         the M output points next_pts (B, M, 3). Returns (B, M, Cout)."""
-        k = neighbours.shape[2]
+        b, m, k = neighbours.shape
         rel = gather_points(pts, neighbours) - next_pts[:, :, None, :]  # (B, M, K, 3)
         scale = rel.detach().norm(dim=-1).amax(dim=2, keepdim=True)  # (B, M, 1)
         rel = rel / torch.where(scale > 0, scale, torch.ones_like(scale))[..., None]
-        w = self.mlp[1:](self._first_layer(rel))  # (B, M, K, 16)
-        f = torch.matmul(gather_points(x, neighbours).transpose(-1, -2), w).flatten(2)  # (B, M, Cin*16)
-        return f @ self.weight.view(-1, self.out_channels) / k
+        w = self.mlp[1:](self._first_layer(rel.reshape(-1, rel.shape[-1])))  # (B*M*K, 16)
+        # features (Cin x K) @ w (K x 16) per output point, computed as w^T @ features (16 x Cin): the
+        # gathered features need no transposed copy, and the weight is read in the matching order
+        g = torch.bmm(w.view(b * m, k, self.n_centers).transpose(1, 2), gather_points(x, neighbours).view(b * m, k, -1))
+        weight = self.weight.transpose(0, 1).reshape(-1, self.out_channels)  # (16 * Cin, Cout), j-major
+        return (g.view(b * m, -1) @ weight).view(b, m, self.out_channels) / k
 
     def _first_layer(self, rel: torch.Tensor) -> torch.Tensor:
         """The MLP's first Linear on the 48 differences rel - c_j, without materialising them.
 
         The layer is linear: W1 . flatten_j(rel - c_j) + b1 = (sum_j W1_j) . rel + (b1 - sum_j W1_j . c_j),
         so it is one (3 -> 32) product per neighbour, the same function with the same gradients
-        for W1, b1 and the centres, at a sixteenth of the cost and memory.
+        for W1, b1 and the centres, at a sixteenth of the cost and memory. rel (..., 3).
         """
         lin: nn.Linear = self.mlp[0]  # type: ignore[assignment]
         w1 = lin.weight.view(lin.out_features, self.n_centers, -1)  # (32, 16, 3), flatten order j, a
         a = w1.sum(dim=1)  # (32, 3)
         bias = lin.bias - torch.einsum("oja,aj->o", w1, self.centers)
-        return rel @ a.T + bias
+        flat = rel.reshape(-1, rel.shape[-1])
+        return torch.addmm(bias, flat, a.T).view(*rel.shape[:-1], lin.out_features)
 
     def reference_first_layer(self, rel: torch.Tensor) -> torch.Tensor:
         """The first Linear applied to the explicit 48 differences (for tests of `_first_layer`)."""

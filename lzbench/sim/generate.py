@@ -11,6 +11,10 @@
     dataset.json, labels.yaml, preview.png (with --preview)
     generation-timing.json        {"seconds": ...}: the one file that differs between two runs
 
+`generate(..., sensor=NAME)` writes the preset with each part's sensor swapped
+(lzbench.sim.presets.with_sensor: the sensor swap of `lzbench sweep`); its dataset.json then says
+`"sensor_swap": NAME`, the one key a swapped tree adds (without `sensor` nothing changes).
+
 Sequences are numbered train parts first, then the same parts again over new terrain for
 validation. Each sequence sits at its own world offset (5 km apart in x), so maps of several
 sequences never overlap. Everything is a function of (preset, scale, seed): each scene and each
@@ -41,7 +45,7 @@ from lzbench.scales import get_scale
 from lzbench.sim import flight as fl
 from lzbench.sim.groundtruth import LabelRule, label_points, lz_grid
 from lzbench.sim.materials import legend
-from lzbench.sim.presets import PRESETS, Part, Preset
+from lzbench.sim.presets import PRESETS, Part, Preset, with_sensor
 from lzbench.sim.randomise import Draw, apply_terrain
 from lzbench.sim.raycast import Heightfield
 from lzbench.sim.returns import respond
@@ -143,7 +147,9 @@ def build_world(preset: Preset, sp: SequencePlan) -> World:
     part, sensor = sp.part, sp.sensor
     rng = np.random.default_rng([*sp.seed_key, 1])
     path = flight_path(part, sp.n_scans, sensor.scan_period)
-    reach = horizontal_reach(part, sensor)
+    # a swapped sensor on the native flight keeps the native sensor's scene (presets.with_sensor)
+    sized_for = sensor if part.scene_sensor is None else make_sensor(part.scene_sensor[0], **part.scene_sensor[1])
+    reach = horizontal_reach(part, sized_for)
     lo, hi = path.min(axis=0) - reach, path.max(axis=0) + reach
     if isinstance(sensor, ALSScanner):
         # km-sized ALS scenes: vertex counts the FFT is fast at (a prime count made the terrain
@@ -259,16 +265,20 @@ def generate(
     pose_noise: bool = False,
     preview: bool = False,
     scans: int | None = None,
+    sensor: str | None = None,
 ) -> Path:
     """Write the preset's tree to `out` (atomically: a temporary sibling renamed at the end).
-    `scans` overrides the scans per sequence (the scale's numbers otherwise)."""
+    `scans` overrides the scans per sequence (the scale's numbers otherwise); `sensor` swaps each
+    part's sensor (lzbench.sim.presets.with_sensor) and records `"sensor_swap"` in dataset.json."""
     preset = get_preset(preset_name)
+    if sensor is not None:
+        preset = with_sensor(preset, sensor)  # an unknown sensor fails before anything is written
     out = Path(out)
     if out.exists() and not force:
         raise OutputExistsError(f"{out} exists; use --force to replace it")
     t0 = time.perf_counter()
     with atomic_dir(out, replace=force) as tmp:
-        info = _write_tree(preset, scale, int(seed), tmp, progress, pose_noise, preview, scans)
+        info = _write_tree(preset, scale, int(seed), tmp, progress, pose_noise, preview, scans, sensor)
         info["seconds"] = round(time.perf_counter() - t0, 2)
         write_json(tmp / TIMING_FILE, {"seconds": info["seconds"]})
     return out
@@ -283,6 +293,7 @@ def _write_tree(
     pose_noise: bool,
     preview: bool,
     scans: int | None = None,
+    sensor: str | None = None,
 ) -> dict:
     schema = LabelSchema.default()
     plans = plan(preset, scale, seed, scans)
@@ -378,6 +389,8 @@ def _write_tree(
             "reference_range_m": {sp.name: sp.sensor.intensity_ref_range_m for sp in plans},  # type: ignore[attr-defined]
         }
         info["rings"] = "return number (1 = first return of the pulse)"
+    if sensor is not None:
+        info["sensor_swap"] = sensor  # only a swapped tree has it (the native cards stay as they were)
     write_json(root / "dataset.json", info)
     write_label_config(root, schema, splits)  # with split:, for semantic-kitti-api
     if preview_data is not None:

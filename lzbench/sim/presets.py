@@ -21,6 +21,8 @@ paper (Section III-A) and the facts file:
 Every preset is also registered as `<name>-dr`, its domain-randomised variant (lzbench.sim.randomise):
 each flight draws intensity gain/offset, reflectances, altitude, speed, range noise, dropout, pose
 drift, terrain roughness and slope; the plain presets are unchanged by it.
+`with_sensor(preset, sensor)` is the same preset generated with another sensor (the sensor swap of
+`lzbench sweep`, docs/sweeps.md); its rules are in its docstring.
 Each part is flown twice over two different draws of its terrain (same recipe, different seeds):
 the first draw is the training sequence, the second the validation sequence, so validation
 measures generalisation to unseen terrain of the same kind.
@@ -46,6 +48,7 @@ from lzbench.sim import layouts
 from lzbench.sim.groundtruth import LabelRule
 from lzbench.sim.randomise import Randomisation
 from lzbench.sim.scene import Scene
+from lzbench.sim.sensors import SENSORS, make_sensor
 
 
 @dataclass(frozen=True)
@@ -64,6 +67,10 @@ class Part:
     heading_deg: float = 0.0
     sensor_overrides: dict = field(default_factory=dict)
     description: str = ""
+    # the sensor (name, overrides) the scene is sized for, when it is not the part's own: a swapped
+    # sensor on the same flight keeps the native sensor's scene, hence the native terrain
+    # (with_sensor); None: the part's own sensor
+    scene_sensor: tuple[str, dict] | None = None
 
 
 @dataclass(frozen=True)
@@ -268,6 +275,85 @@ def randomised(preset: Preset, ranges: Randomisation | None = None) -> Preset:
         randomise=r,
         description=preset.description + "; domain-randomised (sensor, flight, terrain; see randomisation)",
         dataset_description=preset.dataset_description + "; domain-randomised",
+    )
+
+
+def _reference_parts() -> dict[str, Part]:
+    """Each sensor's reference part: the first part of the preset that carries it natively."""
+    return {
+        "vlp16": PRESETS["holyrood-paradise-sim"].parts[0],  # paradise: M600, 30 m, 5 m/s, VLP_DRONE
+        "avia": PRESETS["hkairport-amtown-sim"].parts[0],  # hkairport: M300, 80 m, 6 m/s
+        "als": PRESETS["als-survey-sim"].parts[0],  # town: aircraft, 400 m, 45 m/s
+    }
+
+
+AIRBORNE = ("als",)  # sensors flown by a survey aircraft, hundreds of metres up (the rest by drones)
+
+
+def with_sensor(preset: Preset, sensor: str) -> Preset:
+    """`preset` with each part's sensor replaced by `sensor` (the sensor swap of `lzbench sweep`).
+
+    The name stays the preset's, so every random stream (scenes, scans, randomisation) is seeded as
+    in the native preset. Per part:
+      - a part that already carries `sensor` is left as it is (with its own overrides: bell412-6's
+        raised VLP-16 range); a preset whose parts all carry it is returned as it is;
+      - the sensor takes the overrides of its reference part (the first part of the preset that
+        carries it natively): the drone mount VLP_DRONE for vlp16, none for avia, and for als the
+        town part's intensity reference range (its altitude, 400 m, so intensity reads reflectivity
+        as in als-survey-sim);
+      - drone sensor for drone sensor (vlp16 <-> avia): the flight is kept (platform, altitude,
+        speed, pattern), and the scene stays sized for the native sensor (`scene_sensor`), so the
+        terrain and ground truth are the native ones and only the scanner differs. The altitude is
+        capped at 0.8 x the new sensor's range gate (the randomisation's rule): a 100 m VLP-16 sees
+        nothing from amtown's 100 m, so it flies amtown at 80 m (then that part's scene differs);
+      - drone sensor for ALS or ALS for drone sensor: the flight cannot be kept (an ALS scanner's
+        minimum range is 50 m, a drone sensor's range gate 100-450 m), so the part flies as the
+        reference part does: platform, altitude, speed, survey pattern, line length and spacing
+        (holyrood-paradise-sim's paradise for vlp16, hkairport-amtown-sim's hkairport for avia,
+        als-survey-sim's town for als); its terrain recipe, resolution, heading and scans stay. The
+        scene is sized for the new flight, so the terrain is another draw of the same recipe.
+    The label rule, splits and scans per scale are the preset's."""
+    if sensor not in SENSORS:
+        from lzbench.errors import UnknownNameError
+
+        raise UnknownNameError("sensor", sensor, sorted(SENSORS))
+    ref = _reference_parts()[sensor]
+    parts = []
+    for part in preset.parts:
+        if part.sensor == sensor:
+            parts.append(part)
+            continue
+        overrides = dict(ref.sensor_overrides)
+        if (part.sensor in AIRBORNE) != (sensor in AIRBORNE):
+            new = replace(
+                part,
+                sensor=sensor,
+                sensor_overrides=overrides,
+                platform=ref.platform,
+                altitude=ref.altitude,
+                speed=ref.speed,
+                flight=ref.flight,
+                line_length=ref.line_length,
+                line_spacing=ref.line_spacing,
+                scene_sensor=None,
+            )
+        else:
+            gate = make_sensor(sensor, **overrides).max_range_m
+            new = replace(
+                part,
+                sensor=sensor,
+                sensor_overrides=overrides,
+                altitude=min(part.altitude, round(0.8 * gate, 3)),
+                scene_sensor=part.scene_sensor or (part.sensor, dict(part.sensor_overrides)),
+            )
+        parts.append(new)
+    if tuple(parts) == preset.parts:
+        return preset  # every part has the sensor already: the preset itself
+    return replace(
+        preset,
+        parts=tuple(parts),
+        description=f"{preset.description}; sensor swapped to {sensor} (lzbench.sim.presets.with_sensor)",
+        dataset_description=f"{preset.dataset_description}; sensor {sensor}",
     )
 
 

@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lzbench.io.las import AsprsLabelRule, read_las, split_tiles
+from lzbench.io.asprs import AsprsLabelRule
+from lzbench.io.las import read_las, split_tiles
 
 LAZ = Path(__file__).parent.parent / "data" / "ign_lidarhd_77050_627755_suburban.laz"
 N_TILE = 84_524
