@@ -89,7 +89,8 @@ def test_torchrun_ddp_equals_one_process_with_the_global_batch(tmp_path):
         assert a["val_miou"] == b["val_miou"]
 
     def drop_seconds(history):
-        return [{k: v for k, v in h.items() if k != "seconds"} for h in history]
+        # wall times differ between the two runs; everything computed must not
+        return [{k: v for k, v in h.items() if k not in ("seconds", "train_seconds")} for h in history]
 
     assert drop_seconds(r0["history"]) == drop_seconds(r1["history"])
     ckpt = torch.load(tmp_path / "ckpt.pt", weights_only=False)
