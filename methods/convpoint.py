@@ -107,7 +107,7 @@ class ConvPointOptions(LearnedOptions):
     schedule: tuple[int, ...] = option(REFERENCE_SCHEDULE, normalise=tuple)
     sampler: Literal["least-used", "fps", "random"] = "least-used"
     val_every: int = 1
-    stop_at_plateau: bool = True  # with max_samples: stop once past half the budget on a plateau
+    stop_at_plateau: bool = False  # opt-in: stop once past half the budget on a plateau (lzbench.nn.trainer)
     max_val_crops: int | None = None
     val_step: float = 8.0
     test_step: float = 8.0

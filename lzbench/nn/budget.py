@@ -11,8 +11,10 @@ time-to-accuracy plot, as MLPerf Training and DAWNBench report training.
 
 Plateau rule (`PLATEAU_RULE`): a run is `converged` when the best held-out mIoU reached in the last
 quarter of its samples is less than `MIN_GAIN` (0.01) above the best reached before that quarter,
-judged once at least `MIN_POINTS` curve points exist. A training loop may stop early at a plateau, but
-only after half its budget (`may_stop_early`), so a slow start is not mistaken for convergence.
+judged once at least `MIN_POINTS` curve points exist. A training loop may stop early at a plateau
+(opt-in `stop_at_plateau`), but only after half its budget (`may_stop_early`), so a slow start is not
+mistaken for convergence; by default every run spends its whole budget, since the schedule anneals
+over it and a noisy held-out curve can look flat half way.
 """
 
 from __future__ import annotations

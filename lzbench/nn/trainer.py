@@ -28,7 +28,9 @@ What it does, after CENet's `modules/trainer.py` (docs/reference.md §1.5-1.6), 
   copied from pinned memory, asynchronously;
 - `max_samples`: the training budget in samples (steps x batch, lzbench.nn.budget), rounded down to
   whole epochs (at least one): the run's epochs become that many, so the schedule spans the budget.
-  With `stop_at_plateau`, training stops after an epoch once half the budget is spent and the held-out
+  With `stop_at_plateau` (off by default: on the noisy held-out curves of quick scale it stopped cenet-ortho
+  on lighthouse-bell412-sim at 0.43 mIoU where the full budget's annealed schedule reaches far more),
+  training stops after an epoch once half the budget is spent and the held-out
   learning curve has plateaued (lzbench.nn.budget.PLATEAU_RULE). The report carries the budget, the
   learning curve (held-out mIoU against steps, samples and training seconds, validation excluded) and
   `converged`;
@@ -105,7 +107,7 @@ class TrainConfig:
     pin_memory: bool | None = None  # None: on CUDA only (pinning needs CUDA)
     micro_batch: int | None = None  # gradient accumulation over slices of this size (module docstring)
     max_samples: int | None = None  # training budget in samples, rounded to whole epochs (module docstring)
-    stop_at_plateau: bool = True  # with max_samples: stop once past half the budget on a plateau
+    stop_at_plateau: bool = False  # with max_samples: stop once past half the budget on a plateau (opt-in)
 
     def __post_init__(self) -> None:
         if self.optimizer not in OPTIMIZERS:
