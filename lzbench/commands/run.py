@@ -53,6 +53,25 @@ def seeds_arg(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def add_seed_arguments(p: argparse.ArgumentParser, several: str = "several seeds: every cell once per seed") -> None:
+    """--seed / --seeds, the same on `run`, `train` and `sweep`."""
+    from lzbench.cliargs import non_negative_int
+
+    seeds = p.add_mutually_exclusive_group()
+    seeds.add_argument("--seed", type=non_negative_int, default=None, help="one seed (default: 0)")
+    seeds.add_argument("--seeds", type=seeds_arg, default=None, metavar="S,S,...", help=several)
+
+
+def add_metric_mode_argument(p: argparse.ArgumentParser) -> None:
+    """--metric-mode, the same on `run` and `sweep`."""
+    p.add_argument(
+        "--metric-mode",
+        default=None,
+        choices=["strict", "reference"],
+        help="strict: predicting 'unlabeled' is an error (default); reference: the paper code's ioueval",
+    )
+
+
 def add_config_arguments(p: argparse.ArgumentParser) -> None:
     """--config, --set and --dump-config: the same on `run` and `train`."""
     p.add_argument(
@@ -85,7 +104,7 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from lzbench.backends import backends_help
-    from lzbench.cliargs import non_negative_int, positive_int
+    from lzbench.cliargs import positive_int
     from lzbench.results import NO_NETWORK
 
     p.add_argument(
@@ -114,11 +133,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help=f"comma list of {backends_help()} (default: torch); methods without a network run once, "
         f"as their own code, recorded under backend {NO_NETWORK!r}",
     )
-    seeds = p.add_mutually_exclusive_group()
-    seeds.add_argument("--seed", type=non_negative_int, default=None, help="one seed (default: 0)")
-    seeds.add_argument(
-        "--seeds", type=seeds_arg, default=None, metavar="S,S,...", help="several seeds: every cell once per seed"
-    )
+    add_seed_arguments(p)
     add_config_arguments(p)
     p.add_argument("--out", type=Path, default=None, help="run folder (required, except with --dump-config)")
     p.add_argument("--resume", action="store_true", help="continue a run in OUT, skipping finished cells")
@@ -137,12 +152,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="intra-op threads for torch and onnxruntime (default: the CPUs this process may use)",
     )
-    p.add_argument(
-        "--metric-mode",
-        default=None,
-        choices=["strict", "reference"],
-        help="strict: predicting 'unlabeled' is an error (default); reference: the paper code's ioueval",
-    )
+    add_metric_mode_argument(p)
     p.add_argument("--device", default="auto", help="cpu, cuda or auto (cuda when available) for training")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 

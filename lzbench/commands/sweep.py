@@ -46,8 +46,8 @@ def _names(text: str) -> list[str]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from lzbench.cliargs import non_negative_int, positive_int
-    from lzbench.commands.run import seeds_arg
+    from lzbench.cliargs import positive_int
+    from lzbench.commands.run import add_metric_mode_argument, add_seed_arguments
     from lzbench.pipeline.perturb import DEFAULT_VALUES, NAMES
 
     def shown(name: str) -> str:
@@ -83,9 +83,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gain", type=_numbers, default=None, help=f"intensity gains (default {shown('intensity_gain')})")
     p.add_argument("--sensors", type=_names, default=None, help=f"sensors to swap in (default {shown('sensor')})")
     p.add_argument("--scale", default=None, help="smoke | quick | paper (default: quick)")
-    seeds = p.add_mutually_exclusive_group()
-    seeds.add_argument("--seed", type=non_negative_int, default=None, help="one seed (default: 0)")
-    seeds.add_argument("--seeds", type=seeds_arg, default=None, metavar="S,S,...", help="several seeds")
+    add_seed_arguments(p, "several seeds")
     p.add_argument(
         "--backend",
         default=None,
@@ -99,12 +97,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         dest="options",
         help="a method option, as `lzbench run --set` takes it (part of the checkpoint key); repeatable",
     )
-    p.add_argument(
-        "--metric-mode",
-        default=None,
-        choices=["strict", "reference"],
-        help="strict: predicting 'unlabeled' is an error (default); reference: the paper code's ioueval",
-    )
+    add_metric_mode_argument(p)
     p.add_argument(
         "--selection",
         default=None,

@@ -29,18 +29,16 @@ import argparse
 import json
 from typing import Any
 
-from lzbench.cliargs import non_negative_int, positive_int
+from lzbench.cliargs import positive_int
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from lzbench.commands.run import add_config_arguments, seeds_arg
+    from lzbench.commands.run import add_config_arguments, add_seed_arguments
 
     p.add_argument("method", nargs="?", default=None, help="registered method name (or methods: in --config)")
     p.add_argument("--dataset", default=None, help="dataset name; real data as semantickitti:PATH")
     p.add_argument("--scale", default=None, help="smoke | quick | paper (default: quick)")
-    seeds = p.add_mutually_exclusive_group()
-    seeds.add_argument("--seed", type=non_negative_int, default=None, help="one seed (default: 0)")
-    seeds.add_argument("--seeds", type=seeds_arg, default=None, metavar="S,S,...", help="train once per seed")
+    add_seed_arguments(p, "train once per seed")
     p.add_argument(
         "--device",
         default="auto",
