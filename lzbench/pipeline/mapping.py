@@ -34,6 +34,7 @@ from typing import cast
 import numpy as np
 
 from lzbench.errors import DataError
+from lzbench.jit import jit_enabled, kernel
 from lzbench.types import Frame, PointCloud
 
 MAP_FIELDS = ("intensity", "labels", "materials")
@@ -85,6 +86,84 @@ def compensate_motion(xyz: np.ndarray, pose0: np.ndarray, pose1: np.ndarray, s: 
     world += pose0[:3, 3]
     world += s[:, None] * (pose1[:3, 3] - pose0[:3, 3])
     return world
+
+
+@kernel
+def _crop_count_kernel(x, y, cuts, edge, x1, x2, y1, y2):  # pragma: no cover - compiled (lzbench.jit)
+    """Points a crop takes from one chunk: per cell row (a, m1, m2, b) of `cuts`, an edge row tests
+    x and y on [a, b); another tests x on its first [a, m1) and last [m2, b) cell and takes the
+    cells between whole (`crop_box`)."""
+    total = 0
+    for r in range(cuts.shape[0]):
+        a, m1, m2, b = cuts[r, 0], cuts[r, 1], cuts[r, 2], cuts[r, 3]
+        if b <= a:
+            continue
+        if edge[r]:
+            for i in range(a, b):
+                total += (x[i] >= x1) & (x[i] < x2) & (y[i] >= y1) & (y[i] < y2)
+        else:
+            for i in range(a, m1):
+                total += (x[i] >= x1) & (x[i] < x2)
+            total += max(m2 - m1, 0)
+            for i in range(max(m2, m1), b):
+                total += (x[i] >= x1) & (x[i] < x2)
+    return total
+
+
+@kernel
+def _crop_write_kernel(
+    x, y, z, cuts, edge, x1, x2, y1, y2, cx, cy, z0, xyz, off, f_int, o_int, f_lab, o_lab, f_mat, o_mat
+):  # pragma: no cover - compiled (lzbench.jit)
+    """Write the points `_crop_count_kernel` counts, in its order, from index `off` on: float32(x - cx),
+    float32(y - cy), float32(z - z0) (a float64 subtract rounded once, as numpy's cast does) and the
+    fields whose output arrays are not empty. Returns the next free index. Whole runs (the cells
+    between a row's first and last) are copied without a test, so that loop vectorises."""
+    has_int, has_lab, has_mat = o_int.shape[0] > 0, o_lab.shape[0] > 0, o_mat.shape[0] > 0
+    o = off
+    for r in range(cuts.shape[0]):
+        a, m1, m2, b = cuts[r, 0], cuts[r, 1], cuts[r, 2], cuts[r, 3]
+        if b <= a:
+            continue
+        # (start, end, test y too) of the tested runs; the whole run [m1, m2) lies between them
+        for part in range(3):
+            if edge[r]:
+                if part:
+                    break
+                p, q = a, b
+            elif part == 1:
+                n = max(m2 - m1, 0)
+                for j in range(n):
+                    i = m1 + j
+                    xyz[o + j, 0] = np.float32(x[i] - cx)
+                    xyz[o + j, 1] = np.float32(y[i] - cy)
+                    xyz[o + j, 2] = np.float32(z[i] - z0)
+                if has_int:
+                    o_int[o : o + n] = f_int[m1 : m1 + n]
+                if has_lab:
+                    o_lab[o : o + n] = f_lab[m1 : m1 + n]
+                if has_mat:
+                    o_mat[o : o + n] = f_mat[m1 : m1 + n]
+                o += n
+                continue
+            else:
+                p, q = (a, m1) if part == 0 else (max(m2, m1), b)
+            test_y = edge[r]
+            for i in range(p, q):
+                keep = (x[i] >= x1) & (x[i] < x2)
+                if test_y:
+                    keep = keep & (y[i] >= y1) & (y[i] < y2)
+                if keep:
+                    xyz[o, 0] = np.float32(x[i] - cx)
+                    xyz[o, 1] = np.float32(y[i] - cy)
+                    xyz[o, 2] = np.float32(z[i] - z0)
+                    if has_int:
+                        o_int[o] = f_int[i]
+                    if has_lab:
+                        o_lab[o] = f_lab[i]
+                    if has_mat:
+                        o_mat[o] = f_mat[i]
+                    o += 1
+    return o
 
 
 @dataclass
@@ -276,6 +355,9 @@ class PointMap:
         bounds = np.stack([rows + cx1, rows + cx1 + 1, rows + cx2, rows + cx2 + 1], axis=1)
         edge_row = np.zeros(len(rows), bool)
         edge_row[[0, -1]] = True
+        if jit_enabled():
+            box = (x1, x2, y1, y2)
+            return self._crop_compiled(bounds, edge_row, cx2 == cx1, box, origin, names)
         pieces: list[tuple[_Chunk, int, int, np.ndarray | None]] = []
         sel: np.ndarray | None  # rows of a piece to copy; None: the whole slice
         total = 0
@@ -315,6 +397,40 @@ class PointMap:
             for k in names:
                 kw[k][dst] = chunk.fields[k][p:q] if sel is None else chunk.fields[k][p:q].take(sel)
             off += n
+        return PointCloud(xyz, origin=origin, **kw)
+
+    def _crop_compiled(
+        self,
+        bounds: np.ndarray,
+        edge_row: np.ndarray,
+        one_column: bool,
+        box: tuple[float, float, float, float],
+        origin: np.ndarray,
+        names: tuple[str, ...],
+    ) -> PointCloud:
+        """`crop_box` through the compiled kernels (lzbench.jit): the same pieces in the same order,
+        one counting pass over the cut pieces, then one pass writing the local float32 points and
+        the fields straight into the crop's arrays. Bit for bit the numpy path's output."""
+        cuts_of = []
+        total = 0
+        for chunk in self._chunks:
+            cuts = chunk.starts[np.searchsorted(chunk.cells, bounds.ravel())].reshape(-1, 4)
+            if one_column:  # one cell column: its first and last cell are the same
+                cuts[:, 1] = cuts[:, 2] = cuts[:, 3]
+            cuts_of.append(cuts)
+            total += _crop_count_kernel(chunk.x, chunk.y, cuts, edge_row, *box)
+        xyz = np.empty((total, 3), np.float32)
+        kw = {k: np.empty(total, _FIELD_DTYPES[k]) for k in names}
+        # the kernel's fixed field slots: an absent field is a 0-length array it never touches
+        none_f, none_u = np.zeros(0, np.float32), np.zeros(0, np.uint8)
+        out_f = [kw.get("intensity", none_f), kw.get("labels", none_u), kw.get("materials", none_u)]
+        off = 0
+        for chunk, cuts in zip(self._chunks, cuts_of):
+            src = [chunk.fields.get(k, d) if k in kw else d for k, d in zip(MAP_FIELDS, (none_f, none_u, none_u))]
+            off = _crop_write_kernel(
+                chunk.x, chunk.y, chunk.z, cuts, edge_row, *box, origin[0], origin[1], origin[2], xyz, off,
+                src[0], out_f[0], src[1], out_f[1], src[2], out_f[2],
+            )  # fmt: skip
         return PointCloud(xyz, origin=origin, **kw)
 
     def points(self) -> PointCloud:
