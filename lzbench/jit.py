@@ -10,6 +10,12 @@ and the fallback where numba is missing or switched off.
 
     LZBENCH_JIT=0        use the numpy code everywhere (read at every call, so a test can switch it)
 
+Threads: `set_threads(n)` (called by `lzbench.timing.fix_threads`, so the pipeline uses the
+thread count the runner gives the network) lets a kernel split its points into `n` contiguous parts
+run at once (`run_parts`, a persistent thread pool; the kernels release the GIL). Each part writes
+its own slice or its own partial result, merged in part order, so the output does not depend on the
+thread count (tests/test_jit.py runs 1, 2 and 3 threads). The default is one thread.
+
 Kernels compile on their first call (about a second each; `cache=True` keeps the machine code under
 `__pycache__` for the next process), never at import, so `import lzbench` does not load numba.
 They run on one thread, release the GIL, and use no fast-math: IEEE arithmetic in the written order,
@@ -21,7 +27,8 @@ from __future__ import annotations
 import functools
 import importlib.util
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, TypeVar
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -62,4 +69,46 @@ def kernel(func: F) -> F:
     return Kernel(func)  # type: ignore[return-value]
 
 
-__all__ = ["ENV", "Kernel", "jit_enabled", "kernel"]
+_THREADS = 1
+_POOL: ThreadPoolExecutor | None = None
+_POOL_PID = 0
+# below this many points per part, a thread's start-up costs more than it saves
+MIN_PART = 1 << 16
+
+
+def set_threads(n: int | None) -> None:
+    """Let the kernels use `n` threads (None or < 1: one)."""
+    global _THREADS, _POOL
+    n = max(int(n or 1), 1)
+    if n != _THREADS and _POOL is not None:
+        _POOL.shutdown(wait=True)
+        _POOL = None
+    _THREADS = n
+
+
+def threads() -> int:
+    return _THREADS
+
+
+def parts(n: int, min_part: int | None = None) -> list[tuple[int, int]]:
+    """[start, end) ranges that split range(n) into at most `threads()` near-equal contiguous parts of
+    at least `min_part` (default `MIN_PART`) items; one part when n is small."""
+    k = max(min(_THREADS, n // max(MIN_PART if min_part is None else min_part, 1)), 1)
+    edges = [n * i // k for i in range(k + 1)]
+    return list(zip(edges[:-1], edges[1:]))
+
+
+def run_parts(func: Callable[..., Any], calls: Sequence[tuple[Any, ...]]) -> list[Any]:
+    """[func(*args) for args in calls], the calls run at once on the pool (the first on this thread)."""
+    if len(calls) <= 1 or _THREADS == 1:
+        return [func(*args) for args in calls]
+    global _POOL, _POOL_PID
+    if _POOL is None or _POOL_PID != os.getpid():  # a forked child has none of the parent's threads
+        _POOL = ThreadPoolExecutor(max_workers=_THREADS - 1, thread_name_prefix="lzbench-jit")
+        _POOL_PID = os.getpid()
+    futures = [_POOL.submit(func, *args) for args in calls[1:]]
+    first = func(*calls[0])
+    return [first, *(f.result() for f in futures)]
+
+
+__all__ = ["ENV", "MIN_PART", "Kernel", "jit_enabled", "kernel", "parts", "run_parts", "set_threads", "threads"]

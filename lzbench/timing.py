@@ -180,11 +180,18 @@ def read_timing_csv(path: str | Path) -> list[FrameTiming]:
 
 
 def fix_threads(threads: int | None) -> int:
-    """Pin torch's intra-op thread count (when torch is installed) and return the count in use."""
+    """Pin torch's intra-op thread count (when torch is installed) and return the count in use; the
+    compiled pipeline kernels (lzbench.jit) get the same count, so every stage of a frame runs on
+    the threads the record names."""
+    from lzbench.jit import set_threads
+
     try:
         import torch
     except ImportError:
-        return int(threads or 1)
-    if threads:
-        torch.set_num_threads(int(threads))
-    return int(torch.get_num_threads())
+        count = int(threads or 1)
+    else:
+        if threads:
+            torch.set_num_threads(int(threads))
+        count = int(torch.get_num_threads())
+    set_threads(count)
+    return count

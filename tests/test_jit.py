@@ -32,6 +32,15 @@ def both(monkeypatch: pytest.MonkeyPatch, fn, *args, **kwargs):
     return out
 
 
+@pytest.fixture(params=[1, 2, 3], ids=lambda n: f"threads={n}")
+def threads(request, monkeypatch):
+    """Run the kernels on 1, 2 and 3 threads, with parts small enough that the test inputs split."""
+    monkeypatch.setattr(jit, "MIN_PART", 1000)
+    jit.set_threads(request.param)
+    yield request.param
+    jit.set_threads(1)
+
+
 def bits(a: np.ndarray) -> np.ndarray:
     a = np.ascontiguousarray(a)
     return a.view({4: np.uint32, 8: np.uint64, 1: np.uint8, 2: np.uint16}[a.dtype.itemsize])
@@ -56,7 +65,7 @@ def test_importing_the_pipeline_does_not_load_numba():
 
 
 @pytest.mark.parametrize("n", [1, 2, 15, 16, 17, 47, 48, 1000, 70_001])
-def test_column_extrema(monkeypatch, n):
+def test_column_extrema(monkeypatch, threads, n):
     rng = np.random.default_rng(n)
     base = rng.standard_normal((n, 3)).astype(np.float32) * 50
     cases = [base]
@@ -104,7 +113,7 @@ CASES = [
 
 
 @pytest.mark.parametrize("case", CASES, ids=lambda c: "-".join(f"{k}={v}" for k, v in c.items()))
-def test_projection_kernel_equals_numpy(monkeypatch, case):
+def test_projection_kernel_equals_numpy(monkeypatch, threads, case):
     xyz, intensity = aerial_cloud(120_000)
     numpy_path, compiled = both(monkeypatch, ortho.project_ortho, xyz, intensity, **case)
     if case.get("scale") == "metric" and case.get("pixel_m"):
@@ -165,7 +174,7 @@ BOXES = [
 
 @pytest.mark.parametrize("compact", [False, True])
 @pytest.mark.parametrize("materials", [True, False])
-def test_crop_kernel_equals_numpy(monkeypatch, compact, materials):
+def test_crop_kernel_equals_numpy(monkeypatch, threads, compact, materials):
     pmap = PointMap(cell=5.0)
     for f in scans(9, materials=materials):
         pmap.add(f, motion_compensate=False)
@@ -189,3 +198,15 @@ def test_crop_kernel_equals_numpy(monkeypatch, compact, materials):
                 np.testing.assert_array_equal(bits(fa), bits(fb))
         taken += len(b)
     assert taken > 10_000
+
+
+def test_parts_split_evenly_and_in_order(monkeypatch):
+    monkeypatch.setattr(jit, "MIN_PART", 10)
+    jit.set_threads(3)
+    try:
+        assert jit.parts(100) == [(0, 33), (33, 66), (66, 100)]
+        assert jit.parts(25) == [(0, 12), (12, 25)]  # two parts of at least 10
+        assert jit.parts(5) == [(0, 5)] and jit.parts(0) == [(0, 0)]
+        assert jit.run_parts(lambda a, b: a * b, [(1, 2), (3, 4), (5, 6)]) == [2, 12, 30]
+    finally:
+        jit.set_threads(1)

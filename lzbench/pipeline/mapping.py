@@ -34,7 +34,7 @@ from typing import cast
 import numpy as np
 
 from lzbench.errors import DataError
-from lzbench.jit import jit_enabled, kernel
+from lzbench.jit import jit_enabled, kernel, parts, run_parts
 from lzbench.types import Frame, PointCloud
 
 MAP_FIELDS = ("intensity", "labels", "materials")
@@ -411,26 +411,33 @@ class PointMap:
         """`crop_box` through the compiled kernels (lzbench.jit): the same pieces in the same order,
         one counting pass over the cut pieces, then one pass writing the local float32 points and
         the fields straight into the crop's arrays. Bit for bit the numpy path's output."""
-        cuts_of = []
-        total = 0
+        # work units in output order: (chunk, its cell rows r0:r1), each chunk's rows split into
+        # contiguous parts of about equal point spans when several threads run (lzbench.jit)
+        units: list[tuple[_Chunk, np.ndarray, np.ndarray]] = []
         for chunk in self._chunks:
             cuts = chunk.starts[np.searchsorted(chunk.cells, bounds.ravel())].reshape(-1, 4)
             if one_column:  # one cell column: its first and last cell are the same
                 cuts[:, 1] = cuts[:, 2] = cuts[:, 3]
-            cuts_of.append(cuts)
-            total += _crop_count_kernel(chunk.x, chunk.y, cuts, edge_row, *box)
+            span = np.cumsum(np.maximum(cuts[:, 3] - cuts[:, 0], 0))
+            ranges = parts(int(span[-1]) if len(span) else 0)
+            rows = [0, *(int(np.searchsorted(span, b, side="left")) + 1 for _, b in ranges[:-1]), len(cuts)]
+            units += [(chunk, cuts[r0:r1], edge_row[r0:r1]) for r0, r1 in zip(rows[:-1], rows[1:]) if r1 > r0]
+        counts = run_parts(_crop_count_kernel, [(c.x, c.y, cuts, edge, *box) for c, cuts, edge in units])
+        offsets = np.concatenate([[0], np.cumsum(counts, dtype=np.int64)])
+        total = int(offsets[-1])
         xyz = np.empty((total, 3), np.float32)
         kw = {k: np.empty(total, _FIELD_DTYPES[k]) for k in names}
         # the kernel's fixed field slots: an absent field is a 0-length array it never touches
         none_f, none_u = np.zeros(0, np.float32), np.zeros(0, np.uint8)
         out_f = [kw.get("intensity", none_f), kw.get("labels", none_u), kw.get("materials", none_u)]
-        off = 0
-        for chunk, cuts in zip(self._chunks, cuts_of):
+        calls = []
+        for (chunk, cuts, edge), off in zip(units, offsets[:-1].tolist()):
             src = [chunk.fields.get(k, d) if k in kw else d for k, d in zip(MAP_FIELDS, (none_f, none_u, none_u))]
-            off = _crop_write_kernel(
-                chunk.x, chunk.y, chunk.z, cuts, edge_row, *box, origin[0], origin[1], origin[2], xyz, off,
-                src[0], out_f[0], src[1], out_f[1], src[2], out_f[2],
+            calls.append(
+                (chunk.x, chunk.y, chunk.z, cuts, edge, *box, origin[0], origin[1], origin[2], xyz, off,
+                 src[0], out_f[0], src[1], out_f[1], src[2], out_f[2])
             )  # fmt: skip
+        run_parts(_crop_write_kernel, calls)
         return PointCloud(xyz, origin=origin, **kw)
 
     def points(self) -> PointCloud:

@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from lzbench.errors import DataError
-from lzbench.jit import jit_enabled, kernel
+from lzbench.jit import jit_enabled, kernel, parts, run_parts
 
 CHANNEL_NAMES = ("range", "x", "y", "z", "intensity")
 WINNERS = ("highest", "nearest", "lowest")
@@ -275,7 +275,12 @@ def column_extrema(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     come back); NaN propagates likewise. float32 input takes `_extrema_kernel` where lzbench.jit is
     on (half the time of the blocked numpy pass)."""
     if xyz.dtype == np.float32 and jit_enabled():
-        return _extrema_kernel(xyz.reshape(-1), 48)
+        flat = xyz.reshape(-1)
+        found = run_parts(_extrema_kernel, [(flat[3 * a : 3 * b], 48) for a, b in parts(len(xyz))])
+        lo, hi = found[0]
+        for part_lo, part_hi in found[1:]:  # np.minimum / maximum keep a NaN, as the kernel does
+            lo, hi = np.minimum(lo, part_lo), np.maximum(hi, part_hi)
+        return lo, hi
     n0 = len(xyz) - len(xyz) % _LANES
     lo, hi = xyz[n0:].min(axis=0, initial=np.inf), xyz[n0:].max(axis=0, initial=-np.inf)
     if n0:
@@ -499,7 +504,7 @@ def _metric_slots(
 
 
 @kernel
-def _slots_kernel(xyz, bits, metric, lo, ext, scale, mid, h, w, mode, slot, best, best_key):  # pragma: no cover
+def _slots_kernel(xyz, bits, start, metric, lo, ext, scale, mid, h, w, mode, slot, best, best_key):  # pragma: no cover
     """`_minmax_slots` / `_metric_slots` as one compiled loop over the points (lzbench.jit).
 
     Pixels, per axis a (x, then y), with float32 parameters: metric ``t = (v - lo[a]) * scale[a] +
@@ -515,7 +520,8 @@ def _slots_kernel(xyz, bits, metric, lo, ext, scale, mid, h, w, mode, slot, best
     (-0.0 as +0.0, the low 31 bits of negatives flipped) in the high word and the point index
     (reversed for a minimum) in the low word, one branch-free max (min) per point. mode 2 (nearest):
     the squared range (x^2 + y^2) + z^2 in float32 against `best_key`, `<=` keeping the later point,
-    the index in `best`. Returns the outside count."""
+    the index in `best`. `xyz` may be a part of the cloud: point i is point `start + i` of the whole
+    (the index that is packed and stored). Returns the outside count."""
     n_pix = h * w
     fw, fh = np.float32(w), np.float32(h)
     zero = np.float32(0.0)
@@ -537,12 +543,13 @@ def _slots_kernel(xyz, bits, metric, lo, ext, scale, mid, h, w, mode, slot, best
             ty = ((y - lo1) / e1) * s1
             s = (np.int64(ty) + i1) * w + np.int64(tx) + i0
         slot[i] = s
+        g = start + i
         if mode == 2:
             z = xyz[i, 2]
             key = x * x + y * y + z * z
             if key <= best_key[s]:
                 best_key[s] = key
-                best[s] = i
+                best[s] = g
             continue
         b = np.int64(bits[i, 2])
         if b == -2147483648:  # -0.0
@@ -550,11 +557,11 @@ def _slots_kernel(xyz, bits, metric, lo, ext, scale, mid, h, w, mode, slot, best
         elif b < 0:
             b ^= 0x7FFFFFFF
         if mode == 0:
-            packed = (b << 32) | i
+            packed = (b << 32) | g
             old = best[s]
             best[s] = packed if packed > old else old
         else:
-            packed = (b << 32) | (4294967295 - i)
+            packed = (b << 32) | (4294967295 - g)
             old = best[s]
             best[s] = packed if packed < old else old
     return outside
@@ -566,19 +573,38 @@ _JIT_MODES = {"highest": 0, "lowest": 1, "nearest": 2}
 def _jit_slots(
     xyz: np.ndarray, metric: bool, params: np.ndarray, h: int, w: int, winner: str
 ) -> tuple[np.ndarray, np.ndarray, int]:
-    """(slot, winners, outside) from `_slots_kernel`; `params` (4, 2) float32: lo, ext, scale, mid."""
+    """(slot, winners, outside) from `_slots_kernel`; `params` (4, 2) float32: lo, ext, scale, mid.
+
+    With several threads (lzbench.jit) each contiguous part of the points fills its own pixel
+    table, and the tables are merged in part order: the packed keys by max (min), the nearest keys
+    by `<=` (a later part wins a tie, as a later point does), so the winners are those of one pass."""
     slot = np.empty(len(xyz), np.int64)
     lo, ext, scale, mid = (np.ascontiguousarray(p) for p in params)
     info = np.iinfo(np.int64)
     mode = _JIT_MODES[winner]
-    if mode == 2:
-        best = np.full(h * w + 1, -1, np.int64)
-        best_key = np.full(h * w + 1, np.inf, np.float32)
-    else:
-        best = np.full(h * w + 1, info.min if mode == 0 else info.max, np.int64)
-        best_key = np.zeros(1, np.float32)
     bits = xyz.view(np.int32)
-    outside = _slots_kernel(xyz, bits, metric, lo, ext, scale, mid, h, w, mode, slot, best, best_key)
+    ranges = parts(len(xyz))
+    tables = []
+    for _ in ranges:
+        if mode == 2:
+            tables.append((np.full(h * w + 1, -1, np.int64), np.full(h * w + 1, np.inf, np.float32)))
+        else:
+            tables.append((np.full(h * w + 1, info.min if mode == 0 else info.max, np.int64), np.zeros(1, np.float32)))
+    calls = [
+        (xyz[a:b], bits[a:b], a, metric, lo, ext, scale, mid, h, w, mode, slot[a:b], best, key)
+        for (a, b), (best, key) in zip(ranges, tables)
+    ]
+    outside = sum(run_parts(_slots_kernel, calls))
+    best, best_key = tables[0]
+    for other, other_key in tables[1:]:
+        if mode == 0:
+            np.maximum(best, other, out=best)
+        elif mode == 1:
+            np.minimum(best, other, out=best)
+        else:
+            later = other_key <= best_key
+            best[later] = other[later]
+            best_key[later] = other_key[later]
     best = best[:-1]
     if mode == 0:
         idx = np.where(best == info.min, -1, best & 0xFFFFFFFF)

@@ -15,6 +15,13 @@ paradise scene).
 
 All rays of a batch advance together; finished rays are dropped from the working arrays once a fifth
 of them are. Large batches (1e5 rays and more) amortise numpy's per-call overhead.
+
+Where numba is available (lzbench.jit) `cast` runs `_cast_kernel` instead: the same walk one ray at
+a time, each to its own end, with the clip, the float32 steps and the float64 cell test written out
+as scalar operations in the numpy code's order (no fast-math), so its hits are the numpy path's bit
+for bit, and so is every generated dataset (tests/test_raycast_jit.py). One pass over the rays
+replaces a few dozen numpy calls per iteration: about 3x less CPU time on the benchmark's VLP-16
+batch. The numpy code stays as the reference and the fallback (LZBENCH_JIT=0).
 """
 
 from __future__ import annotations
@@ -23,6 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
+
+from lzbench.jit import jit_enabled, kernel
 
 
 @dataclass
@@ -96,9 +105,13 @@ class Heightfield:
         exact cell test runs in float64 from the original rays, so hits are exact to float64 rounding."""
         o = np.asarray(origin, np.float64)
         d = np.asarray(direction, np.float64)
+        if o.ndim != 2 or o.shape[1] != 3 or d.shape != o.shape:
+            raise ValueError(f"cast needs origins and directions of one shape (N, 3), got {o.shape} and {d.shape}")
         n = len(o)
         t_hit = np.full(n, np.inf)
         tmax_all = np.broadcast_to(np.asarray(t_max, np.float64), (n,))
+        if jit_enabled():
+            return self._cast_jit(o, d, tmax_all, t_hit, max_iterations)
         # Rays above the highest surface that do not descend never hit (half of a spinning VLP-16's);
         # drop them before anything else. The rest go to contiguous (3, M) coordinate rows, since
         # numpy is slow on the strided columns of an (N, 3) array.
@@ -204,6 +217,34 @@ class Heightfield:
                     alive = np.ones(len(rows), bool)
         return Hits(t=t_hit, iterations=it, ray_steps=ray_steps)
 
+    def _cast_jit(
+        self, o: np.ndarray, d: np.ndarray, tmax_all: np.ndarray, t_hit: np.ndarray, max_iterations: int
+    ) -> Hits:
+        """`cast` as one compiled loop over the rays (`_cast_kernel`), bit for bit the same: the
+        hits (into `t_hit`, all inf), and the iteration and step counts the batched walk would have
+        taken (`_batch_counts`)."""
+        n = len(o)
+        limit = max(int(max_iterations), 0)
+        done_at = np.empty(n, np.int32)
+        if n:
+            _cast_kernel(
+                np.ascontiguousarray(o),
+                np.ascontiguousarray(d),
+                tmax_all,
+                self.hflat,
+                self.nx,
+                self.ny,
+                self.res,
+                self.zmax,
+                self.bounds,
+                self.radii,
+                limit,
+                t_hit,
+                done_at,
+            )
+        it, ray_steps = _batch_counts(done_at[done_at >= 0], limit)
+        return Hits(t=t_hit, iterations=it, ray_steps=ray_steps)
+
     def _cell_root(self, od: np.ndarray, t: np.ndarray, t_left: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """od: (8, M) float64 rays in cell units (see `cast`); t, t_left: (M,) float64 metres.
 
@@ -281,6 +322,171 @@ class Heightfield:
         h = self.h
         c = np.stack([h[i, j], h[i, j + 1], h[i + 1, j], h[i + 1, j + 1]])
         return c.max(axis=0) - c.min(axis=0)
+
+
+def _batch_counts(done_at: np.ndarray, max_iterations: int) -> tuple[int, int]:
+    """(iterations, ray_steps) of the batched walk in `Heightfield.cast` from the iteration at
+    which each walking ray finished (1-based; 0 for one still walking at `max_iterations`). The
+    batch runs until every ray is done, and each iteration counts the rays in its working arrays:
+    finished ones too, until a compaction drops them (once the live rays fall below 0.8 of them)."""
+    m = len(done_at)
+    if m == 0:
+        return 0, 0
+    iterations = max_iterations if np.any(done_at == 0) else int(done_at.max())
+    finished = np.bincount(done_at, minlength=iterations + 1)
+    rows = n_alive = m
+    ray_steps = 0
+    for it in range(1, iterations + 1):
+        ray_steps += rows
+        n_done = int(finished[it])
+        if n_done:
+            n_alive -= n_done
+            if n_alive < 0.8 * rows:
+                rows = n_alive
+    return iterations, ray_steps
+
+
+@kernel
+def _cast_kernel(  # pragma: no cover
+    o, d, tmax_all, hflat, nx, ny, res, zmax, bounds, radius, max_iterations, t_hit, done_at
+):
+    """`Heightfield.cast` one ray at a time, each to its end (lzbench.jit): the same float64 clip,
+    float32 walk and float64 cell test in the same order of operations, so every hit is the same
+    bit for bit. numpy's semantics are written out where a plain comparison differs: np.minimum /
+    np.maximum give NaN when either side is NaN, np.fmin ignores a NaN side, and a float cast to an
+    int out of range (NaN too) gives the most negative int, which the clip takes to 0.
+
+    Writes t_hit (metres; left as it is, inf, on a miss) and done_at: the 1-based iteration at
+    which a walking ray finished, 0 if it was still walking after max_iterations, -1 for a ray
+    culled before the walk."""
+    levels = radius.shape[0]
+    width = nx - 1
+    cx_hi, cy_hi = nx - 2, ny - 2
+    size_x, size_y = (nx - 1) * res, (ny - 1) * res
+    inv_res = 1.0 / res
+    tol = np.float32(1e-4 * inv_res)
+    big = np.float32(1e30)
+    for r in range(o.shape[0]):
+        done_at[r] = -1
+        ox64, oy64, oz64 = o[r, 0], o[r, 1], o[r, 2]
+        dx64, dy64, dz = d[r, 0], d[r, 1], d[r, 2]
+        if not (dz < 0 or oz64 <= zmax):
+            continue  # above the highest surface and not descending
+        t_lim = tmax_all[r]
+        # clip to the grid's box [0, size_x] x [0, size_y] x [-inf, zmax]
+        t0 = 0.0
+        for axis in range(2):
+            oa = ox64 if axis == 0 else oy64
+            da = dx64 if axis == 0 else dy64
+            hi = size_x if axis == 0 else size_y
+            if da == 0:
+                inside = oa >= 0 and oa <= hi
+                lo_t = -np.inf if inside else np.inf
+                hi_t = np.inf if inside else -np.inf
+            else:
+                inv = 1.0 / da
+                ta = (0.0 - oa) * inv
+                tb = (hi - oa) * inv
+                lo_t = ta if (ta <= tb or ta != ta) else tb
+                hi_t = ta if (ta >= tb or ta != ta) else tb
+            t0 = t0 if (t0 >= lo_t or t0 != t0) else lo_t
+            t_lim = t_lim if (t_lim <= hi_t or t_lim != t_lim) else hi_t
+        if oz64 > zmax:
+            t_top = (oz64 - zmax) / -dz
+            t0 = t0 if (t0 >= t_top or t0 != t0) else t_top
+        if not t0 <= t_lim:
+            continue
+        done_at[r] = 0
+        # the float64 ray in cell units for the exact test, and the float32 walk's state
+        u0, v0, a, b = ox64 * inv_res, oy64 * inv_res, dx64 * inv_res, dy64 * inv_res
+        inv_a, inv_b = res / abs(dx64), res / abs(dy64)
+        dxy = max(abs(dx64), abs(dy64))  # NaN-free: NaN x / y directions were clipped away
+        sh = np.float32((1.0 - 1e-5) / dxy) if dxy > 0 else big
+        inv_down = np.float32(1.0 / -dz) if dz < 0 else big
+        t = np.float32(t0 * inv_res)
+        t_end = np.float32(t_lim * inv_res)
+        ox, oy, oz = np.float32(ox64 * inv_res), np.float32(oy64 * inv_res), np.float32(oz64 * inv_res)
+        dx, dy, dz32 = np.float32(dx64), np.float32(dy64), np.float32(dz)
+        k = 0
+        while k < max_iterations:
+            k += 1
+            # the cell under the ray: float32 -> int32, clipped to the grid
+            px = ox + t * dx
+            py = oy + t * dy
+            ix = min(int(px), cx_hi) if (px > -1.0 and px < 2147483648.0) else 0
+            iy = min(int(py), cy_hi) if (py > -1.0 and py < 2147483648.0) else 0
+            cell = iy * width + ix
+            z = oz + t * dz32
+            z = z - tol
+            c = z - bounds[cell, 0]  # clearance above each bound, less tol
+            fine = c <= tol
+            c = c * inv_down
+            w = radius[0] * sh
+            best = c if (c <= w or c != c) else w
+            for lv in range(1, levels):
+                c = (z - bounds[cell, lv]) * inv_down
+                w = radius[lv] * sh
+                step = c if (c <= w or c != c) else w
+                best = best if (best >= step or best != best) else step
+            if not fine:
+                t = t + best
+            else:
+                # the exact test in this cell (Heightfield._cell_root), float64 and in metres
+                tf = np.float64(t) * res
+                u = u0 + tf * a
+                v = v0 + tf * b
+                j = min(int(u), nx - 2) if (u > -1.0 and u < 9223372036854775808.0) else 0
+                i = min(int(v), ny - 2) if (v > -1.0 and v < 9223372036854775808.0) else 0
+                fu = u - j
+                fv = v - i
+                base = i * nx + j
+                h00, h10 = hflat[base], hflat[base + 1]
+                h01, h11 = hflat[base + nx], hflat[base + nx + 1]
+                e = h10 - h00
+                g = h01 - h00
+                q = h11 - h10 - g
+                su = q * fv + e
+                sv = q * fu + g
+                cc = oz64 + tf * dz
+                cc = cc - (h00 + fu * su + g * fv)
+                bb = dz - (su * a + sv * b)
+                aa = q * a
+                aa = aa * -b
+                tu = ((1 - fu) if a > 0 else fu) * inv_a
+                tv = ((1 - fv) if b > 0 else fv) * inv_b
+                # np.fmin twice (a NaN side is ignored), then np.maximum with 0 (NaN stays)
+                tau_out = tv if tu != tu else (tu if (tv != tv or tu <= tv) else tv)
+                t_left = t_lim - tf
+                if tau_out != tau_out or t_left < tau_out:
+                    tau_out = t_left
+                tau_out = tau_out if (tau_out >= 0.0 or tau_out != tau_out) else 0.0
+                disc = bb * bb - 4 * aa * cc
+                qq = np.sqrt(disc if (disc >= 0.0 or disc != disc) else 0.0)
+                qq = np.copysign(qq, bb)
+                qq = qq + bb
+                qq = qq * -0.5
+                r1 = qq / aa
+                r2 = cc / qq
+                if not r1 >= 0:
+                    r1 = np.inf
+                if not r2 >= 0:
+                    r2 = np.inf
+                root = r1 if r1 <= r2 else r2
+                if disc < 0:
+                    root = np.inf
+                if cc <= 0:
+                    root = 0.0
+                if root > tau_out:
+                    root = np.inf
+                if root < np.inf:
+                    t_hit[r] = tf + root
+                    done_at[r] = k
+                    break
+                # step just past the cell's exit (relative nudge: float32 t must actually move)
+                t = np.float32(((tf + tau_out) * (1 + 1e-6) + 1e-5) * inv_res)
+            if t > t_end:
+                done_at[r] = k
+                break
 
 
 def brute_force_cast(
