@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from lzbench.errors import DataError
-from lzbench.jit import jit_enabled, kernel, parts, run_parts
+from lzbench.jit import MIN_PART, jit_enabled, kernel, parts, run_parts
 
 CHANNEL_NAMES = ("range", "x", "y", "z", "intensity")
 WINNERS = ("highest", "nearest", "lowest")
@@ -95,7 +95,7 @@ class OrthoProjection:
         self.channels = tuple(channels)
         self.xyz = xyz
         self.pixel_m, self.bounds = pixel_m, bounds
-        self.slot = slot  # (N,) int64 flat pixel py * W + px, H * W for points outside
+        self.slot = slot  # (N,) int64 (int32 from the compiled kernel) flat pixel py * W + px, H * W outside
         self.outside = outside  # how many points fell outside a metric image
 
     def __repr__(self) -> str:
@@ -110,7 +110,7 @@ class OrthoProjection:
     def _pixels_from_slot(self) -> None:
         assert self.slot is not None  # only called when px / py were left out, so slot was given
         w = self.mask.shape[1]
-        py, px = np.divmod(self.slot, w)
+        py, px = np.divmod(self.slot.astype(np.int64, copy=False), w)
         if self.outside:
             out = self.slot >= self.mask.size
             px[out] = -1
@@ -578,7 +578,8 @@ def _jit_slots(
     With several threads (lzbench.jit) each contiguous part of the points fills its own pixel
     table, and the tables are merged in part order: the packed keys by max (min), the nearest keys
     by `<=` (a later part wins a tie, as a later point does), so the winners are those of one pass."""
-    slot = np.empty(len(xyz), np.int64)
+    # int32 slots where they fit: half the bytes the projection writes and the back-projection reads
+    slot = np.empty(len(xyz), np.int32 if h * w < 1 << 31 else np.int64)
     lo, ext, scale, mid = (np.ascontiguousarray(p) for p in params)
     info = np.iinfo(np.int64)
     mode = _JIT_MODES[winner]
@@ -794,7 +795,18 @@ def backproject_ortho(pixel_labels: np.ndarray, proj: OrthoProjection) -> np.nda
     flat = pixel_labels.reshape(-1)
     if proj.outside or (slot is not proj.slot and proj.px.size and proj.px.min() < 0):
         flat = np.append(flat, np.zeros(1, flat.dtype))  # the outside slot back-projects to 0
+    if jit_enabled() and len(slot) >= MIN_PART:  # one gather, split over the kernels' threads
+        out = np.empty(len(slot), flat.dtype)
+        run_parts(_gather_kernel, [(flat, slot[a:b], out[a:b]) for a, b in parts(len(slot))])
+        return out
     return flat.take(slot)
+
+
+@kernel
+def _gather_kernel(table, index, out):  # pragma: no cover - compiled (lzbench.jit)
+    """out[i] = table[index[i]], i.e. ``table.take(index)`` for indices known to be in range."""
+    for i in range(index.shape[0]):
+        out[i] = table[index[i]]
 
 
 def normalise(image: np.ndarray, mask: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
