@@ -1,151 +1,118 @@
-"""Before / after, in one process, of the quick-scale map-to-tensor path and of the heuristic.
+"""The quick-scale map-to-tensor path and the heuristic, numpy against the compiled kernels, in one process.
 
-    LZBENCH_CACHE=... .venv/bin/python docs/perf/pipeline_bench.py [--dataset holyrood-paradise-sim] [--rounds 5]
+    LZBENCH_CACHE=... .venv/bin/python docs/perf/pipeline_bench.py [--dataset holyrood-paradise-sim]
+        [--rounds 5] [--threads 1,2]
 
 On the validation crops of a simulated preset at quick scale (Algorithm 1, as `lzbench run` sees
-them), interleaved per crop so both sides see the same machine load:
+them), interleaved per crop so every variant sees the same machine load:
 
+* the Algorithm-1 crop (`PointMap.crop_box`) at each crop's centre, from the stream map it was cut from;
 * cenet-ortho's projection at quick width (metric, 128 x 128, 100/128 m pixels) + normalisation +
-  back-projection: the general path (what ran before the fused metric pass; forced here by extrema
-  that hold NaN) against the fused pass. Images, pixel maps and labels are checked bit-identical.
-* scherer's per-crop work (cell statistics with the plane fits, rules, labels): the two-pass
-  whole-cloud bincount formulation that ran before (copied below) against the blocked moment pass.
-  Labels are checked identical.
-* the Algorithm-1 crop itself (`PointMap.crop_box`) at the same centres, from the compacted map.
+  back-projection of a label image;
+* scherer's per-crop work (cell statistics with the plane fits, rules, labels).
 
-Prints min / median over crops x rounds of CPU time (thread_time) and wall time, in ns per point,
-and M points / s from the min. The figures in docs/perf/pipeline.md come from this script.
+Variants: "numpy" (LZBENCH_JIT=0, the reference) and "jit xN" (the compiled kernels on N threads,
+lzbench.jit). Crops, images, pixel maps and labels are checked bit-identical to numpy's on every crop
+and round. Prints min / median over crops x rounds of wall time (perf_counter; the kernels' threads
+are not in the main thread's CPU time) and of main-thread CPU time, in ns per point, and M points/s
+from the median wall time; then the pipeline sum (crop + projection + back-projection). The
+figures in docs/perf/pipeline.md come from this script.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
+from lzbench import jit
 from lzbench.pipeline import ortho, splits
 from lzbench.registry import create_dataset, create_method
 from lzbench.scales import get_scale
 
 
-def old_cell_statistics(xyz: np.ndarray, cell: float = 3.0) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """scherer's statistics before the blocked pass (dense grid path), for the comparison."""
-    cols = [np.ascontiguousarray(np.asarray(xyz, np.float64)[:, i]) for i in range(3)]
-    ix = np.floor((cols[0] - cols[0].min()) / cell).astype(np.int64)
-    iy = np.floor((cols[1] - cols[1].min()) / cell).astype(np.int64)
-    nx = int(ix.max()) + 1
-    flat = iy * nx + ix
-    occupied = np.bincount(flat, minlength=nx * (int(iy.max()) + 1)) > 0
-    flat = (np.cumsum(occupied) - 1)[flat]
-    size = int(flat.max()) + 1
-    n = np.bincount(flat, minlength=size).astype(np.float64)
-    dx, dy, dz = (c - (np.bincount(flat, c, size) / n)[flat] for c in cols)
-    sxx, syy, sxy = (np.bincount(flat, w, size) for w in (dx * dx, dy * dy, dx * dy))
-    sxz, syz, szz = (np.bincount(flat, w, size) for w in (dx * dz, dy * dz, dz * dz))
-    det = sxx * syy - sxy * sxy
-    full_rank = (sxx + syy > 0) & (det > 1e-10 * np.square(sxx + syy))
-    fit_ok = full_rank & (n > 3)
-    safe_det = np.where(full_rank, det, 1.0)
-    a = np.where(full_rank, (syy * sxz - sxy * syz) / safe_det, 0.0)
-    b = np.where(full_rank, (sxx * syz - sxy * sxz) / safe_det, 0.0)
-    ssr = np.maximum(szz - a * sxz - b * syz, 0.0)
-    stats = {
-        "n": n,
-        "std_z": np.sqrt(szz / n),
-        "fit_ok": fit_ok,
-        "residual": np.where(fit_ok, ssr, np.inf),
-        "slope_deg": np.where(fit_ok, np.degrees(np.arctan(np.hypot(a, b))), 90.0),
-    }
-    return flat, stats
-
-
-def old_scherer_labels(method: Any, xyz: np.ndarray) -> np.ndarray:
-    flat, s = old_cell_statistics(xyz, method.cell)
-    t = method.thresholds
-    passed = (
-        (s["n"] > t.n_min)
-        & (s["std_z"] < t.sigma_max)
-        & s["fit_ok"]
-        & (s["residual"] < t.rho_max)
-        & (s["slope_deg"] < t.theta_max_deg)
-    )
-    return np.where(passed, 1, 2).astype(np.uint8)[flat]
-
-
-def new_scherer(method: Any, cloud: Any) -> np.ndarray:
-    inputs = method.prepare(cloud)
-    return method.finish(method.forward(inputs), inputs, cloud)
-
-
 def timed(fn: Callable[..., Any], *args: Any) -> tuple[Any, float, float]:
     c0, w0 = time.thread_time(), time.perf_counter()
     out = fn(*args)
-    return out, time.thread_time() - c0, time.perf_counter() - w0
-
-
-def report(name: str, points: list[int], cpu: list[float], wall: list[float]) -> float:
-    p = np.asarray(points, float)
-    c, w = np.asarray(cpu) / p * 1e9, np.asarray(wall) / p * 1e9
-    print(
-        f"{name:44s} cpu ns/pt min {c.min():6.1f} med {np.median(c):6.1f} | wall ns/pt min {w.min():6.1f} "
-        f"med {np.median(w):6.1f} | {1e3 / c.min():6.1f} M pts/s (cpu, min)"
-    )
-    return float(np.median(c))
+    return out, time.perf_counter() - w0, time.thread_time() - c0
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--dataset", default="holyrood-paradise-sim")
     ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--threads", default="1,2", help="comma-separated thread counts of the compiled variants")
     args = ap.parse_args()
     ds = create_dataset(args.dataset, scale="quick", seed=0)
     crops = splits.map_crops(ds, "val", get_scale("quick"), 0)
-    maps = {k[-1]: m for k, m in splits._MAPS.items() if k[1] == "val"}  # the compacted stream maps
+    maps = {k[-1]: m for k, m in splits._MAPS.items() if k[1] == "val"}  # the stream maps, as cut from
     scherer = create_method("scherer", scale="quick", preset="holyrood-paradise", tune=False)
     labels_img = np.random.default_rng(0).integers(1, 3, (128, 128)).astype(np.uint8)
     kw = dict(size=128, scale="metric", pixel_m=100.0 / 128)
-    nan3 = np.full(3, np.nan, np.float32)
-    real_extrema = ortho.column_extrema
-    rows: dict[str, tuple[list[int], list[float], list[float]]] = {}
+    variants = [("numpy", "0", 1)] + [(f"jit x{t}", "1", int(t)) for t in args.threads.split(",")]
+    # (variant, step) -> (points, wall, cpu) lists
+    rows: dict[tuple[str, str], tuple[list[int], list[float], list[float]]] = {}
 
-    def add(name: str, n: int, c: float, w: float) -> None:
-        r = rows.setdefault(name, ([], [], []))
+    def add(variant: str, step: str, n: int, wall: float, cpu: float) -> None:
+        r = rows.setdefault((variant, step), ([], [], []))
         r[0].append(n)
-        r[1].append(c)
-        r[2].append(w)
+        r[1].append(wall)
+        r[2].append(cpu)
 
-    def ortho_pipeline(xyz: np.ndarray, inten: np.ndarray) -> tuple[Any, np.ndarray, np.ndarray]:
+    def ortho_pipeline(xyz: np.ndarray, inten: np.ndarray) -> tuple[Any, np.ndarray]:
         proj = ortho.project_ortho(xyz, inten, **kw)
-        image = ortho.normalise(proj.image, proj.mask, ortho.KITTI_MEAN, ortho.KITTI_STD)
-        return proj, image, ortho.backproject_ortho(labels_img, proj)
+        return proj, ortho.normalise(proj.image, proj.mask, ortho.KITTI_MEAN, ortho.KITTI_STD)
+
+    def scherer_crop(cloud: Any) -> np.ndarray:
+        inputs = scherer.prepare(cloud)
+        return scherer.finish(scherer.forward(inputs), inputs, cloud)
 
     print(f"{args.dataset}: {len(crops)} quick validation crops, {np.mean([len(c.cloud) for c in crops]):,.0f} pts avg")
+    for _name, flag, threads in variants:  # compile and warm every variant first
+        os.environ[jit.ENV], _ = flag, jit.set_threads(threads)
+        cut = maps[crops[0].sequence].crop_box(crops[0].cloud.origin[:2])
+        ortho.backproject_ortho(labels_img, ortho_pipeline(cut.xyz, cut.intensity)[0])
+        scherer_crop(cut)
     for _ in range(args.rounds):
         for crop in crops:
-            xyz, inten, n = crop.cloud.xyz, crop.cloud.intensity, len(crop.cloud)
-            ortho.column_extrema = lambda a: (nan3, nan3)  # the general path: what ran before
-            (p0, i0, l0), c, w = timed(ortho_pipeline, xyz, inten)
-            ortho.column_extrema = real_extrema
-            add("ortho quick: project+normalise+backproject OLD", n, c, w)
-            (p1, i1, l1), c, w = timed(ortho_pipeline, xyz, inten)
-            add("ortho quick: project+normalise+backproject NEW", n, c, w)
-            assert np.array_equal(i0.view(np.uint32), i1.view(np.uint32)) and np.array_equal(l0, l1)
-            assert np.array_equal(p0.idx, p1.idx) and np.array_equal(p0.slot, p1.slot)
-            old, c, w = timed(old_scherer_labels, scherer, xyz)
-            add("scherer per crop (stats+rules+labels) OLD", n, c, w)
-            new, c, w = timed(new_scherer, scherer, crop.cloud)
-            add("scherer per crop (stats+rules+labels) NEW", n, c, w)
-            assert np.array_equal(old, new)
-            pmap = maps[crop.sequence]
-            cut, c, w = timed(pmap.crop_box, crop.cloud.origin[:2])
-            add("Algorithm-1 crop (crop_box, compacted map)", len(cut), c, w)
-    med = {k: report(k, *v) for k, v in rows.items()}
-    for what in ("ortho quick: project+normalise+backproject", "scherer per crop (stats+rules+labels)"):
-        print(f"speed-up {what}: {med[what + ' OLD'] / med[what + ' NEW']:.2f}x (median cpu)")
-    print("images, pixel maps, labels: bit-identical on every crop and round")
+            ref: dict[str, Any] = {}
+            for name, flag, threads in variants:
+                os.environ[jit.ENV], _ = flag, jit.set_threads(threads)
+                pmap = maps[crop.sequence]
+                cut, w, c = timed(pmap.crop_box, crop.cloud.origin[:2])
+                n = len(cut)
+                add(name, "crop", n, w, c)
+                (proj, image), w, c = timed(ortho_pipeline, cut.xyz, cut.intensity)
+                add(name, "projection + normalisation", n, w, c)
+                labels, w, c = timed(ortho.backproject_ortho, labels_img, proj)
+                add(name, "back-projection", n, w, c)
+                sl, w, c = timed(scherer_crop, cut)
+                add(name, "scherer per crop", n, w, c)
+                got = {"xyz": cut.xyz, "labels": cut.labels, "image": image, "idx": proj.idx, "ol": labels, "sl": sl}
+                if not ref:
+                    ref = got
+                for k, v in got.items():  # bit for bit against numpy's
+                    assert np.array_equal(np.asarray(v).view(np.uint8), np.asarray(ref[k]).view(np.uint8)), (name, k)
+    os.environ[jit.ENV] = "1"
+    print(f"{'variant':10s} {'step':28s} {'wall ns/pt min':>14s} {'median':>7s} {'cpu ns/pt min':>14s} {'M pts/s':>8s}")
+    for (variant, step), (pts, wall, cpu) in rows.items():
+        p = np.asarray(pts, float)
+        w, c = np.asarray(wall) / p * 1e9, np.asarray(cpu) / p * 1e9
+        print(f"{variant:10s} {step:28s} {w.min():14.2f} {np.median(w):7.2f} {c.min():14.2f} {1e3 / np.median(w):8.1f}")
+    for variant, _, _ in variants:
+        per_crop = sum(
+            np.asarray(rows[(variant, s)][1]) for s in ("crop", "projection + normalisation", "back-projection")
+        )
+        pts = np.asarray(rows[(variant, "crop")][0], float)
+        print(
+            f"{variant:10s} pipeline (crop+proj+back): median {np.median(per_crop / pts) * 1e9:.2f} ns/pt, "
+            f"{pts.sum() / per_crop.sum() / 1e6:.1f} M pts/s over all frames"
+        )
+    print("crops, images, pixel maps and labels: bit-identical to numpy's on every crop and round")
 
 
 if __name__ == "__main__":
