@@ -8,7 +8,10 @@ A 570k-point 100 x 100 m crop, as quick scale's holyrood-paradise-sim crops hold
   back-projection (goal with the crop: >= 100 M pts/s);
 * scherer end to end: cell statistics (plane fits), rules, labels (goal >= 20 M pts/s/core);
 * the Algorithm-1 crop of that many points from a map.
-Each test records Mpts_per_s from the best round in extra_info.
+Each test runs three ways (`kernels`): the numpy reference (LZBENCH_JIT=0) and the compiled
+kernels (lzbench.jit) on one and two threads; it records Mpts_per_s from the best round in
+extra_info. With two threads, time with the default wall-clock timer (process_time would add the
+second thread's CPU time).
 """
 
 from __future__ import annotations
@@ -22,6 +25,16 @@ from lzbench.pipeline.ortho import KITTI_MEAN, KITTI_STD, backproject_ortho, nor
 from lzbench.types import PointCloud
 
 N = 570_000
+
+
+@pytest.fixture(params=["numpy", "jit-x1", "jit-x2"])
+def kernels(request, monkeypatch):
+    from lzbench import jit
+
+    monkeypatch.setenv(jit.ENV, "0" if request.param == "numpy" else "1")
+    jit.set_threads(2 if request.param == "jit-x2" else 1)
+    yield request.param
+    jit.set_threads(1)
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +51,7 @@ def _rate(benchmark, points: int) -> None:
         benchmark.extra_info["Mpts_per_s"] = points / benchmark.stats.stats.min / 1e6
 
 
-def test_quick_ortho_project_normalise_backproject(benchmark, quick_crop):
+def test_quick_ortho_project_normalise_backproject(benchmark, quick_crop, kernels):
     labels = np.ones((128, 128), np.uint8)
 
     def pipeline() -> np.ndarray:
@@ -50,7 +63,7 @@ def test_quick_ortho_project_normalise_backproject(benchmark, quick_crop):
     _rate(benchmark, N)
 
 
-def test_scherer_end_to_end(benchmark, quick_crop):
+def test_scherer_end_to_end(benchmark, quick_crop, kernels):
     method = Scherer(preset="holyrood-paradise", tune=False)
 
     def run() -> np.ndarray:
@@ -62,7 +75,7 @@ def test_scherer_end_to_end(benchmark, quick_crop):
     _rate(benchmark, N)
 
 
-def test_crop_of_a_quick_sized_box(benchmark):
+def test_crop_of_a_quick_sized_box(benchmark, kernels):
     """A compacted map holding 57 points/m^2 over 300 x 300 m: one 100 m box holds ~570k points."""
     rng = np.random.default_rng(2)
     n = 9 * N
