@@ -31,6 +31,8 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, TypeVar
 
+import numpy as np
+
 F = TypeVar("F", bound=Callable[..., Any])
 
 ENV = "LZBENCH_JIT"
@@ -58,7 +60,11 @@ class Kernel:
     def __call__(self, *args: Any) -> Any:
         if self._compiled is None:
             import numba
+            from numba.core import config as numba_config
 
+            # LLVM's SLP vectoriser packs independent scalar operations into vector ones (off in numba
+            # by default): element-wise IEEE, so the same bits; about a quarter off scherer's kernel
+            numba_config.SLP_VECTORIZE = 1  # type: ignore[attr-defined]
             self._compiled = numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")(self.py)
         return self._compiled(*args)
 
@@ -111,4 +117,20 @@ def run_parts(func: Callable[..., Any], calls: Sequence[tuple[Any, ...]]) -> lis
     return [first, *(f.result() for f in futures)]
 
 
-__all__ = ["ENV", "MIN_PART", "Kernel", "jit_enabled", "kernel", "parts", "run_parts", "set_threads", "threads"]
+@kernel
+def _gather_kernel(table, index, out):  # pragma: no cover - compiled
+    for i in range(index.shape[0]):
+        out[i] = table[index[i]]
+
+
+def take(table: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """``table.take(index)`` of a 1-D table, for indices known to lie in range (no check): one gather
+    split over the kernels' threads where they are on, numpy's take otherwise or for short input."""
+    if not jit_enabled() or len(index) < MIN_PART:
+        return table.take(index)
+    out = np.empty(len(index), table.dtype)
+    run_parts(_gather_kernel, [(table, index[a:b], out[a:b]) for a, b in parts(len(index))])
+    return out
+
+
+__all__ = ["ENV", "MIN_PART", "Kernel", "jit_enabled", "kernel", "parts", "run_parts", "set_threads", "take", "threads"]

@@ -29,21 +29,34 @@ are accepted too). Options n_min, sigma_max, rho_max, theta_max_deg override sin
 fine-tuned"): per-cell statistics are computed once, every cell is reduced to the first index at
 which it passes each rule on a threshold grid, and one 4-D histogram of ground-truth LZ / non-LZ
 points per index tuple, cumulated along the four axes, gives the confusion of every threshold
-combination at once; the best training mIoU wins. tune=False keeps the preset. Fully vectorised:
-per-cell moment sums in one blocked pass (ten np.bincount reductions per cache-sized block of
-points, moments taken about each cell's corner so the raw sums lose almost nothing) and
-closed-form plane fits, no loop over cells or points. The labels are those of the former two-pass
-formulation (tests/test_scherer.py checks them on simulated crops).
+combination at once; the best training mIoU wins. tune=False keeps the preset.
+
+Per-crop work: the points' x-y-z extrema (one pass), per-cell moment sums (1, u, v, w and their six
+products, about each cell's corner so the raw sums lose almost nothing) in one pass, closed-form
+plane fits per cell (numpy, O(cells)), and one gather of the cell labels per point. The moment
+pass has two implementations (lzbench.jit): `_moments_kernel`, a loop compiled by numba that
+reads each point once, computes its cell and offsets and adds its ten values to its cell's row,
+and `_moment_sums`, the numpy reference and fallback (ten np.bincount reductions per cache-sized
+block of points), used where numba is missing or LZBENCH_JIT=0. The kernel repeats the
+reference's float64 operations and its summation order (per block of points a zeroed accumulator
+summed in point order, then added to the totals), so both give the same sums, cells and labels bit
+for bit (tests/test_scherer.py). Points keep their grid keys (`CellStats.point_key`), so labelling
+a crop is one gather per point (`CellStats.spread`). Per-crop work with the kernel runs at about
+2.5x the numpy path's speed on quick crops (docs/perf/pipeline.md). The labels are those of the
+former two-pass formulation (checked on simulated crops).
 
 LZ score (`Method.predict_scores`, `lzbench predict`): `cell_scores`, a logistic of the cell's smallest
 normalised margin to its thresholds, > 0.5 exactly where the cell is LZ; only computed when asked for.
 
 Timing: all of this is per-crop work, so the runner times `prepare` (the plane fits) inside the
-heuristic's inference (`runner.evaluate.whole_method_stages`; docs/running.md).
+heuristic's inference (`runner.evaluate.whole_method_stages`; docs/running.md). The kernels compile
+on their first call (seconds; about 1 s when numba's on-disk cache holds them), which falls in the
+runner's warm-up frames.
 """
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
@@ -53,6 +66,7 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 
 from lzbench.errors import DataError, OptionError, UnknownNameError
+from lzbench.jit import jit_enabled, kernel, take
 from lzbench.method import Method, MethodOptions, option
 from lzbench.pipeline.grids import check_span, dense_cell_limit
 from lzbench.pipeline.ortho import column_extrema
@@ -133,9 +147,14 @@ class SchererOptions(MethodOptions):
 # ---- per-cell statistics ----------------------------------------------------------------------------
 @dataclass
 class CellStats:
-    """Per-cell statistics of one cloud; `cell_of_point` indexes these arrays for every point."""
+    """Per-cell statistics of one cloud; `cell_of_point` indexes these arrays for every point.
 
-    cell_of_point: np.ndarray  # (N,) int64
+    A point reaches its cell in two steps, `point_key` (its grid cell) and `cell_of_key` (the
+    occupied cell of each key), so that the labels of a crop cost one gather per point (`spread`);
+    `cell_of_point` itself is computed on first use (tuning, tests)."""
+
+    point_key: np.ndarray  # (N,) int64 key per point: its grid cell (dense grid) or its cell (sparse)
+    cell_of_key: np.ndarray  # (K,) int64 cell per key; meaningless for keys without points
     n: np.ndarray  # (C,) points per cell
     std_z: np.ndarray
     fit_ok: np.ndarray  # bool
@@ -144,6 +163,16 @@ class CellStats:
 
     def __len__(self) -> int:
         return len(self.n)
+
+    @functools.cached_property
+    def cell_of_point(self) -> np.ndarray:
+        """(N,) int64: each point's cell."""
+        return self.cell_of_key.take(self.point_key)
+
+    def spread(self, per_cell: np.ndarray) -> np.ndarray:
+        """(N,) ``per_cell[cell_of_point]`` in one gather over the points."""
+        per_key = np.asarray(per_cell).take(self.cell_of_key)
+        return take(per_key, self.point_key)
 
 
 _BLOCK = 1 << 15  # points per block: every temporary of a block stays in the L2 cache
@@ -198,13 +227,87 @@ def _moment_sums(
     return sums, flat
 
 
+_MOMENTS = 10  # 1, u, v, w, uu, vv, uv, uw, vw, ww
+
+
+@kernel
+def _moments_kernel(
+    pts: np.ndarray, lo: np.ndarray, cell: float, nx: int, step: int, flat: np.ndarray, given: bool, total: np.ndarray
+) -> None:  # pragma: no cover - compiled by numba; tests run it against `_moment_sums`
+    """`_moment_sums` as one loop: adds into the zeroed (size, 10) `total`; writes `flat` unless `given`.
+
+    The same float64 operations in the same order per point, and the same summation order per cell:
+    within a block of `step` points a zeroed accumulator sums the point values in point order (what
+    np.bincount does), then the block's accumulator is added into `total`. One block: `total` itself
+    is the accumulator (0 + s is s bit for bit)."""
+    n = pts.shape[0]
+    size = total.shape[0]
+    multi = n > step
+    acc = np.zeros_like(total) if multi else total
+    nxf = np.float64(nx)
+    for s in range(0, n, step):
+        for i in range(s, min(n, s + step)):
+            u = np.float64(pts[i, 0]) - lo[0]
+            v = np.float64(pts[i, 1]) - lo[1]
+            w = np.float64(pts[i, 2]) - lo[2]
+            fx = np.floor(u / cell)
+            fy = np.floor(v / cell)
+            if given:
+                c = flat[i]
+            else:
+                c = np.int64(fy * nxf + fx)
+                flat[i] = c
+            if c < 0 or c >= size:
+                raise ValueError("scherer: a cell id falls outside the grid")
+            u = u - fx * cell
+            v = v - fy * cell
+            acc[c, 0] += 1.0
+            acc[c, 1] += u
+            acc[c, 2] += v
+            acc[c, 3] += w
+            acc[c, 4] += u * u
+            acc[c, 5] += v * v
+            acc[c, 6] += u * v
+            acc[c, 7] += u * w
+            acc[c, 8] += v * w
+            acc[c, 9] += w * w
+        if multi:
+            for c in range(size):
+                for j in range(10):
+                    total[c, j] += acc[c, j]
+                    acc[c, j] = 0.0
+
+
+@kernel
+def _sparse_ids_kernel(pts: np.ndarray, lo: np.ndarray, cell: float, nx: int) -> np.ndarray:  # pragma: no cover
+    """The sparse path's grid keys ``floor((y - y_min) / cell) * nx + floor((x - x_min) / cell)`` in int64."""
+    n = pts.shape[0]
+    ids = np.empty(n, np.int64)
+    for i in range(n):
+        fx = np.floor((np.float64(pts[i, 0]) - lo[0]) / cell)
+        fy = np.floor((np.float64(pts[i, 1]) - lo[1]) / cell)
+        ids[i] = np.int64(fy) * nx + np.int64(fx)
+    return ids
+
+
+def _moment_sums_compiled(
+    xyz: np.ndarray, lo: np.ndarray, cell: float, nx: int, size: int, ids: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """`_moment_sums` by the compiled kernel, bit for bit: (10, size) sums (a transposed view of the
+    kernel's (size, 10) table) and (N,) int64 cell ids."""
+    total = np.zeros((size, _MOMENTS), np.float64)
+    flat = np.empty(len(xyz), np.int64) if ids is None else ids
+    _moments_kernel(xyz, lo, float(cell), int(nx), max(_BLOCK, 4 * size), flat, ids is not None, total)
+    return total.T, flat
+
+
 def cell_statistics(
     xyz: np.ndarray, cell: float = 3.0, residual: str = "ssr", fit_success: str = "lstsq", source: str | None = None
 ) -> CellStats:
     """The five rules' statistics for every occupied cell.
 
-    Per-cell moment sums in one blocked pass over the points (`_moment_sums`: ten bincounts per
-    cache-sized block, no Python per cell or point), then the closed-form plane fit per cell from
+    Per-cell moment sums in one pass over the points (`_moments_kernel` when lzbench.jit is on,
+    else `_moment_sums`: the same sums bit for bit), then the closed-form plane fit per cell from
     the central moments. Cell numbering: the occupied cells in order of their flat grid index.
     """
     if residual not in RESIDUALS:
@@ -227,20 +330,26 @@ def cell_statistics(
     # floor((x - x_min) / cell) is monotonic in x, so its maximum is the extreme point's
     nx = int(np.floor((hi[0] - lo[0]) / cell)) + 1
     n_cells = nx * (int(np.floor((hi[1] - lo[1]) / cell)) + 1)
+    compiled = jit_enabled()
     if n_cells <= dense_cell_limit(len(xyz)):  # dense: sums over the full grid, then drop empty cells
-        sums, flat = _moment_sums(pts, lo, cell, nx, n_cells)
+        sums, keys = (_moment_sums_compiled if compiled else _moment_sums)(pts, lo, cell, nx, n_cells)
         occupied = sums[0] > 0
-        flat = (np.cumsum(occupied) - 1).take(flat)
+        cell_of_key = np.cumsum(occupied) - 1  # the points keep their grid keys (`CellStats.spread`)
         sums = sums[:, occupied]
     else:  # a sparse, wide cloud: number only the occupied cells, then sum over those
-        ids = np.empty(len(xyz), np.int64)
-        for s in range(0, len(xyz), _BLOCK):
-            b = pts[s : s + _BLOCK, :2].astype(np.float64) - lo[:2]
-            np.floor(b / cell, out=b)
-            ids[s : s + len(b)] = b[:, 1].astype(np.int64) * nx + b[:, 0].astype(np.int64)
-        _, flat = np.unique(ids, return_inverse=True)
-        flat = flat.astype(np.int64, copy=False).reshape(-1)
-        sums, _ = _moment_sums(pts, lo, cell, nx, int(flat.max()) + 1, ids=flat)
+        if compiled:
+            ids = _sparse_ids_kernel(pts, lo, cell, nx)
+        else:
+            ids = np.empty(len(xyz), np.int64)
+            for s in range(0, len(xyz), _BLOCK):
+                b = pts[s : s + _BLOCK, :2].astype(np.float64) - lo[:2]
+                np.floor(b / cell, out=b)
+                ids[s : s + len(b)] = b[:, 1].astype(np.int64) * nx + b[:, 0].astype(np.int64)
+        _, keys = np.unique(ids, return_inverse=True)
+        keys = keys.astype(np.int64, copy=False).reshape(-1)
+        cell_of_key = np.arange(int(keys.max()) + 1)
+        moment_sums = _moment_sums_compiled if compiled else _moment_sums
+        sums, _ = moment_sums(pts, lo, cell, nx, len(cell_of_key), ids=keys)
     n, su, sv, sw, suu, svv, suv, suw, svw, sww = sums
     # central moments from the raw ones (cell-corner offsets, so no large cancellations)
     sxx = np.maximum(suu - su * su / n, 0.0)
@@ -259,7 +368,8 @@ def cell_statistics(
     ssr = np.maximum(szz - a * sxz - b * syz, 0.0)  # normal equations: sum r^2 = Szz - a Sxz - b Syz
     res = ssr if residual == "ssr" else np.sqrt(ssr / n)
     return CellStats(
-        cell_of_point=flat,
+        point_key=keys,
+        cell_of_key=cell_of_key,
         n=n,
         std_z=np.sqrt(szz / n),
         fit_ok=fit_ok,
@@ -368,7 +478,8 @@ def _gt_counts(stats: CellStats, labels: np.ndarray) -> tuple[np.ndarray, np.nda
 def _concat(stats_list: list[CellStats]) -> CellStats:
     offsets = np.cumsum([0] + [len(s) for s in stats_list[:-1]])
     return CellStats(
-        cell_of_point=np.concatenate([s.cell_of_point + o for s, o in zip(stats_list, offsets)]),
+        point_key=np.concatenate([s.cell_of_point + o for s, o in zip(stats_list, offsets)]),
+        cell_of_key=np.arange(sum(len(s) for s in stats_list)),
         **{
             k: np.concatenate([getattr(s, k) for s in stats_list])
             for k in ("n", "std_z", "fit_ok", "residual", "slope_deg")
@@ -487,12 +598,12 @@ class Scherer(Method):
 
     def finish(self, outputs: Any, inputs: dict[str, Any], cloud: PointCloud) -> np.ndarray:
         cell_labels = np.where(np.asarray(outputs, bool), LZ, NON_LZ).astype(np.uint8)
-        return cell_labels[inputs["stats"].cell_of_point]
+        return inputs["stats"].spread(cell_labels)
 
     def scores(self, outputs: Any, inputs: dict[str, Any], cloud: PointCloud) -> np.ndarray:
         """Each point's cell's margin score (`cell_scores`): > 0.5 exactly where it is labelled LZ."""
         stats = inputs["stats"]
-        return cell_scores(stats, self.thresholds)[stats.cell_of_point]
+        return stats.spread(cell_scores(stats, self.thresholds))
 
     # ---- checkpoints --------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:

@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import importlib.util
 import itertools
 
 import numpy as np
 import pytest
+from lzbench.methods import scherer as scherer_module
 from lzbench.methods.scherer import (
     PRESETS,
+    CellStats,
     Scherer,
     Thresholds,
+    _moment_sums,
+    _moment_sums_compiled,
     _score,
     cell_statistics,
     evaluate_rules,
@@ -290,7 +295,7 @@ def test_sparse_wide_clouds_number_the_occupied_cells_like_the_dense_path():
 
 
 @pytest.mark.slow
-def test_blocked_statistics_give_the_reference_labels_on_simulated_crops():
+def test_blocked_statistics_give_the_reference_labels_on_simulated_crops(monkeypatch):
     """Real Algorithm-1 crops of a simulated preset (smoke scale): same cells, same labels."""
     from lzbench.pipeline import splits
     from lzbench.registry import create_dataset
@@ -300,3 +305,133 @@ def test_blocked_statistics_give_the_reference_labels_on_simulated_crops():
     assert crops
     for crop in crops:
         assert_same_labels(crop.cloud.xyz)
+    if importlib.util.find_spec("numba") is not None:  # and the compiled kernels give the numpy path's
+        for crop in crops:
+            assert_paths_identical(crop.cloud.xyz, monkeypatch)
+
+
+# ---- the compiled kernels (lzbench.jit) against the numpy path, bit for bit ---------------------
+
+needs_numba = pytest.mark.skipif(importlib.util.find_spec("numba") is None, reason="numba is not installed")
+STAT_FIELDS = ("point_key", "cell_of_key", "cell_of_point", "n", "std_z", "fit_ok", "residual", "slope_deg")
+
+
+def stats_with(jit: str, monkeypatch: pytest.MonkeyPatch, xyz: np.ndarray, **kw: str) -> CellStats:
+    monkeypatch.setenv("LZBENCH_JIT", jit)
+    return cell_statistics(xyz, **kw)
+
+
+def assert_paths_identical(xyz: np.ndarray, monkeypatch: pytest.MonkeyPatch) -> None:
+    """CellStats arrays and labels of the compiled path equal the numpy path's exactly (NaN where NaN)."""
+    for kw in ({"residual": "ssr"}, {"residual": "rms", "fit_success": "rank"}):
+        ref = stats_with("0", monkeypatch, xyz, **kw)
+        new = stats_with("1", monkeypatch, xyz, **kw)
+        for key in STAT_FIELDS:
+            a, b = getattr(ref, key), getattr(new, key)
+            assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), key
+    crop = PointCloud(np.ascontiguousarray(np.asarray(xyz)[:, :3]))
+    for preset in ("scherer-default", "holyrood-paradise"):
+        method = Scherer(preset=preset, tune=False)
+        labels = []
+        for jit in ("0", "1"):  # the per-crop stages (predict would refuse NaN coordinates first)
+            monkeypatch.setenv("LZBENCH_JIT", jit)
+            inputs = method.prepare(crop)
+            labels.append(method.finish(method.forward(inputs), inputs, crop))
+        assert labels[1].dtype == np.uint8 and np.array_equal(labels[1], labels[0])
+        assert set(np.unique(labels[1])) <= {LZ, NON_LZ}
+
+
+def raw_sums_identical(xyz: np.ndarray, ids: np.ndarray | None = None) -> int:
+    """`_moment_sums_compiled` == `_moment_sums` bit for bit: raw (10, size) sums and cell ids."""
+    pts = np.ascontiguousarray(xyz[:, :3])
+    lo = pts.min(axis=0).astype(np.float64)
+    nx = int(np.floor((pts[:, 0].max() - lo[0]) / 3.0)) + 1
+    size = nx * (int(np.floor((pts[:, 1].max() - lo[1]) / 3.0)) + 1) if ids is None else int(ids.max()) + 1
+    ref_sums, ref_flat = _moment_sums(pts, lo, 3.0, nx, size, None if ids is None else ids.copy())
+    new_sums, new_flat = _moment_sums_compiled(pts, lo, 3.0, nx, size, None if ids is None else ids.copy())
+    assert new_sums.shape == ref_sums.shape == (10, size)
+    np.testing.assert_array_equal(new_sums, ref_sums)  # exact, NaN where NaN
+    np.testing.assert_array_equal(new_flat, ref_flat)
+    return size
+
+
+@needs_numba
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_compiled_moment_sums_are_bitwise_numpys(dtype):
+    xyz = terrain(80_000, seed=5).astype(dtype)  # three blocks of 32k points: per-block order matters
+    raw_sums_identical(xyz)
+    raw_sums_identical(xyz[:1000])  # one block
+    # given ids (the sparse path): any numbering of the points into cells
+    ids = np.random.default_rng(0).integers(0, 50, len(xyz))
+    raw_sums_identical(xyz, ids)
+    # a grid so large that a block is 4 * size points long, not 32k (and still two blocks)
+    wide = xyz.copy()
+    wide[::7, :2] *= 3
+    size = raw_sums_identical(wide)
+    assert 4 * size > scherer_module._BLOCK and len(wide) > 4 * size
+
+
+@needs_numba
+def test_compiled_statistics_and_labels_equal_the_numpy_path(monkeypatch):
+    assert_paths_identical(terrain(100_000), monkeypatch)  # multi-block dense grid, float32
+    assert_paths_identical(terrain(20_000, seed=1).astype(np.float64), monkeypatch)  # float64 input
+    assert_paths_identical(np.c_[terrain(3_000, seed=2), np.ones(3_000, np.float32)], monkeypatch)  # 4 columns
+    assert_paths_identical(grid_points(0, 30, 0, 30), monkeypatch)  # points exactly on cell edges
+
+
+@needs_numba
+def test_compiled_path_on_edge_cases(monkeypatch):
+    one = np.array([[1.0, 2.0, 3.0]], np.float32)
+    assert_paths_identical(one, monkeypatch)  # one point
+    assert len(stats_with("1", monkeypatch, one)) == 1
+    assert_paths_identical(grid_points(0.1, 2.9, 0.1, 2.9), monkeypatch)  # one cell
+    assert_paths_identical(np.c_[np.linspace(0.1, 2.9, 40), np.full(40, 1.5), np.zeros(40)], monkeypatch)  # a line
+    bad = terrain(5_000, seed=4)
+    bad[10, 2], bad[20, 2], bad[30, 2] = np.nan, np.inf, -np.inf  # spoil their own cells only
+    assert_paths_identical(bad, monkeypatch)
+    new = stats_with("1", monkeypatch, bad)
+    spoiled = np.unique(new.cell_of_point[[10, 20, 30]])
+    assert np.isnan(new.std_z[spoiled]).all() and np.isfinite(np.delete(new.std_z, spoiled)).all()
+    all_bad = np.zeros((10, 3), np.float32)
+    all_bad[:, 2] = np.nan  # z_min NaN is replaced by 0, as in the numpy path
+    assert_paths_identical(all_bad, monkeypatch)
+    sparse = terrain(5_000, seed=3).astype(np.float64)
+    sparse[-1, :2] = [4e6, -3e6]  # far outlier: the sparse path
+    assert_paths_identical(sparse, monkeypatch)
+    keyed = stats_with("1", monkeypatch, sparse)
+    assert np.array_equal(keyed.cell_of_key, np.arange(len(keyed)))  # sparse: keys are the cells
+    sparse32 = sparse.astype(np.float32)
+    assert_paths_identical(sparse32, monkeypatch)
+    # bad input fails the same way on both paths
+    nan_x = terrain(100)
+    nan_x[3, 0] = np.nan
+    for jit in ("0", "1"):
+        with pytest.raises(DataError, match="NaN|span"):
+            stats_with(jit, monkeypatch, nan_x)
+
+
+@needs_numba
+def test_the_switch_selects_the_path(monkeypatch):
+    xyz = terrain(5_000, seed=6)
+
+    def broken(*args: object) -> None:
+        raise AssertionError("the other path ran")
+
+    with monkeypatch.context() as m:
+        m.setattr(scherer_module, "_moment_sums", broken)
+        stats_with("1", m, xyz)  # compiled: never calls the numpy sums
+        with pytest.raises(AssertionError, match="other path"):
+            stats_with("0", m, xyz)
+    with monkeypatch.context() as m:
+        m.setattr(scherer_module, "_moments_kernel", broken)
+        stats_with("0", m, xyz)
+        with pytest.raises(AssertionError, match="other path"):
+            stats_with("1", m, xyz)
+
+
+@needs_numba
+def test_moments_kernel_rejects_ids_outside_the_grid():
+    xyz = terrain(100)
+    lo = xyz.min(axis=0).astype(np.float64)
+    with pytest.raises(ValueError, match="outside the grid"):
+        _moment_sums_compiled(xyz, lo, 3.0, 40, 5, ids=np.full(100, 7, np.int64))

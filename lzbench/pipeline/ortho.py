@@ -23,7 +23,8 @@ one point per pixel wins and fills the five channels. Where the paper and its re
 Degenerate input never gives NaN: with one point, or constant x or y, the constant axis maps to the
 middle pixel. Empty pixels hold -1 in every channel (before normalisation), as in the code.
 
-Speed: float32 input takes one fused, blocked pass per scale (`_minmax_slots`, `_metric_slots`):
+Speed: float32 input takes one compiled pass (`lzbench.pipeline.orthojit`, where lzbench.jit is on),
+else one fused, blocked numpy pass per scale (`_minmax_slots`, `_metric_slots`):
 pixels, flat slots and the per-pixel winner in cache-sized blocks, with the same float32
 operations in the same order as the general path, so the image, the pixel maps and the labels are
 bit-identical to it (tests/test_ortho.py checks both on simulated crops). Quick scale's metric
@@ -43,7 +44,8 @@ from typing import Any
 import numpy as np
 
 from lzbench.errors import DataError
-from lzbench.jit import MIN_PART, jit_enabled, kernel, parts, run_parts
+from lzbench.jit import jit_enabled, take
+from lzbench.pipeline import orthojit
 
 CHANNEL_NAMES = ("range", "x", "y", "z", "intensity")
 WINNERS = ("highest", "nearest", "lowest")
@@ -232,55 +234,14 @@ _LOW32 = np.uint32(0xFFFFFFFF)
 _LITTLE_ENDIAN = sys.byteorder == "little"
 
 
-@kernel
-def _extrema_kernel(flat, lanes):  # pragma: no cover - compiled (lzbench.jit)
-    """Per lane of `lanes` (a multiple of 3) consecutive values of the flattened (N, 3) array: min,
-    max and whether a NaN was seen; then folded per column. Lanes keep the loop free of cross-lane
-    dependencies, so it vectorises."""
-    lo = np.full(lanes, np.inf, np.float32)
-    hi = np.full(lanes, -np.inf, np.float32)
-    nan = np.zeros(lanes, np.bool_)
-    rows = flat.shape[0] // lanes
-    for r in range(rows):
-        base = r * lanes
-        for j in range(lanes):
-            v = flat[base + j]
-            lo[j] = v if v < lo[j] else lo[j]
-            hi[j] = v if v > hi[j] else hi[j]
-            nan[j] |= v != v
-    col_lo = np.full(3, np.inf, np.float32)
-    col_hi = np.full(3, -np.inf, np.float32)
-    col_nan = np.zeros(3, np.bool_)
-    for j in range(lanes):
-        c = j % 3
-        col_lo[c] = lo[j] if lo[j] < col_lo[c] else col_lo[c]
-        col_hi[c] = hi[j] if hi[j] > col_hi[c] else col_hi[c]
-        col_nan[c] |= nan[j]
-    for k in range(rows * lanes, flat.shape[0]):
-        v, c = flat[k], k % 3
-        col_lo[c] = v if v < col_lo[c] else col_lo[c]
-        col_hi[c] = v if v > col_hi[c] else col_hi[c]
-        col_nan[c] |= v != v
-    for c in range(3):
-        if col_nan[c]:
-            col_lo[c] = np.nan
-            col_hi[c] = np.nan
-    return col_lo, col_hi
-
-
 def column_extrema(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(3,) min and (3,) max of an (N >= 1, 3) C-contiguous array per column, in one memory pass.
 
     The same values as ``xyz[:, k].min()`` (min and max are exact; of a -0.0 and a +0.0 either may
-    come back); NaN propagates likewise. float32 input takes `_extrema_kernel` where lzbench.jit is
+    come back); NaN propagates likewise. float32 input takes `orthojit.column_extrema` where lzbench.jit is
     on (half the time of the blocked numpy pass)."""
     if xyz.dtype == np.float32 and jit_enabled():
-        flat = xyz.reshape(-1)
-        found = run_parts(_extrema_kernel, [(flat[3 * a : 3 * b], 48) for a, b in parts(len(xyz))])
-        lo, hi = found[0]
-        for part_lo, part_hi in found[1:]:  # np.minimum / maximum keep a NaN, as the kernel does
-            lo, hi = np.minimum(lo, part_lo), np.maximum(hi, part_hi)
-        return lo, hi
+        return orthojit.column_extrema(xyz)
     n0 = len(xyz) - len(xyz) % _LANES
     lo, hi = xyz[n0:].min(axis=0, initial=np.inf), xyz[n0:].max(axis=0, initial=-np.inf)
     if n0:
@@ -503,140 +464,6 @@ def _metric_slots(
     return slot, packer.winners(), outside
 
 
-@kernel
-def _slots_kernel(xyz, bits, start, metric, lo, ext, scale, mid, h, w, mode, slot, best, best_key):  # pragma: no cover
-    """`_minmax_slots` / `_metric_slots` as one compiled loop over the points (lzbench.jit).
-
-    Pixels, per axis a (x, then y), with float32 parameters: metric ``t = (v - lo[a]) * scale[a] +
-    mid[a]`` (lo the image centre, scale 1 / pixel_m, mid n / 2), outside unless 0 <= t < n, pixel
-    int(t) (the numpy path's floor(t): the same integer for t >= 0, and floor(t) < 0 exactly when
-    t < 0); minmax ``int(((v - lo[a]) / ext[a]) * scale[a]) + mid[a]`` (truncation; mid the middle
-    pixel of a constant axis, else 0). The float32 operations are the numpy path's, in its order, so
-    every pixel border is the same, and ``slot = py * W + px`` is exact in integers as the numpy
-    path's float sum is. Inputs are finite (the caller checks the extrema).
-
-    Winners, ties to the larger point index as in `_KeyPacker`. mode 0 (highest z) and 1 (lowest z):
-    `best` holds packed int64 keys, z's float32 bits (`bits`, xyz read as int32) made int-ordered
-    (-0.0 as +0.0, the low 31 bits of negatives flipped) in the high word and the point index
-    (reversed for a minimum) in the low word, one branch-free max (min) per point. mode 2 (nearest):
-    the squared range (x^2 + y^2) + z^2 in float32 against `best_key`, `<=` keeping the later point,
-    the index in `best`. `xyz` may be a part of the cloud: point i is point `start + i` of the whole
-    (the index that is packed and stored). Returns the outside count."""
-    n_pix = h * w
-    fw, fh = np.float32(w), np.float32(h)
-    zero = np.float32(0.0)
-    lo0, lo1, e0, e1, s0, s1, m0, m1 = lo[0], lo[1], ext[0], ext[1], scale[0], scale[1], mid[0], mid[1]
-    i0, i1 = np.int64(mid[0]), np.int64(mid[1])
-    outside = 0
-    for i in range(xyz.shape[0]):
-        x, y = xyz[i, 0], xyz[i, 1]
-        if metric:
-            tx = (x - lo0) * s0 + m0
-            ty = (y - lo1) * s1 + m1
-            if tx >= zero and tx < fw and ty >= zero and ty < fh:
-                s = np.int64(ty) * w + np.int64(tx)
-            else:
-                s = n_pix
-                outside += 1
-        else:
-            tx = ((x - lo0) / e0) * s0
-            ty = ((y - lo1) / e1) * s1
-            s = (np.int64(ty) + i1) * w + np.int64(tx) + i0
-        slot[i] = s
-        g = start + i
-        if mode == 2:
-            z = xyz[i, 2]
-            key = x * x + y * y + z * z
-            if key <= best_key[s]:
-                best_key[s] = key
-                best[s] = g
-            continue
-        b = np.int64(bits[i, 2])
-        if b == -2147483648:  # -0.0
-            b = np.int64(0)
-        elif b < 0:
-            b ^= 0x7FFFFFFF
-        if mode == 0:
-            packed = (b << 32) | g
-            old = best[s]
-            best[s] = packed if packed > old else old
-        else:
-            packed = (b << 32) | (4294967295 - g)
-            old = best[s]
-            best[s] = packed if packed < old else old
-    return outside
-
-
-_JIT_MODES = {"highest": 0, "lowest": 1, "nearest": 2}
-
-
-def _jit_slots(
-    xyz: np.ndarray, metric: bool, params: np.ndarray, h: int, w: int, winner: str
-) -> tuple[np.ndarray, np.ndarray, int]:
-    """(slot, winners, outside) from `_slots_kernel`; `params` (4, 2) float32: lo, ext, scale, mid.
-
-    With several threads (lzbench.jit) each contiguous part of the points fills its own pixel
-    table, and the tables are merged in part order: the packed keys by max (min), the nearest keys
-    by `<=` (a later part wins a tie, as a later point does), so the winners are those of one pass."""
-    # int32 slots where they fit: half the bytes the projection writes and the back-projection reads
-    slot = np.empty(len(xyz), np.int32 if h * w < 1 << 31 else np.int64)
-    lo, ext, scale, mid = (np.ascontiguousarray(p) for p in params)
-    info = np.iinfo(np.int64)
-    mode = _JIT_MODES[winner]
-    bits = xyz.view(np.int32)
-    ranges = parts(len(xyz))
-    tables = []
-    for _ in ranges:
-        if mode == 2:
-            tables.append((np.full(h * w + 1, -1, np.int64), np.full(h * w + 1, np.inf, np.float32)))
-        else:
-            tables.append((np.full(h * w + 1, info.min if mode == 0 else info.max, np.int64), np.zeros(1, np.float32)))
-    calls = [
-        (xyz[a:b], bits[a:b], a, metric, lo, ext, scale, mid, h, w, mode, slot[a:b], best, key)
-        for (a, b), (best, key) in zip(ranges, tables)
-    ]
-    outside = sum(run_parts(_slots_kernel, calls))
-    best, best_key = tables[0]
-    for other, other_key in tables[1:]:
-        if mode == 0:
-            np.maximum(best, other, out=best)
-        elif mode == 1:
-            np.minimum(best, other, out=best)
-        else:
-            later = other_key <= best_key
-            best[later] = other[later]
-            best_key[later] = other_key[later]
-    best = best[:-1]
-    if mode == 0:
-        idx = np.where(best == info.min, -1, best & 0xFFFFFFFF)
-    elif mode == 1:
-        idx = np.where(best == info.max, -1, 0xFFFFFFFF - (best & 0xFFFFFFFF))
-    else:
-        idx = best
-    return slot, idx, int(outside)
-
-
-def _minmax_params(lo: np.ndarray, hi: np.ndarray, h: int, w: int) -> np.ndarray:
-    """`_minmax_slots`' per-axis operations as the compiled kernel's (4, 2) float32 parameters."""
-    params = np.zeros((4, 2), np.float32)
-    for axis, size in ((0, w), (1, h)):
-        extent = hi[axis] - lo[axis]
-        params[0, axis] = lo[axis]
-        if extent > 0:
-            params[1:, axis] = extent, size - 1, 0
-        else:
-            params[1:, axis] = 1, 0, (size - 1) // 2
-    return params
-
-
-def _metric_params(frame: tuple[float, float, float], h: int, w: int) -> np.ndarray:
-    """`_metric_slots`' per-axis operations as the compiled kernel's (4, 2) float32 parameters."""
-    cx, cy, pixel_m = frame
-    f32 = np.float32
-    inv = f32(1.0 / pixel_m)
-    return np.array([[f32(cx), f32(cy)], [1, 1], [inv, inv], [f32(w / 2.0), f32(h / 2.0)]], np.float32)
-
-
 def _metric_frame(
     x_lo: Any, x_hi: Any, y_lo: Any, y_hi: Any, h: int, w: int, pixel_m: float | None, centre: Sequence[float] | None
 ) -> tuple[float, float, float, tuple[float, float, float, float]]:
@@ -716,15 +543,15 @@ def project_ortho(
         jit = jit_enabled() and bool(np.isfinite(lo).all() and np.isfinite(hi).all())
         if scale == "minmax" and not (np.isnan(lo).any() or np.isnan(hi).any()):
             if jit:
-                slot, flat_idx, _ = _jit_slots(xyz_c, False, _minmax_params(lo, hi, h, w), h, w, winner)
+                slot, flat_idx, _ = orthojit.slots(xyz_c, False, orthojit.minmax_params(lo, hi, h, w), h, w, winner)
             else:
                 slot, flat_idx = _minmax_slots(xyz_c, lo, hi, h, w, winner)
             x_lo, x_hi, y_lo, y_hi = lo[0], hi[0], lo[1], hi[1]
         elif scale == "metric" and np.isfinite(lo).all() and np.isfinite(hi).all():
             cx, cy, pixel_m, bounds = _metric_frame(lo[0], hi[0], lo[1], hi[1], h, w, pixel_m, centre)
             if jit:
-                params = _metric_params((cx, cy, pixel_m), h, w)
-                slot, flat_idx, outside = _jit_slots(xyz_c, True, params, h, w, winner)
+                params = orthojit.metric_params((cx, cy, pixel_m), h, w)
+                slot, flat_idx, outside = orthojit.slots(xyz_c, True, params, h, w, winner)
             else:
                 slot, flat_idx, outside = _metric_slots(xyz_c, lo, (cx, cy, pixel_m), h, w, winner)
     if flat_idx is None:
@@ -795,18 +622,7 @@ def backproject_ortho(pixel_labels: np.ndarray, proj: OrthoProjection) -> np.nda
     flat = pixel_labels.reshape(-1)
     if proj.outside or (slot is not proj.slot and proj.px.size and proj.px.min() < 0):
         flat = np.append(flat, np.zeros(1, flat.dtype))  # the outside slot back-projects to 0
-    if jit_enabled() and len(slot) >= MIN_PART:  # one gather, split over the kernels' threads
-        out = np.empty(len(slot), flat.dtype)
-        run_parts(_gather_kernel, [(flat, slot[a:b], out[a:b]) for a, b in parts(len(slot))])
-        return out
-    return flat.take(slot)
-
-
-@kernel
-def _gather_kernel(table, index, out):  # pragma: no cover - compiled (lzbench.jit)
-    """out[i] = table[index[i]], i.e. ``table.take(index)`` for indices known to be in range."""
-    for i in range(index.shape[0]):
-        out[i] = table[index[i]]
+    return take(flat, slot)
 
 
 def normalise(image: np.ndarray, mask: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:

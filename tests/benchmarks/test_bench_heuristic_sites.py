@@ -5,9 +5,15 @@ Run with:  .venv/bin/python -m pytest tests/benchmarks/test_bench_heuristic_site
 Goal (issue 8): site selection on a 300 x 300 grid under 10 ms on one core. The grid stage
 (`sites_from_grid`: slope gate, distance transform, ranking, suppression) is what an autopilot
 repeats per vehicle; `rasterise` + `label_cells` bin the points once per cloud.
+Goal (issue 17 item 2): Scherer's per-crop work (prepare + forward + finish) at >= 20 M pts/s on
+one core, on a 570k-point crop as quick holyrood-paradise-sim crops hold; timed with the compiled
+moment kernel (lzbench.jit) and with the numpy reference path. Mpts_per_s (best round) is in
+extra_info.
 """
 
 from __future__ import annotations
+
+import importlib.util
 
 import numpy as np
 import pytest
@@ -90,3 +96,35 @@ def test_bench_scherer_predict_100m_crop(benchmark):
     method = Scherer(tune=False)
     labels = benchmark(method.predict, PointCloud(xyz))
     assert (labels == LZ).mean() > 0.9
+
+
+QUICK_POINTS = 570_000
+
+
+@pytest.fixture(scope="module")
+def quick_crop() -> PointCloud:
+    """100 m x 100 m, 57 points/m^2: rolling ground and a 6 m high strip of roofs."""
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-50, 50, (QUICK_POINTS, 2))
+    z = 5 + 0.3 * np.sin(xy[:, 0] / 7) + rng.normal(0, 0.02, QUICK_POINTS) + 6.0 * (np.abs(xy[:, 1]) < 8)
+    return PointCloud(np.c_[xy, z].astype(np.float32))
+
+
+@pytest.mark.parametrize("path", ["compiled", "numpy"])
+def test_bench_scherer_per_crop_work(benchmark, monkeypatch, quick_crop, path):
+    """prepare (cell statistics) + forward (rules) + finish (labels), as the runner times them."""
+    if path == "compiled" and importlib.util.find_spec("numba") is None:
+        pytest.skip("numba is not installed")
+    monkeypatch.setenv("LZBENCH_JIT", "1" if path == "compiled" else "0")
+    method = Scherer(preset="holyrood-paradise", tune=False)
+
+    def run() -> np.ndarray:
+        inputs = method.prepare(quick_crop)
+        return method.finish(method.forward(inputs), inputs, quick_crop)
+
+    run()  # the kernels compile (or load from numba's cache) outside the timed rounds
+    labels = benchmark(run)
+    assert len(labels) == QUICK_POINTS and set(np.unique(labels)) == {LZ, NON_LZ}
+    benchmark.extra_info["points"] = QUICK_POINTS
+    if benchmark.stats:
+        benchmark.extra_info["Mpts_per_s"] = QUICK_POINTS / benchmark.stats.stats.min / 1e6
