@@ -61,11 +61,17 @@ class PointCloud:
         Intensity is a network input channel like the coordinates: one NaN there turns the training
         loss into NaN many steps later, far from the file that held it.
         """
-        bad = ~np.isfinite(self.xyz).all(axis=1)
-        if bad.any():
-            first = int(np.flatnonzero(bad)[0])
-            raise DataError(source, f"{int(bad.sum())} points have NaN/inf coordinates (first at index {first})")
-        if self.intensity is not None:
+        # NaN and inf always reach the sum, so a finite sum clears the cloud in one fast pass; an
+        # infinite one (a bad value, or an overflow of huge ones) takes the exact per-row test
+        with np.errstate(over="ignore", invalid="ignore"):
+            xyz_sum = self.xyz.sum()
+            intensity_sum = None if self.intensity is None else self.intensity.sum()
+        if not np.isfinite(xyz_sum):
+            bad = ~np.isfinite(self.xyz).all(axis=1)
+            if bad.any():
+                first = int(np.flatnonzero(bad)[0])
+                raise DataError(source, f"{int(bad.sum())} points have NaN/inf coordinates (first at index {first})")
+        if self.intensity is not None and not np.isfinite(intensity_sum):
             bad = ~np.isfinite(self.intensity)
             if bad.any():
                 first = int(np.flatnonzero(bad)[0])
