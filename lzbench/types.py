@@ -65,7 +65,7 @@ class PointCloud:
         # infinite one (a bad value, or an overflow of huge ones) takes the exact per-row test
         with np.errstate(over="ignore", invalid="ignore"):
             xyz_sum = self.xyz.sum()
-            intensity_sum = None if self.intensity is None else self.intensity.sum()
+            intensity_sum = 0.0 if self.intensity is None else float(self.intensity.sum())
         if not np.isfinite(xyz_sum):
             bad = ~np.isfinite(self.xyz).all(axis=1)
             if bad.any():
