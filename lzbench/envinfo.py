@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import lzbench
+from lzbench.jit import jit_enabled
 
 
 def cpu_model() -> str:
@@ -311,6 +312,8 @@ def environment(threads: int | None = None, gpu: bool = True) -> dict[str, Any]:
         "python": sys.version.split()[0],
         "lzbench": lzbench.__version__,
         "numpy": version("numpy"),
+        "numba": version("numba"),
+        "jit": jit_enabled(),  # the compiled pipeline kernels (lzbench.jit) ran, not the numpy reference
         "torch": version("torch"),
         "onnxruntime": version("onnxruntime") or version("onnxruntime-gpu"),
         "onnx": version("onnx"),

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import csv
 import io
+import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -177,6 +178,38 @@ def read_timing_csv(path: str | Path) -> list[FrameTiming]:
             kw["warmup"] = bool(int(kw["warmup"]))
             out.append(FrameTiming(**kw))
     return out
+
+
+KEEP_MEMORY_ENV = "LZBENCH_KEEP_MEMORY"
+
+
+def keep_freed_memory() -> str:
+    """Ask glibc's allocator to keep freed memory for reuse, so frames after the first do not pay for
+    fresh pages; returns what was done, for the results' env ("kept" or why not).
+
+    A frame's crop, pixel slots and labels are fresh arrays of megabytes. By default glibc returns
+    freed blocks of that size to the kernel, so the next frame's arrays arrive as new pages, and on
+    this project's VM the first write to a new 4 KiB page costs 1.5-12 us: for a 570k-point crop
+    (10 MB) as much as cutting it. A real-time pipeline allocates its buffers once; here the same
+    effect comes from `mallopt`: blocks up to 32 MiB from the heap (M_MMAP_THRESHOLD) and the heap
+    never trimmed below 2 GiB (M_TRIM_THRESHOLD). Peak memory is unchanged (freed memory is reused,
+    not added to); only its return to the system is deferred. LZBENCH_KEEP_MEMORY=0 keeps glibc's
+    defaults (the A/B of docs/perf/pipeline.md)."""
+    if os.environ.get(KEEP_MEMORY_ENV, "1").strip().lower() in ("0", "false", "no", "off"):
+        return f"glibc defaults ({KEEP_MEMORY_ENV}=0)"
+    import ctypes
+    import ctypes.util
+
+    name = ctypes.util.find_library("c")
+    try:
+        mallopt = ctypes.CDLL(name).mallopt if name else None
+    except (OSError, AttributeError):
+        mallopt = None
+    if mallopt is None:
+        return "not glibc: allocator defaults"
+    m_trim_threshold, m_mmap_threshold = -1, -3  # <malloc.h>
+    ok = mallopt(m_mmap_threshold, 32 << 20) == 1 and mallopt(m_trim_threshold, (1 << 31) - 1) == 1
+    return "kept (glibc mallopt: mmap threshold 32 MiB, trim threshold 2 GiB)" if ok else "mallopt refused"
 
 
 def fix_threads(threads: int | None) -> int:

@@ -162,7 +162,7 @@ def profile_cell(
     from lzbench.runner import FitRunner, PipelineSource, build_method, deploy
     from lzbench.runner.evaluate import default_site_fn
     from lzbench.scales import get_scale
-    from lzbench.timing import fix_threads
+    from lzbench.timing import fix_threads, keep_freed_memory
 
     scale = get_scale(scale_name)
     if backend not in list_backends():
@@ -170,6 +170,7 @@ def profile_cell(
     learned = bool(get_method_class(method_name).learned)
     used_backend = backend if learned else NO_NETWORK  # heuristics run once, as their own code (as `run`)
     n_threads = fix_threads(threads or usable_cores())
+    keep_freed_memory()  # as `lzbench run` does (lzbench.timing)
     dataset = create_dataset(dataset_name, scale=scale_name, seed=seed)
     dataset.ensure_ready(progress=progress)
     built = build_method(method_name, dataset, scale, seed, device)

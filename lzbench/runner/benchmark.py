@@ -46,7 +46,7 @@ from lzbench.runner.sources import DataSource, EvalItem, PipelineSource, clouds_
 from lzbench.runner.store import ResultsStore
 from lzbench.runner.trust import TrustFigures
 from lzbench.scales import get_scale
-from lzbench.timing import fix_threads, summarise, write_timing_csv
+from lzbench.timing import fix_threads, keep_freed_memory, summarise, write_timing_csv
 
 
 @dataclass
@@ -118,8 +118,9 @@ class Benchmark:
         )
         self._check_backends(self.cells)
         self.threads = fix_threads(config.threads)
+        allocator = keep_freed_memory()
         self.hardware = (gpu_name() if config.device.startswith("cuda") else None) or cpu_model()
-        self.env = environment(self.threads)
+        self.env = environment(self.threads) | {"allocator": allocator}
         self._store: ResultsStore | None = None  # opened by run(), under the run folder's lock
         self.evaluations = 0  # eval passes run (tests count on it)
 
