@@ -59,7 +59,7 @@ class ReadOptions:
     min_range: float = 0.0
     pose_tolerance: float = 0.05
     crs: LasCrs | None = None
-    # intensity onto the common scale, as `lzbench import` maps it (lzbench.pipeline.drift): a checkpoint
+    # intensity onto the common scale, as `lzbench import` maps it (lzbench.pipeline.intensity): a checkpoint
     # normalises with its training statistics, so the input must be on the scale the training data was
     intensity: str = "auto"
 
@@ -136,7 +136,7 @@ def read_input(path: str | Path, options: ReadOptions | None = None) -> Scene:
     t0 = time.perf_counter()
     if kind == "las":
         from lzbench.io.las import LAS_INTENSITY_MAX
-        from lzbench.pipeline.drift import map_cloud_intensity, source_name
+        from lzbench.pipeline.intensity import map_cloud_intensity, source_name
 
         flags: list[np.ndarray] = []
         lines: list[np.ndarray] = []
@@ -151,7 +151,7 @@ def read_input(path: str | Path, options: ReadOptions | None = None) -> Scene:
         ms = (time.perf_counter() - t0) * 1e3
         return Scene(path, path.stem, kind, cloud, used, crs=crs, read_ms=ms)
     if kind == "points":
-        from lzbench.pipeline.drift import map_cloud_intensity, source_name
+        from lzbench.pipeline.intensity import map_cloud_intensity, source_name
 
         info: dict[str, Any] = {}
         cloud = read_point_file(path, intensity_field=opts.intensity_field, info=info)

@@ -1066,7 +1066,7 @@ def _bins(seq: Path) -> np.ndarray:
 def test_import_las_maps_intensity_to_the_common_scale_and_records_it(tmp_path):
     import laspy
 
-    from lzbench.pipeline.drift import COMMON_SCALE, TARGET_P99
+    from lzbench.pipeline.intensity import COMMON_SCALE, TARGET_P99
 
     raw = np.asarray(laspy.read(LAZ).intensity, np.float64)
     p1, p99 = np.percentile(raw, (1, 99))
@@ -1105,7 +1105,7 @@ def test_flight_lines_by_gps_time_and_point_source():
 def test_las_flight_lines_on_another_gain_are_scaled_one_by_one(tmp_path):
     """Two passes over the same ground, one 40x brighter (a tile of ../shared/data mixes two so)."""
     from lzbench.io.las import write_las
-    from lzbench.pipeline.drift import TARGET_P99
+    from lzbench.pipeline.intensity import TARGET_P99
 
     rng = np.random.default_rng(4)
     n = 3000
@@ -1130,7 +1130,7 @@ def test_las_flight_lines_on_another_gain_are_scaled_one_by_one(tmp_path):
 
 
 def test_import_bag_keeps_8bit_reflectivity_and_records_it(tmp_path):
-    from lzbench.pipeline.drift import TARGET_P99
+    from lzbench.pipeline.intensity import TARGET_P99
 
     bag, _ = _scene_bag(tmp_path, False)
     out = tmp_path / "refl"
@@ -1161,7 +1161,7 @@ def test_appending_a_sequence_on_another_scale_is_warned_about(tmp_path, capsys)
 @needs_o3d
 def test_import_ply_with_16bit_intensity_uses_the_percentile_scale(tmp_path):
     from lzbench.io.pointfiles import write_point_file
-    from lzbench.pipeline.drift import TARGET_P99
+    from lzbench.pipeline.intensity import TARGET_P99
 
     cloud = _cloud(n=2000)
     cloud.intensity = (cloud.intensity * 3000 + 300).astype(np.float32)  # 16-bit counts, not [0, 1]

@@ -11,7 +11,7 @@ import pytest
 from lzbench import registry
 from lzbench.cli import main
 from lzbench.dataset import Dataset
-from lzbench.errors import LzbenchError, OutputExistsError, UnknownNameError
+from lzbench.errors import DataError, LzbenchError, OutputExistsError, UnknownNameError
 from lzbench.io.semantickitti import write_frame, write_poses
 from lzbench.method import Method, check_cloud
 from lzbench.metrics import ConfusionMatrix
@@ -24,6 +24,7 @@ from lzbench.runner.sweep import (
     SweepConfig,
     parse_perturbations,
 )
+from lzbench.sweepfile import SCHEMA, SWEEP_FILE, find_sweep, new_sweep, point_key, read_sweep, write_sweep
 from lzbench.types import LZ, NON_LZ, UNLABELED, PointCloud
 
 
@@ -357,6 +358,93 @@ def test_sweep_refuses_to_overwrite_resumes_and_forces(toys):
     assert [r["metrics"] for r in doc["records"]] == [r["metrics"] for r in json.loads(first)["records"]]
     with pytest.raises(LzbenchError, match="scale"):
         sweep(out, resume=True, scale="quick", **kw).run()
+
+
+def test_resuming_from_a_damaged_sweep_json_names_the_file_and_keeps_it(toys):
+    out = toys / "sw"
+    kw = dict(perturbations=["density"], values={"density": [1.0, 0.5]})
+    doc = sweep(out, **kw).run()
+    path = out / "sweep.json"
+    assert json.loads(path.read_text())["schema"] == SCHEMA == doc["schema"]
+    # no checkpoint folder named: the fit is cached where `lzbench run` caches it ($LZBENCH_CACHE)
+    assert [p.name.split("-")[:2] for p in (toys / "cache" / "checkpoints").iterdir()] == [["toy", "bright"]]
+    for damage in (
+        lambda d: d["records"][1].update(value="half"),  # not a number
+        lambda d: d["records"].append(dict(d["records"][0])),  # one point twice
+        lambda d: d.update(schema="lzbench-sweep/99"),  # a newer format
+    ):
+        bad = json.loads(json.dumps(doc))
+        damage(bad)
+        path.write_text(json.dumps(bad))
+        with pytest.raises(DataError, match="cannot resume from it") as exc:
+            sweep(out, resume=True, **kw).run()
+        assert str(path) in str(exc.value)
+        assert json.loads(path.read_text()) == bad  # refused before anything was written
+
+
+def test_an_empty_fit_split_names_the_training_data(toys):
+    class NoFitPart(FakeSource):
+        def items(self, dataset, input_kind, split, scale, seed):
+            return [] if split == "fit" else super().items(dataset, input_kind, split, scale, seed)
+
+    config = SweepConfig(
+        methods=["toy-bright"], datasets=["toy-b"], scale="smoke", out=toys / "sw", threads=1, progress=False
+    )
+    with pytest.raises(DataError, match="gave 0 fit and 3 holdout clouds") as exc:
+        Sweep(config, source=NoFitPart(), log=lambda msg: None).run()
+    assert str(toys / "b") in str(exc.value) and ToyBright.calls["fit"] == 0
+
+
+# ---- the sweep.json format (lzbench.sweepfile) ---------------------------------------------------------
+def _record(**kw) -> dict:
+    rec = {"method": "m", "dataset": "d", "train_dataset": "d", "seed": 0, "perturbation": "density", "value": 0.5}
+    rec["metrics"] = {"miou": 0.5, "unsafe_lz_rate": None, "accuracy": 0.75}
+    return {**rec, "share_scored": 0.9, **kw}
+
+
+def test_sweep_file_round_trip_and_files_before_the_schema(tmp_path):
+    records = [_record(), _record(perturbation="sensor", value="avia"), _record(seed=1)]
+    skipped = [{**_record(perturbation="sensor", value="als"), "reason": "no swap"}]
+    doc = new_sweep(
+        scale="smoke",
+        metric_mode="strict",
+        seeds=[0, 1],
+        perturbations={"density": [0.5], "sensor": ["avia", "als"]},
+        records=records,
+        skipped=skipped,
+        env={},
+    )
+    path = write_sweep(tmp_path / SWEEP_FILE, doc)
+    assert find_sweep(tmp_path) == path and find_sweep(path) == path and find_sweep(tmp_path / "x") is None
+    assert read_sweep(path) == json.loads(json.dumps(doc))
+    with pytest.raises(ValueError, match="not a sweep document"):
+        write_sweep(tmp_path / "other.json", {"records": []})
+    # an older file: no schema, a record without train_dataset or seed (trained on its own data, seed 0)
+    old = {"records": [{k: v for k, v in _record().items() if k not in ("train_dataset", "seed")}]}
+    path.write_text(json.dumps(old))
+    (rec,) = read_sweep(path)["records"]
+    assert (rec["train_dataset"], rec["seed"]) == ("d", 0) and point_key(rec) == point_key(_record())
+    assert point_key(_record(value=1)) == point_key(_record(value=1.0)) != point_key(_record(value=0.25))
+
+
+@pytest.mark.parametrize(
+    ("doc", "problem"),
+    [
+        ({"records": [], "schema": "lzbench-results/1"}, "schema is 'lzbench-results/1'"),
+        ({"records": [], "skipped": {}}, "'skipped' is not a list"),
+        ({"records": [], "skipped": [{"method": "m"}]}, r"skipped\[0\] has no 'dataset'"),
+        ({"records": [_record(seed=-1)]}, "seed is -1"),
+        ({"records": [_record(train_dataset=3)]}, "train_dataset is 3"),
+        ({"records": [_record(metrics={"miou": "high"})]}, "not a number"),
+        ({"records": [_record(share_scored="all")]}, "share_scored"),
+    ],
+)
+def test_bad_sweep_files_are_refused_by_the_one_reader(tmp_path, doc, problem):
+    path = tmp_path / SWEEP_FILE
+    path.write_text(json.dumps(doc))
+    with pytest.raises(DataError, match=problem) as exc:
+        read_sweep(path)
+    assert str(path) in str(exc.value)
 
 
 # ---- end to end ---------------------------------------------------------------------------------------

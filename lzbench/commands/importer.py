@@ -41,7 +41,7 @@ import numpy as np
 
 from lzbench.cliargs import finite_float, non_negative_float, non_negative_int, positive_float, positive_int
 from lzbench.errors import DataError, OutputExistsError
-from lzbench.pipeline.drift import INTENSITY_MODES
+from lzbench.pipeline.intensity import INTENSITY_MODES
 from lzbench.types import LZ, NON_LZ
 
 FORMATS = ("las", "laz", "ply", "pcd", "bag")
@@ -398,7 +398,7 @@ def _materials(classes: np.ndarray | None, rule, source: Path) -> tuple[dict[str
 
 def import_las(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any]:
     from lzbench.io.las import LAS_INTENSITY_MAX, read_las
-    from lzbench.pipeline.drift import map_cloud_intensity, source_name
+    from lzbench.pipeline.intensity import map_cloud_intensity, source_name
 
     rule = _asprs_rule(args)
     nominal = args.intensity_max or LAS_INTENSITY_MAX
@@ -435,7 +435,7 @@ def import_las(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any
 
 def import_pointfile(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any]:
     from lzbench.io.pointfiles import read_point_file
-    from lzbench.pipeline.drift import clipped_warning, map_cloud_intensity, source_name
+    from lzbench.pipeline.intensity import clipped_warning, map_cloud_intensity, source_name
 
     read_info: dict[str, Any] = {}
     cloud = read_point_file(
@@ -488,7 +488,7 @@ def import_pointfile(args: argparse.Namespace, seq_dir: Path, schema) -> dict[st
 def import_bag(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any]:
     from lzbench.io.rosbag import BagScans
     from lzbench.io.semantickitti import write_frame, write_poses
-    from lzbench.pipeline.drift import clipped_warning, source_name, stream_intensity
+    from lzbench.pipeline.intensity import clipped_warning, source_name, stream_intensity
 
     nominal = args.intensity_max or 255.0
     scans = BagScans(
@@ -542,7 +542,7 @@ def import_bag(args: argparse.Namespace, seq_dir: Path, schema) -> dict[str, Any
 
 def _dataset_json(args: argparse.Namespace, seq_info: dict[str, Any], existing: dict[str, Any] | None):
     import lzbench
-    from lzbench.pipeline.drift import dataset_intensity
+    from lzbench.pipeline.intensity import dataset_intensity
 
     info = dict(existing or {})
     seqs = dict(info.get("sequences", {}))

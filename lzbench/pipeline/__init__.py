@@ -2,7 +2,9 @@
 
 mapping (full-resolution map, motion compensation, grid index), crop (Algorithm 1, training crops),
 splits (what the runner calls), ortho (Algorithm 2), spherical (range images, KNN and NLA),
-prelabel (Section III-C), registration (ICP scan-to-map when poses are missing or poor).
+prelabel (Section III-C), registration (ICP scan-to-map when poses are missing or poor),
+intensity (the common intensity scale imports map onto), drift (input statistics and their drift
+from a checkpoint's training data), perturb (the perturbations of `lzbench sweep`).
 """
 
 from lzbench.pipeline.ortho import OrthoProjection, backproject_ortho, normalise, project_ortho

@@ -1,18 +1,11 @@
-"""Generalisation sweeps (`lzbench sweep`): read sweep.json, tabulate it, draw mIoU and unsafe-LZ
-rate against each perturbation.
+"""Generalisation sweeps (`lzbench sweep`): tabulate sweep.json, draw mIoU and unsafe-LZ rate
+against each perturbation.
 
-sweep.json (written by `lzbench sweep` into its output folder):
-
-    {"records": [{"method", "dataset", "train_dataset", "seed", "perturbation", "value",
-                  "metrics": {"miou", "unsafe_lz_rate", "accuracy", ...}, "share_scored"}, ...],
-     "env": {...}}
-
-`perturbation` is one of density, range_noise_m, intensity_gain, sensor; `value` a number (the
-density factor, the noise sigma in m, the gain) or, for sensor, a name. One figure per
-perturbation kind: a row of panels per dataset, mIoU and unsafe-LZ rate against the value, one
-curve per method (and training dataset, when several); several seeds are averaged, with error
-bars of the sample standard deviation. Numeric axes are logarithmic when every value is positive
-and they span a factor of 10 or more; sensor names are categories in the order of the file.
+sweep.json's format, and reading it, are `lzbench.sweepfile`'s. One figure per perturbation kind: a
+row of panels per dataset, mIoU and unsafe-LZ rate against the value, one curve per method (and
+training dataset, when several); several seeds are averaged, with error bars of the sample
+standard deviation. Numeric axes are logarithmic when every value is positive and they span a
+factor of 10 or more; sensor names are categories in the order of the file.
 """
 
 from __future__ import annotations
@@ -23,16 +16,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from lzbench.errors import DataError
-from lzbench.fsutil import read_json
 from lzbench.report.figures import slug
 from lzbench.report.pareto import METHOD_PALETTE
 from lzbench.report.render import Figure
 from lzbench.report.style import FigureOutput, pyplot
 from lzbench.report.table_base import Stat, Table, make_table, method_order, stat_from
+from lzbench.sweepfile import PERTURBATIONS, SENSOR, read_sweep
+from lzbench.sweepfile import find_sweep as find_sweep  # the report's inputs (lzbench.report.build)
 
-SWEEP_FILE = "sweep.json"
-PERTURBATIONS = {
+# the axis label of each sweep.json perturbation (lzbench.sweepfile.PERTURBATIONS)
+PERTURBATION_LABELS = {
     "density": "point density (x)",
     "range_noise_m": "range noise sigma (m)",
     "intensity_gain": "intensity gain (x)",
@@ -53,81 +46,27 @@ class SweepSet:
         return not self.records
 
 
-def find_sweep(path: str | Path) -> Path | None:
-    """The sweep.json a report argument names: the file itself, or a folder's sweep.json."""
-    p = Path(path)
-    if p.is_dir():
-        p = p / SWEEP_FILE
-    return p if p.name == SWEEP_FILE and p.is_file() else None
-
-
-def _number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _check(path: Path, i: int, rec: Any) -> dict[str, Any]:
-    if not isinstance(rec, dict):
-        raise DataError(path, f"records[{i}] is a {type(rec).__name__}, not an object")
-    for key in ("method", "dataset", "perturbation"):
-        if not isinstance(rec.get(key), str) or not rec[key]:
-            raise DataError(path, f"records[{i}] has no {key!r} (a non-empty string)")
-    where = f"records[{i}] ({rec['method']}/{rec['dataset']}/{rec['perturbation']})"
-    if rec["perturbation"] not in PERTURBATIONS:
-        raise DataError(path, f"{where}: unknown perturbation; known: {', '.join(PERTURBATIONS)}")
-    value = rec.get("value")
-    if rec["perturbation"] == "sensor":
-        if not isinstance(value, str) or not value:
-            raise DataError(path, f"{where}: value {value!r} is not a sensor name")
-    elif not _number(value):
-        raise DataError(path, f"{where}: value {value!r} is not a finite number")
-    metrics = rec.get("metrics")
-    if not isinstance(metrics, dict):
-        raise DataError(path, f"{where}: metrics is not an object")
-    for key, v in metrics.items():
-        if v is not None and not _number(v) and key in SWEEP_METRICS:
-            raise DataError(path, f"{where}: metrics.{key} is {v!r}, not a number")
-        if key in SWEEP_METRICS and v is not None and not 0.0 <= v <= 1.0:
-            raise DataError(path, f"{where}: metrics.{key} = {v} is not a rate in [0, 1]")
-    share = rec.get("share_scored")
-    if share is not None and not _number(share):
-        raise DataError(path, f"{where}: share_scored is {share!r}, not a number")
-    seed = rec.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise DataError(path, f"{where}: seed is {seed!r}, not a whole number >= 0")
-    return {**rec, "source": str(path)}
-
-
-def read_sweep(path: str | Path) -> list[dict[str, Any]]:
-    """The checked records of one sweep.json; bad input raises DataError naming the file."""
-    p = Path(path)
-    doc = read_json(p)
-    if not isinstance(doc, dict) or not isinstance(doc.get("records"), list):
-        raise DataError(p, "not a sweep document: expected an object with a 'records' list")
-    records = [_check(p, i, r) for i, r in enumerate(doc["records"])]
-    seen: dict[tuple, int] = {}
-    for i, r in enumerate(records):
-        key = _key(r) + (r.get("seed", 0),)
-        if key in seen:
-            raise DataError(p, f"records[{seen[key]}] and records[{i}] are the same sweep point {key}")
-        seen[key] = i
-    return records
-
-
 def load_sweeps(paths: Sequence[Path]) -> SweepSet:
+    """The records of the sweep.json files `paths` (`lzbench.sweepfile.read_sweep`), each with its "source"."""
     out = SweepSet()
     for p in paths:
-        out.records += read_sweep(p)
+        out.records += [{**r, "source": str(p)} for r in read_sweep(p)["records"]]
         out.sources.append(Path(p).resolve())
     return out
+
+
+def label(kind: str) -> str:
+    """The axis label of a perturbation."""
+    return PERTURBATION_LABELS.get(kind, kind)
 
 
 def _key(r: dict[str, Any]) -> tuple:
     return (
         r["method"],
         r["dataset"],
-        str(r.get("train_dataset") or r["dataset"]),
+        r["train_dataset"],  # read_sweep fills it in
         r["perturbation"],
-        str(r["value"]) if r["perturbation"] == "sensor" else float(r["value"]),
+        str(r["value"]) if r["perturbation"] == SENSOR else float(r["value"]),
     )
 
 
@@ -154,8 +93,11 @@ def sweep_points(sweeps: SweepSet) -> list[SweepPoint]:
     out = []
     for key, recs in groups.items():
         method, dataset, train, kind, value = key
-        metrics = {m: stat_from([r["metrics"][m] for r in recs if _number(r["metrics"].get(m))]) for m in SWEEP_METRICS}
-        share = stat_from([r["share_scored"] for r in recs if _number(r.get("share_scored"))])
+        # read_sweep has checked these: a finite number or None
+        metrics = {
+            m: stat_from([r["metrics"][m] for r in recs if r["metrics"].get(m) is not None]) for m in SWEEP_METRICS
+        }
+        share = stat_from([r["share_scored"] for r in recs if r.get("share_scored") is not None])
         data, scale = (str(recs[0].get(k) or "—") for k in ("data", "scale"))
         out.append(SweepPoint(method, dataset, train, kind, value, metrics, share, len(recs), data, scale))
     order = method_order(sorted({p.method for p in out}))
@@ -178,7 +120,7 @@ def table_sweep(sweeps: SweepSet) -> Table:
     for p in pts:
         rows.append(
             {
-                "Perturbation": PERTURBATIONS[p.perturbation],
+                "Perturbation": label(p.perturbation),
                 "Value": str(p.value) if isinstance(p.value, str) else f"{p.value:g}",
                 "Method": p.method,
                 "Trained on": p.train_dataset,
@@ -224,7 +166,7 @@ def sweep_figures(sweeps: SweepSet, out_dir: Path, output: FigureOutput, methods
         plt = pyplot()
         datasets = list(dict.fromkeys(p.dataset for p in mine))
         trains = list(dict.fromkeys(p.train_dataset for p in mine))
-        categories = list(dict.fromkeys(str(p.value) for p in mine)) if kind == "sensor" else []
+        categories = list(dict.fromkeys(str(p.value) for p in mine)) if kind == SENSOR else []
         numeric = [float(p.value) for p in mine if not isinstance(p.value, str)]
         log_x = bool(numeric) and min(numeric) > 0 and max(numeric) / min(numeric) >= 10
         fig, axs = plt.subplots(
@@ -258,7 +200,7 @@ def sweep_figures(sweeps: SweepSet, out_dir: Path, output: FigureOutput, methods
                     ax.set_xticks(range(len(categories)), categories, fontsize=8)
                 elif log_x:
                     ax.set_xscale("log")
-                ax.set_xlabel(PERTURBATIONS[kind] + (" (log)" if log_x else ""), fontsize=8)
+                ax.set_xlabel(label(kind) + (" (log)" if log_x else ""), fontsize=8)
                 ax.set_ylabel(SWEEP_METRICS[metric], fontsize=8)
                 ax.set_ylim(0.0, 1.0)
                 ax.set_title(dataset, fontsize=9)
@@ -266,15 +208,15 @@ def sweep_figures(sweeps: SweepSet, out_dir: Path, output: FigureOutput, methods
                 ax.grid(True, color="#ddd", linewidth=0.6)
         handles, labels = axs[0][0].get_legend_handles_labels()
         fig.legend(handles, labels, loc="outside right center", fontsize=8, frameon=False, title="method")
-        fig.suptitle(f"Generalisation: {PERTURBATIONS[kind]}", fontsize=10)
+        fig.suptitle(f"Generalisation: {label(kind)}", fontsize=10)
         paths = output.save(fig, out_dir / f"sweep_{slug(kind)}.png")
         seeds = max(p.seeds for p in mine)
         figures.append(
             Figure(
                 paths[0],
-                f"Sweep: {PERTURBATIONS[kind]}",
+                f"Sweep: {label(kind)}",
                 f"mIoU and unsafe-LZ rate of each trained method on evaluation data perturbed by "
-                f"{PERTURBATIONS[kind]} (lzbench sweep), one curve per method."
+                f"{label(kind)} (lzbench sweep), one curve per method."
                 + (f" Means over up to {seeds} seeds, error bars the sample std." if seeds > 1 else ""),
                 "sweep",
                 paths[1:],

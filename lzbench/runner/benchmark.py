@@ -21,7 +21,7 @@ from lzbench.backends import REFERENCE_BACKEND, backend_rank, get_backend_class,
 from lzbench.backends.base import BackendUnavailableError
 from lzbench.dataset import Dataset
 from lzbench.errors import DataError, UnknownNameError
-from lzbench.fsutil import cache_dir, folder_lock
+from lzbench.fsutil import folder_lock
 from lzbench.io.semantickitti import read_label, write_frame, write_label_config, write_poses, write_predictions
 from lzbench.method import Method
 from lzbench.metrics import MODES
@@ -40,9 +40,9 @@ from lzbench.runner.evaluate import (
     reference_parity,
     score,
 )
-from lzbench.runner.fit import BuiltMethod, FitRunner, build_method
+from lzbench.runner.fit import BuiltMethod, FitRunner, build_method, fit_group
 from lzbench.runner.plan import Cell, plan_cells, shard_cells
-from lzbench.runner.sources import DataSource, EvalItem, PipelineSource, clouds_of, raw_scan_refusal, scored_share
+from lzbench.runner.sources import DataSource, EvalItem, PipelineSource, raw_scan_refusal, scored_share
 from lzbench.runner.store import ResultsStore
 from lzbench.runner.trust import TrustFigures
 from lzbench.scales import get_scale
@@ -107,9 +107,7 @@ class Benchmark:
         self.site_fn: SiteFn | None = default_site_fn() if site_fn == "auto" else site_fn
         self.log: Callable[[str], None] = log or progress_write
         self.folder = RunFolder(config.out)
-        self.fitter = FitRunner(
-            config.checkpoint_dir or cache_dir() / "checkpoints", config.retrain, config.progress, self.log
-        )
+        self.fitter = FitRunner(config.checkpoint_dir, config.retrain, config.progress, self.log)
         self.cells = shard_cells(
             plan_cells(
                 config.methods, config.datasets, config.backends, self.uses_backends, config.run_seeds, config.train_on
@@ -262,19 +260,9 @@ class Benchmark:
                 targets[dname] = eval_ds
         if not targets:
             return
-        fit_split, select_split = built.splits
-        train = self.source.items(dataset, kind, fit_split, self.scale, seed)
-        select = self.source.items(dataset, kind, select_split, self.scale, seed)
-        if not train or not select:
-            raise DataError(
-                None,
-                f"dataset {fit_dname} gave {len(train)} {fit_split} and {len(select)} {select_split} clouds for {kind}",
-            )
-        fit = self.fitter.run(built, clouds_of(train), clouds_of(select))
-        how = "cached" if fit.get("cached") else "fitted now"
-        self.log(f"{mname} / {fit_dname} / seed {seed}: checkpoint {fit.get('checkpoint')} ({how})")
-        holdout = select if built.selection == "holdout" else None
-        trust = TrustFigures(method, train, holdout)
+        fitted = fit_group(built, dataset, fit_dname, self.source, self.fitter)
+        train, fit = fitted.train, fitted.fit
+        trust = TrustFigures(method, train, fitted.holdout)
         for dname, eval_ds in targets.items():
             cells = by_dataset[dname]
             val = self.source.items(eval_ds, kind, "val", self.scale, seed)

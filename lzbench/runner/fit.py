@@ -2,7 +2,9 @@
 
 `build_method` is the one place that turns (method name, dataset, scale, seed, overrides) into a
 method and its checkpoint key; `lzbench run`, its resume check and `lzbench train` all call it,
-so they cannot disagree on which checkpoint belongs to which run.
+so they cannot disagree on which checkpoint belongs to which run. `fit_group` is the one fit of a
+(method, training dataset, seed) that `lzbench run` and `lzbench sweep` score: the items of the fit
+splits, then `FitRunner.run` on them.
 """
 
 from __future__ import annotations
@@ -19,7 +21,9 @@ from typing import Any
 from lzbench.checkpoints import read_checkpoint, save_checkpoint
 from lzbench.dataset import Dataset
 from lzbench.errors import DataError, LzbenchError, UnknownNameError
+from lzbench.fsutil import cache_dir
 from lzbench.method import Method
+from lzbench.runner.sources import DataSource, EvalItem, clouds_of
 from lzbench.scales import Scale
 from lzbench.types import PointCloud
 
@@ -99,18 +103,23 @@ def fit_splits(selection: str) -> tuple[str, str]:
     raise UnknownNameError("selection", selection, list(SELECTIONS))
 
 
+def default_checkpoint_dir() -> Path:
+    """Where fits are cached unless a run names another folder: $LZBENCH_CACHE/checkpoints."""
+    return cache_dir() / "checkpoints"
+
+
 class FitRunner:
     """Fit on the train split, or load the checkpoint an identical fit left in the cache."""
 
     def __init__(
         self,
-        checkpoint_dir: Path,
+        checkpoint_dir: Path | None,  # None: default_checkpoint_dir()
         retrain: bool = False,
         progress: bool = True,
         log: Callable[[str], None] = print,
         save: bool = True,
     ):
-        self.checkpoint_dir = Path(checkpoint_dir)
+        self.checkpoint_dir = default_checkpoint_dir() if checkpoint_dir is None else Path(checkpoint_dir)
         self.retrain = retrain
         self.progress = progress
         self.log = log
@@ -189,6 +198,54 @@ class FitRunner:
             )
             return None
         return dict(saved["fit"])
+
+
+@dataclass
+class FitGroup:
+    """One fit of a run or a sweep: a method built for its training dataset and seed, fitted once on
+    that dataset's fit splits (or its cached checkpoint loaded); every evaluation of the group scores it."""
+
+    built: BuiltMethod
+    train: Sequence[EvalItem]  # the fit split's items (also what a backend calibrates on)
+    select: Sequence[EvalItem]  # the items the fit selected on
+    fit: dict[str, Any]  # `FitRunner.run`'s report: results.json's "fit"
+
+    @property
+    def holdout(self) -> Sequence[EvalItem] | None:
+        """The held-out part the fit selected on, under selection "holdout"; None under "val" (the
+        paper's practice: it selected on the evaluation split itself)."""
+        return self.select if self.built.selection == "holdout" else None
+
+
+def fit_group(
+    built: BuiltMethod,
+    dataset: Dataset,
+    name: str,
+    source: DataSource,
+    fitter: FitRunner,
+    label: str | None = None,
+) -> FitGroup:
+    """Fit `built` on `dataset`'s fit splits (`built.splits`: never the evaluation split under
+    "holdout"), or load the checkpoint an identical fit cached (`fitter`).
+
+    `name` is the dataset as the run names it; the checkpoint is logged (the fitter's log) under
+    `label`, by default "METHOD / NAME / seed SEED". A split without clouds for the method's input
+    is a DataError naming the dataset's folder, raised before anything is fitted.
+    """
+    kind = built.method.input
+    fit_split, select_split = built.splits
+    train = source.items(dataset, kind, fit_split, built.scale, built.seed)
+    select = source.items(dataset, kind, select_split, built.scale, built.seed)
+    if not train or not select:
+        raise DataError(
+            dataset.root,
+            f"dataset {name} gave {len(train)} {fit_split} and {len(select)} {select_split} clouds for {kind}",
+        )
+    fit = fitter.run(built, clouds_of(train), clouds_of(select))
+    how = "cached" if fit.get("cached") else "fitted now"
+    label = label or f"{built.method.name} / {name} / seed {built.seed}"
+    fitter.log(f"{label}: checkpoint {fit.get('checkpoint')} ({how})")
+    return FitGroup(built, train, select, fit)
 
 
 def load_checkpoint_method(path: str | Path, device: str = "cpu") -> Method:

@@ -1,10 +1,10 @@
 """Generalisation sweeps: trained methods scored on perturbed copies of the evaluation data.
 
-`Sweep(config).run()` writes OUT/sweep.json (docs/sweeps.md). For each seed, method and (training
-dataset, evaluation dataset) pair it builds and fits the method as `lzbench run` does
-(`build_method` + `FitRunner` on the TRAINING dataset, so a cached checkpoint is reused), takes the
-evaluation items as `run` does (`PipelineSource.items(dataset, method.input, "val", scale, seed)`)
-and scores it, through `deploy` + `EvalRunner`, on:
+`Sweep(config).run()` writes OUT/sweep.json (docs/sweeps.md; the format is `lzbench.sweepfile`'s).
+For each seed, method and (training dataset, evaluation dataset) pair it builds and fits the method
+as `lzbench run` does (`build_method` + `fit_group` on the TRAINING dataset, so a cached checkpoint
+is reused), takes the evaluation items as `run` does (`PipelineSource.items(dataset, method.input,
+"val", scale, seed)`) and scores it, through `deploy` + `EvalRunner`, on:
 
 - density: a seeded random share of each cloud's points (`lzbench.pipeline.perturb.subsample`);
 - range_noise_m: Gaussian range noise along each point's ray from the sensor (`range_noise`); the
@@ -33,21 +33,19 @@ import numpy as np
 from lzbench.backends import REFERENCE_BACKEND
 from lzbench.dataset import Dataset, has_flight
 from lzbench.errors import DataError, LzbenchError, OutputExistsError, UnknownNameError
-from lzbench.fsutil import cache_dir, folder_lock, write_json
+from lzbench.fsutil import folder_lock
 from lzbench.lazyseq import LazySequence
 from lzbench.metrics import MODES
 from lzbench.pipeline import perturb
 from lzbench.results import NO_NETWORK
 from lzbench.runner.evaluate import EvalResult, EvalRunner, NotDeployable, deploy
-from lzbench.runner.fit import BuiltMethod, FitRunner, build_method
-from lzbench.runner.sources import DataSource, EvalItem, PipelineSource, clouds_of, raw_scan_refusal, scored_share
+from lzbench.runner.fit import BuiltMethod, FitRunner, build_method, fit_group
+from lzbench.runner.sources import DataSource, EvalItem, PipelineSource, raw_scan_refusal, scored_share
 from lzbench.runner.trust import crop_confusion
 from lzbench.scales import get_scale
+from lzbench.sweepfile import PERTURBATIONS, SENSOR, SWEEP_FILE, new_sweep, point_key, read_sweep, write_sweep
 
-SWEEP_FILE = "sweep.json"
-SENSOR = perturb.SENSOR
 PERTURBATION_NAMES = perturb.NAMES  # command-line name -> sweep.json name
-PERTURBATIONS = tuple(PERTURBATION_NAMES.values())
 DEFAULT_VALUES = perturb.DEFAULT_VALUES
 # ConfusionMatrix.compute's figures that are not scalars (kept out of a record's "metrics")
 NOT_SCALAR = ("mode", "confusion", "per_material")
@@ -112,19 +110,6 @@ class Point:
     def __str__(self) -> str:
         trained = "" if self.train_dataset == self.dataset else f" (trained on {self.train_dataset})"
         return f"{self.method} / {self.dataset}{trained} / seed {self.seed} / {self.perturbation} {self.value}"
-
-
-def point_key(rec: dict[str, Any]) -> tuple[str, str, str, int, str, str]:
-    value = rec["value"]
-    shown = repr(float(value)) if isinstance(value, int | float) else str(value)
-    return (
-        str(rec["method"]),
-        str(rec["dataset"]),
-        str(rec["train_dataset"]),
-        int(rec["seed"]),
-        str(rec["perturbation"]),
-        shown,
-    )
 
 
 def check_values(perturbation: str, values: Sequence[Any]) -> list[Any]:
@@ -268,9 +253,7 @@ class Sweep:
         self.method_classes = {m: get_method_class(m) for m in config.methods}
         self.source: DataSource = source or PipelineSource(progress=config.progress)
         self.log: Callable[[str], None] = log or progress_write
-        self.fitter = FitRunner(
-            config.checkpoint_dir or cache_dir() / "checkpoints", config.retrain, config.progress, self.log
-        )
+        self.fitter = FitRunner(config.checkpoint_dir, config.retrain, config.progress, self.log)
         self.threads = fix_threads(config.threads)
         self.env = environment(self.threads)
         self.path = Path(config.out) / SWEEP_FILE
@@ -322,20 +305,17 @@ class Sweep:
 
     def document(self) -> dict[str, Any]:
         c = self.config
-        return {
-            "kind": "sweep",
-            "scale": c.scale,
-            "metric_mode": c.metric_mode,
-            "seeds": [int(s) for s in c.seeds],
-            "perturbations": {p: self.values[p] for p in self.perturbations},
-            "records": self.records,
-            "skipped": self.skipped,
-            "env": self.env,
-        }
+        return new_sweep(
+            scale=c.scale,
+            metric_mode=c.metric_mode,
+            seeds=c.seeds,
+            perturbations={p: self.values[p] for p in self.perturbations},
+            records=self.records,
+            skipped=self.skipped,
+            env=self.env,
+        )
 
     def _open(self) -> None:
-        import json
-
         c = self.config
         if not self.path.exists():
             return
@@ -344,22 +324,19 @@ class Sweep:
         if c.force:
             return
         try:
-            doc = json.loads(self.path.read_text())
-            records, skipped = list(doc["records"]), list(doc.get("skipped", []))
-            for r in [*records, *skipped]:
-                point_key(r)
-        except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
-            raise DataError(self.path, f"cannot resume from it: {type(exc).__name__}: {exc}") from exc
+            doc = read_sweep(self.path)
+        except DataError as exc:
+            raise DataError(self.path, f"cannot resume from it: {exc.problem}") from exc
         for name, ours in (("scale", c.scale), ("metric_mode", c.metric_mode)):
             if doc.get(name) != ours:
                 raise DataError(
                     self.path,
                     f"was computed with {name} {doc.get(name)!r}, this sweep uses {ours!r}; use another --out",
                 )
-        self.records, self.skipped = records, skipped
+        self.records, self.skipped = doc["records"], doc["skipped"]
 
     def _save(self) -> None:
-        write_json(self.path, self.document())
+        write_sweep(self.path, self.document())
 
     def _dataset(self, name: str, seed: int, sensor: str | None = None) -> Dataset:
         from lzbench.registry import create_dataset
@@ -376,23 +353,13 @@ class Sweep:
         return self._datasets[key]
 
     def _fit(self, mname: str, train_name: str, seed: int) -> tuple[BuiltMethod, Sequence[EvalItem]]:
+        """The method fitted as `lzbench run` fits it (the same checkpoint), and its fit split's items."""
         c = self.config
         dataset = self._dataset(train_name, seed)
         built = build_method(mname, dataset, self.scale, seed, c.device, c.options.get(mname), c.selection)
-        kind = built.method.input
-        fit_split, select_split = built.splits  # as `lzbench run` fits it: the same checkpoint
-        train = self.source.items(dataset, kind, fit_split, self.scale, seed)
-        select = self.source.items(dataset, kind, select_split, self.scale, seed)
-        if not train or not select:
-            raise DataError(
-                dataset.root,
-                f"dataset {train_name} gave {len(train)} {fit_split} and {len(select)} {select_split} "
-                f"clouds for {kind}",
-            )
-        fit = self.fitter.run(built, clouds_of(train), clouds_of(select))
-        how = "cached" if fit.get("cached") else "fitted now"
-        self.log(f"{mname} / trained on {train_name} / seed {seed}: checkpoint {fit.get('checkpoint')} ({how})")
-        return built, train
+        label = f"{mname} / trained on {train_name} / seed {seed}"
+        group = fit_group(built, dataset, train_name, self.source, self.fitter, label)
+        return group.built, group.train
 
     def _run_group(self, mname: str, train_name: str, seed: int, points: list[Point]) -> None:
         built, train = self._fit(mname, train_name, seed)
