@@ -151,7 +151,7 @@ def test_unavailable_reason_is_callable_on_every_class():
         reason = cls.unavailable_reason()
         assert reason is None or (isinstance(reason, str) and reason)
     assert get_backend_class("torch").unavailable_reason() is None
-    assert get_backend_class("ort-int8").calibration_frames == 8
+    assert get_backend_class("ort-int8").calibration_frames == 16
     assert all(get_backend_class(n).calibration_frames == 0 for n in BUILTIN_ORDER if n != "ort-int8")
 
 
@@ -247,7 +247,9 @@ def test_cpu_bf16_parity_and_fp32_module_untouched(net_and_frames):
 
 def test_ort_int8_static_calibration(net_and_frames):
     net, frames, ref = net_and_frames
-    b = create_backend("ort-int8", threads=1, min_channels=0)  # this net's convolutions are all narrow
+    # the rules alone (this net's convolutions are all narrow): its random, near-tied logits would make
+    # the sensitivity check keep every convolution fp32
+    b = create_backend("ort-int8", threads=1, min_channels=0, flip_budget=None)
     assert b.calibration_frames > 0
     b.load(net, frames[0], calibration=frames)
     out = [b.predict(f) for f in frames]

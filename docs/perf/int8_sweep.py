@@ -29,8 +29,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 DEFAULT_VARIANTS = (
-    "ort-int8=",  # today's defaults
-    "int8-all-ops=min_channels:0,ops:all",  # the defaults before issue 17: every op but the end convolutions
+    "ort-int8=",  # today's defaults (rules + sensitivity check)
+    "int8-no-check=flip_budget:none",  # the rules alone (the defaults before the sensitivity check)
+    "int8-check-all=min_channels:0",  # no channel rule: the sensitivity check picks among all convolutions
+    # the defaults before issue 17: every op but the end convolutions
+    "int8-all-ops=min_channels:0,ops:all,flip_budget:none,concat_fp32:0,split_concat:0",
 )
 
 
@@ -50,7 +53,7 @@ def main() -> None:
     ap.add_argument("--scale", default="quick")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--frames", type=int, default=12, help="validation crops")
-    ap.add_argument("--calib", type=int, default=8, help="training crops for calibration")
+    ap.add_argument("--calib", type=int, default=16, help="training crops for calibration (ort-int8's default)")
     ap.add_argument("--rounds", type=int, default=1, help="passes over the frames (timing only)")
     ap.add_argument("--width", type=float, default=None, help="1.0: reference width, random weights")
     ap.add_argument("--size", type=int, default=300)

@@ -11,9 +11,11 @@ from __future__ import annotations
 import contextlib
 import io
 import logging
+import shutil
 import tempfile
+import time
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -241,11 +243,25 @@ class OrtInt8Backend(OrtBackend):
       width (128 each) they are int8, which gives back the speed `concat_fp32` alone would cost
       (3.79 s against 4.91 s a frame, onnxruntime fp32 5.69 s; docs/perf/int8.md).
     - `keep_fp32`: more convolutions to keep, by parts of their ONNX node names.
+    - `flip_budget` (default 0.0001, a tenth of the 0.1 % parity allowance): the sensitivity
+      check. The rules above name the candidates; the check then quantises them, runs the result
+      and the fp32 model on the calibration frames and counts the output positions whose argmax
+      over the classes differs ("flips"). Within the budget, all candidates are int8. Otherwise
+      each candidate is quantised alone and its flips counted (on the first `probe_frames`
+      frames), and the largest set of the least sensitive ones whose combined flips stay within
+      the budget is kept int8 (bisection over that ranking, `select_int8`); the rest stay fp32.
+      Why a tenth: the calibration frames are training frames, where a trained network's margins
+      are wider than on held-out ones, and positions include empty pixels; at quick width the
+      held-out point labels flipped up to 3x (cenet-ortho) and 3-10x (cenet-spherical) as often
+      as the calibration pixels, layer by layer (docs/perf/int8.md).
+      `flip_budget=None` turns the check off (the rules alone decide).
     """
 
     name = "ort-int8"
     precision = "int8"
-    calibration_frames = 8  # training frames the static quantiser's MinMax ranges are taken over
+    # training frames the static quantiser's MinMax ranges are taken over and the sensitivity check
+    # counts flips on
+    calibration_frames = 16
 
     CALIBRATE = {"minmax": "MinMax", "percentile": "Percentile", "entropy": "Entropy"}
     OPS = ("all", "conv")
@@ -262,6 +278,8 @@ class OrtInt8Backend(OrtBackend):
         keep_fp32: str | Sequence[str] = (),
         concat_fp32: bool = True,
         split_concat: bool = True,
+        flip_budget: float | str | None = 0.0001,
+        probe_frames: int = 4,
         **kw: Any,
     ):
         super().__init__(threads, device, **kw)
@@ -273,6 +291,14 @@ class OrtInt8Backend(OrtBackend):
             raise OptionError(self.name, "ops", f"is {ops!r}", list(self.OPS), "known")
         if int(min_channels) < 0:
             raise OptionError(self.name, "min_channels", f"is {min_channels}, not >= 0")
+        if isinstance(flip_budget, str):  # from the command line: "none" turns the check off
+            flip_budget = None if flip_budget.lower() in ("none", "off") else _float_option(flip_budget)
+        if flip_budget is not None and not 0 <= float(flip_budget) < 1:
+            raise OptionError(self.name, "flip_budget", f"is {flip_budget}, not a fraction in [0, 1)")
+        self.flip_budget = None if flip_budget is None else float(flip_budget)
+        if int(probe_frames) < 1:
+            raise OptionError(self.name, "probe_frames", f"is {probe_frames}, not >= 1")
+        self.probe_frames = int(probe_frames)  # frames each single-layer probe of the check runs on
         self.mode = mode
         self.fp32_ends = bool(fp32_ends)
         # convolutions with fewer input channels than this stay fp32 (0: none on that ground)
@@ -286,12 +312,17 @@ class OrtInt8Backend(OrtBackend):
         self.split: list[str] = []
         self.kept_fp32: list[str] = []
         self.quant_mode = ""
+        self.sensitivity: dict[str, Any] = {}
+        self.split_undone = False  # every part of the split convolutions stayed fp32: graph not split
+        self.fp32_fallback = False  # no convolution in int8: the exported fp32 graph runs
+        self.conv_counts: dict[str, int] = {}
 
     def load(
         self, network: Any, example: tuple[np.ndarray, ...], calibration: Sequence[tuple[np.ndarray, ...]] = ()
     ) -> None:
         from onnxruntime import quantization as q
 
+        self.sensitivity, self.split_undone, self.split, self.fp32_fallback = {}, False, [], False
         fp32 = self._workdir() / "model-fp32.onnx"
         self.export_info = export_onnx(network, example, fp32)
         out = self.model_path or self._workdir() / "model-int8.onnx"
@@ -301,7 +332,8 @@ class OrtInt8Backend(OrtBackend):
         except Exception:  # noqa: BLE001 - pre-processing is an optimisation, never required
             prep = fp32
         frames = list(calibration)
-        static = self.mode == "static" or (self.mode == "auto" and frames)
+        static = self.mode == "static" or (self.mode == "auto" and bool(frames))
+        unsplit = prep
         if self.split_concat:
             split_path = self._workdir() / "model-split.onnx"
             self.split = split_concat_convolutions(prep, split_path)
@@ -317,39 +349,190 @@ class OrtInt8Backend(OrtBackend):
         op_types = ["Conv"] if self.ops == "conv" else None
         if static:
             names = input_names(len(example))
-            q.quantize_static(
-                str(prep),
-                str(out),
-                _FrameReader(names, frames or [example]),
-                quant_format=q.QuantFormat.QDQ,
-                op_types_to_quantize=op_types,
-                per_channel=True,
-                activation_type=q.QuantType.QUInt8,
-                weight_type=q.QuantType.QInt8,
-                calibrate_method=getattr(q.CalibrationMethod, self.CALIBRATE[self.calibrate]),
-                nodes_to_exclude=self.kept_fp32,
-            )
-            self.quant_mode = (
-                f"static QDQ, per-channel, {self.CALIBRATE[self.calibrate]} over {len(frames) or 1} frames"
-            )
+            frames = frames or [example]
+            cache = self._workdir() / "calibration.json"  # ranges of this load only
+            cache.unlink(missing_ok=True)
+
+            def quantise(exclude: list[str], path: Path, model: Path = prep) -> None:
+                q.quantize_static(
+                    str(model),
+                    str(path),
+                    _FrameReader(names, frames),
+                    quant_format=q.QuantFormat.QDQ,
+                    op_types_to_quantize=op_types,
+                    per_channel=True,
+                    activation_type=q.QuantType.QUInt8,
+                    weight_type=q.QuantType.QInt8,
+                    calibrate_method=getattr(q.CalibrationMethod, self.CALIBRATE[self.calibrate]),
+                    nodes_to_exclude=exclude,
+                    calibration_cache_path=cache,  # calibrated once, reused by every probe
+                )
+
+            quantise(self.kept_fp32, out)
+            if self.flip_budget is not None:
+                self._sensitivity_check(prep, out, frames, quantise)
+            int8 = int8_convolutions(out)["names"]
+            if self.split and not any(n.startswith(f"{c}_part") for c in self.split for n in int8):
+                # every part stayed fp32: the split only costs (more, narrower convolutions and the
+                # Adds; 26 against 17 ms a frame at quick width), so quantise the unsplit graph
+                parts = tuple(f"{c}_part" for c in self.split)
+                self.kept_fp32 = [c for c in self.kept_fp32 if not c.startswith(parts)] + self.split
+                quantise(self.kept_fp32, out, unsplit)
+                self.split_undone = True
+            self.quant_mode = f"static QDQ, per-channel, {self.CALIBRATE[self.calibrate]} over {len(frames)} frames"
             if self.ops == "conv":
                 self.quant_mode += ", convolutions only"
             if self.kept_fp32:
                 self.quant_mode += f", {len(self.kept_fp32)} convolutions in fp32"
-            if self.split:
+            if self.split and not self.split_undone:
                 self.quant_mode += f", {len(self.split)} Concat-reading convolutions split per input"
+            if self.sensitivity:
+                self.quant_mode += (
+                    f", sensitivity check: {len(self.sensitivity['kept_fp32'])} more in fp32 "
+                    f"(flip budget {self.flip_budget:.4%})"
+                )
         else:
             q.quantize_dynamic(
                 str(prep), str(out), per_channel=True, weight_type=q.QuantType.QInt8, nodes_to_exclude=self.kept_fp32
             )
             self.quant_mode = "dynamic"
+        self.conv_counts = int8_convolutions(out)
+        self.fp32_fallback = static and self.ops == "conv" and self.conv_counts["int8"] == 0
+        if self.fp32_fallback:
+            # nothing passed the rules and the check: run the exported graph itself, the onnxruntime
+            # backend's (the quantiser's pre-processed copy splits each HardSwish in two)
+            with atomic_path(out) as tmp:
+                shutil.copyfile(fp32, tmp)
+            self.quant_mode += "; no convolution in int8: the fp32 graph runs"
         self.open(out)
+
+    def _sensitivity_check(
+        self, prep: Path, out: Path, frames: list[tuple[np.ndarray, ...]], quantise: Callable[[list[str], Path], None]
+    ) -> None:
+        """Keep in fp32 the candidates whose int8 error flips too many outputs on `frames` (see class doc)."""
+        import onnx
+        import onnxruntime as ort
+
+        t0 = time.perf_counter()
+        convs = _convolutions(prep)
+        candidates = [c for c in convs if c not in self.kept_fp32 and c in int8_convolutions(out)["names"]]
+        names = input_names(len(frames[0]))
+        feeds = [{n: np.ascontiguousarray(a) for n, a in zip(names, f)} for f in frames]
+        so = session_options(self.threads, ort)
+
+        def outputs(path: Path, n: int) -> list[np.ndarray]:
+            s = ort.InferenceSession(str(path), sess_options=so, providers=["CPUExecutionProvider"])
+            return [np.asarray(s.run(None, f)[0]) for f in feeds[:n]]
+
+        ref = outputs(prep, len(feeds))
+        probe = self._workdir() / "model-probe.onnx"
+        flips: dict[tuple[frozenset[str], int], float] = {}
+
+        def flips_of(int8: Sequence[str], n: int = len(feeds)) -> float:
+            key = (frozenset(int8), n)
+            if not key[0]:
+                return 0.0  # nothing in int8: the fp32 model itself
+            if key not in flips:
+                if key[0] == frozenset(candidates):
+                    path = out
+                else:
+                    quantise([c for c in convs if c not in key[0]], probe)
+                    path = probe
+                flips[key] = float(np.mean([flip_fraction(o, r) for o, r in zip(outputs(path, n), ref)]))
+            return flips[key]
+
+        budget = float(self.flip_budget or 0.0)
+        probes = min(self.probe_frames, len(feeds))
+        chosen, single = select_int8(candidates, flips_of, budget, lambda c: flips_of([c], probes))
+        kept = [c for c in candidates if c not in chosen]
+        if kept:
+            self.kept_fp32 += kept
+            quantise(self.kept_fp32, out)
+            onnx.checker.check_model(str(out))
+        self.sensitivity = {
+            "flip_budget": budget,
+            "frames": len(frames),
+            "candidates": len(candidates),
+            "flips_all_candidates": round(flips_of(candidates), 8),
+            "flips": round(flips_of(chosen), 8),
+            "kept_fp32": kept,
+            "single_layer_flips": {c: round(v, 8) for c, v in single.items()},
+            "probe_frames": probes,
+            "evaluations": len(flips),
+            "seconds": round(time.perf_counter() - t0, 2),
+        }
 
     def describe(self) -> dict[str, Any]:
         d = super().describe()
         d["quantisation"] = self.quant_mode
         d["kept_fp32"] = list(self.kept_fp32)
+        if self.conv_counts:
+            d["convolutions"] = self.conv_counts["convolutions"]
+            d["int8_convolutions"] = self.conv_counts["int8"]
+            d["fp32_fallback"] = self.fp32_fallback
+        if self.sensitivity:
+            d["sensitivity"] = {k: v for k, v in self.sensitivity.items() if k != "single_layer_flips"}
         return d
+
+
+def _float_option(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise OptionError("ort-int8", "flip_budget", f"is {text!r}, not a number or 'none'") from None
+
+
+def flip_fraction(a: np.ndarray, b: np.ndarray) -> float:
+    """Share of output positions whose class (argmax over axis 1) differs; the sign for one channel."""
+    if a.shape != b.shape:
+        raise ValueError(f"outputs of different shapes {a.shape} and {b.shape}")
+    if a.ndim < 2 or a.shape[1] == 1:
+        return float(np.mean((a > 0) != (b > 0)))
+    return float(np.mean(a.argmax(axis=1) != b.argmax(axis=1)))
+
+
+def select_int8(
+    candidates: Sequence[str],
+    flips_of: Callable[[Sequence[str]], float],
+    budget: float,
+    single_of: Callable[[str], float] | None = None,
+) -> tuple[list[str], dict[str, float]]:
+    """The candidates to run in int8: all when `flips_of(candidates)` is within `budget`, else the
+    largest prefix of the candidates ranked by their own flips (least first) that stays within it.
+
+    `flips_of(layers)`: the measured flips with exactly `layers` in int8 (0 for none); `single_of`
+    ranks (default: `flips_of([layer])`; the backend's is on fewer frames). Returns the chosen
+    layers (in candidate order) and the single-layer flips ({} when all fit). The prefix is
+    found by bisection, which assumes flips grow as layers are added (checked: the result is
+    always a measured set within the budget).
+    """
+    cands = list(candidates)
+    if not cands or flips_of(cands) <= budget:
+        return cands, {}
+    single = {c: (single_of(c) if single_of else flips_of([c])) for c in cands}
+    order = sorted(cands, key=lambda c: single[c])  # stable: graph order among ties
+    lo = 0  # order[:lo] is known to fit (none in int8: no flips)
+    hi = sum(single[c] <= budget for c in order)  # a layer over the budget alone never fits
+    hi = min(hi, len(order) - 1)  # all of them is known not to fit
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if flips_of(order[:mid]) <= budget:
+            lo = mid
+        else:
+            hi = mid - 1
+    chosen = set(order[:lo])
+    return [c for c in cands if c in chosen], single
+
+
+def int8_convolutions(path: Path) -> dict[str, Any]:
+    """How many Conv nodes the model has and which run in int8 (their weight is a DequantizeLinear output)."""
+    import onnx
+
+    nodes = onnx.load(str(path)).graph.node
+    dq = {o for n in nodes if n.op_type == "DequantizeLinear" for o in n.output}
+    convs = [n for n in nodes if n.op_type == "Conv"]
+    names = [n.name for n in convs if len(n.input) > 1 and n.input[1] in dq]
+    return {"convolutions": len(convs), "int8": len(names), "names": names}
 
 
 def _convolutions(path: Path) -> list[str]:
