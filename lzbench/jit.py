@@ -14,7 +14,8 @@ Threads: `set_threads(n)` (called by `lzbench.timing.fix_threads`, so the pipeli
 thread count the runner gives the network) lets a kernel split its points into `n` contiguous parts
 run at once (`run_parts`, a persistent thread pool; the kernels release the GIL). Each part writes
 its own slice or its own partial result, merged in part order, so the output does not depend on the
-thread count (tests/test_jit.py runs 1, 2 and 3 threads). The default is one thread.
+thread count (tests/test_jit.py runs 1, 2 and 3 threads). The default is one thread;
+LZBENCH_JIT_THREADS=N sets N and overrides `set_threads` (for A/B timings).
 
 Kernels compile on their first call (about a second each; `cache=True` keeps the machine code under
 `__pycache__` for the next process), never at import, so `import lzbench` does not load numba.
@@ -75,7 +76,8 @@ def kernel(func: F) -> F:
     return Kernel(func)  # type: ignore[return-value]
 
 
-_THREADS = 1
+THREADS_ENV = "LZBENCH_JIT_THREADS"
+_THREADS = int(os.environ[THREADS_ENV]) if os.environ.get(THREADS_ENV, "").strip().isdigit() else 1
 _POOL: ThreadPoolExecutor | None = None
 _POOL_PID = 0
 # below this many points per part, a thread's start-up costs more than it saves
@@ -83,9 +85,10 @@ MIN_PART = 1 << 16
 
 
 def set_threads(n: int | None) -> None:
-    """Let the kernels use `n` threads (None or < 1: one)."""
+    """Let the kernels use `n` threads (None or < 1: one); LZBENCH_JIT_THREADS, when set, wins."""
     global _THREADS, _POOL
-    n = max(int(n or 1), 1)
+    forced = os.environ.get(THREADS_ENV, "").strip()
+    n = max(int(forced) if forced.isdigit() else int(n or 1), 1)
     if n != _THREADS and _POOL is not None:
         _POOL.shutdown(wait=True)
         _POOL = None
