@@ -22,7 +22,10 @@ chunks; `compact()` merges everything into one (done by `build_map`).
 
 Crops (`crop_box`) come out in a local float32 frame whose origin (`PointCloud.origin`) is the box
 centre in x-y at the map's minimum z, so every crop z is >= 0 and heights read as height above the
-lowest mapped point; x and y run from -size/2 to +size/2.
+lowest mapped point; x and y run from -size/2 to +size/2. Where the compiled kernels are on
+(lzbench.jit) a crop is one counting pass over the cut cells and one pass writing the points and
+fields straight into the crop's arrays, each chunk's rows split over the kernels' threads; the numpy
+path (slices and masks per cell row) is the reference it equals bit for bit (tests/test_jit.py).
 """
 
 from __future__ import annotations
