@@ -264,3 +264,20 @@ def test_report_writes_every_figure_format(one_seed, tmp_path, capsys):
     assert mpimg.imread(again.figures[0].path).shape[0] == pytest.approx(2 * h80, rel=0.05)
     assert main(["report", str(one_seed), "--out", str(tmp_path / "r3"), "--fig-format", "gif"]) == 2
     assert "unknown figure format" in capsys.readouterr().err
+
+
+def test_backends_are_labelled_with_what_they_really_ran(one_seed, tmp_path):
+    """cpu-bf16 on a CPU without bf16 arithmetic, or ort-int8 with no int8 layer left, say so."""
+    doc = json.loads((one_seed / "results.json").read_text())
+    first, second = doc["runs"][0], doc["runs"][1]
+    first["backend_info"] = {**(first.get("backend_info") or {}), "native_bf16": False}
+    second["backend_info"] = {**(second.get("backend_info") or {}), "fp32_fallback": True}
+    (tmp_path / "b").mkdir()
+    write_results(tmp_path / "b" / "results.json", doc)
+    rs = load_results([tmp_path / "b"])
+    for table in (table_stages(rs), table_timing(rs)):
+        labels = set(table.df["Backend"])
+        assert f"{first['backend']} (bf16 emulated)" in labels
+        assert f"{second['backend']} (fp32: no int8 layer)" in labels
+    plain = set(table_timing(load_results([one_seed])).df["Backend"])
+    assert not any("(" in b for b in plain)  # records that ran what they are named keep the name

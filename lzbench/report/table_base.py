@@ -364,6 +364,20 @@ def selected_on_eval(r: RunRecord) -> bool:
     return any(m.raw.get("selection") == "val" for m in members)
 
 
+def backend_label(r: RunRecord) -> str:
+    """The backend's name, with what its `backend_info` says it really ran where that differs from
+    the name: "bf16 emulated" (cpu-bf16 on a CPU without bf16 arithmetic), "fp32: no int8 layer"
+    (ort-int8 when no convolution passed its sensitivity check), so a table is not read as an AMX or
+    int8 result that it is not."""
+    info = r.raw.get("backend_info") or {}
+    notes = []
+    if info.get("native_bf16") is False:
+        notes.append("bf16 emulated")
+    if info.get("fp32_fallback"):
+        notes.append("fp32: no int8 layer")
+    return f"{r.backend} ({', '.join(notes)})" if notes else r.backend
+
+
 def row_marks(r: RunRecord) -> dict[str, str]:
     """The `MARKS` entry of a make_table row built from `r` ({} when it has none)."""
     return {MARKS: VAL_MARK} if selected_on_eval(r) else {}

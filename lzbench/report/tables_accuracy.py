@@ -9,6 +9,7 @@ from lzbench.report.table_base import (
     NAN,
     PROPOSED,
     Table,
+    backend_label,
     hardware_of,
     make_table,
     method_category,
@@ -142,7 +143,7 @@ def table_iii(rs: ResultSet) -> Table:
                 "Dataset": r.dataset,
                 "Data": r.data,
                 "Scale": r.scale,
-                "Backend": r.backend,
+                "Backend": backend_label(r),
                 "Input": r.input,
                 "Correct (TP+TN)": stat_of(r, "metrics", "correct"),
                 "Points": stat_of(r, "metrics", "points"),
@@ -271,7 +272,7 @@ def _proposed_rows(rs: ResultSet, paper: dict[str, dict], metrics: dict[str, str
             "Dataset": r.dataset,
             "Data": r.data,
             "Scale": r.scale,
-            "Backend": r.backend,
+            "Backend": backend_label(r),
             **row_marks(r),
         }
         row.update({c: stat_of(r, "metrics", key) for c, key in metrics.items()})

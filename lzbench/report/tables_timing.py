@@ -11,6 +11,7 @@ from lzbench.report.table_base import (
     PROPOSED,
     UNOPTIMISED_BACKEND,
     Table,
+    backend_label,
     hardware_of,
     in_domain,
     make_table,
@@ -180,7 +181,7 @@ def table_timing(rs: ResultSet) -> Table:
             "Dataset": r.dataset,
             "Data": r.data,
             "Scale": r.scale,
-            "Backend": r.backend,
+            "Backend": backend_label(r),
             "Hardware": hardware_of(r),
             "Record": record_kind(r),
             **row_marks(r),
@@ -238,7 +239,7 @@ def table_stages(rs: ResultSet) -> Table:
             "Dataset": r.dataset,
             "Data": r.data,
             "Scale": r.scale,
-            "Backend": r.backend,
+            "Backend": backend_label(r),
             **row_marks(r),
         }
         row.update({col: stat_of(r, "timing", key) for key, col in fields.items()})
