@@ -15,6 +15,7 @@ from lzbench.sim import raycast as rc
 from lzbench.sim import scene as sc
 from lzbench.sim.generate import build_world, generate, get_preset, plan
 from lzbench.sim.raycast import Heightfield
+from tests.test_sim import bumpy_scene  # noise, a flat and a pitched roof, a tree and a pole
 
 pytest.importorskip("numba")
 
@@ -40,19 +41,6 @@ def cast_both(monkeypatch, hf: Heightfield, o, d, t_max, **kw) -> rc.Hits:
     assert got.t.tobytes() == ref.t.tobytes()  # bit for bit: signed zeros too
     assert (got.iterations, got.ray_steps) == (ref.iterations, ref.ray_steps)
     return ref
-
-
-def bumpy_scene(seed: int = 0) -> sc.Scene:
-    """tests/test_sim.py's scene: noise, a flat and a pitched roof, a tree and a pole."""
-    rng = np.random.default_rng(seed)
-    s = sc.Scene.flat(120, 120, 0.25)
-    s.height += sc.smooth_noise(s.shape, 0.25, 15, 0.8, rng)
-    s.ground[:] = s.height
-    sc.add_building(s, 60, 60, 20, 12, 0.4, 9.0)
-    sc.add_building(s, 30, 90, 14, 10, 0.0, 5.0, roof="pitched", rise=3.0)
-    sc.add_tree(s, 90, 30, 4.0, 12.0, 7.0)
-    sc.add_pole(s, 80, 80, 8.0)
-    return s
 
 
 def unit(v: np.ndarray) -> np.ndarray:
