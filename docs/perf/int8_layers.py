@@ -27,6 +27,7 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -98,6 +99,22 @@ def main() -> None:
         "only-low": only(["/layer2", "/layer3", "/layer4"]),
         "only-low+head": only(["/layer2", "/layer3", "/layer4", "/conv_1", "/conv_2"]),
     }
+
+    def quantise(exclude: list[str], ops: list[str] | None, **options: Any) -> None:
+        """prep.onnx -> int8.onnx: static QDQ, per-channel int8 weights, uint8 activations (`options`
+        override these and add calibrate_method, calibration_cache_path, reduce_range)."""
+        types = {"activation_type": q.QuantType.QUInt8, "weight_type": q.QuantType.QInt8}
+        q.quantize_static(
+            str(work / "prep.onnx"),
+            str(work / "int8.onnx"),
+            Frames(calib),
+            quant_format=q.QuantFormat.QDQ,
+            per_channel=True,
+            nodes_to_exclude=exclude,
+            op_types_to_quantize=ops,
+            **(types | options),
+        )
+
     if sys.argv[1:] == ["kernels"]:  # is it integer saturation (u8s8 without VNNI) or the rounding?
         from lzbench.backends.ort_backend import split_concat_convolutions
 
@@ -114,18 +131,7 @@ def main() -> None:
         }
         for label, exclude in [("conv_2 only", [c for c in convs if "conv_2" not in c]), ("all but ends", ends)]:
             for name, (act, wt, rr, opt) in settings.items():
-                q.quantize_static(
-                    str(work / "prep.onnx"),
-                    str(work / "int8.onnx"),
-                    Frames(calib),
-                    quant_format=q.QuantFormat.QDQ,
-                    per_channel=True,
-                    activation_type=act,
-                    weight_type=wt,
-                    reduce_range=rr,
-                    nodes_to_exclude=exclude,
-                    op_types_to_quantize=["Conv"],
-                )
+                quantise(exclude, ["Conv"], activation_type=act, weight_type=wt, reduce_range=rr)
                 so = session_options(2, ort)
                 if not opt:
                     so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
@@ -145,18 +151,7 @@ def main() -> None:
             cref = [net(torch.from_numpy(f[0])).numpy() for f in calib]
         for c in convs[1:-1]:
             t = time.time()
-            q.quantize_static(
-                str(work / "prep.onnx"),
-                str(work / "int8.onnx"),
-                Frames(calib),
-                quant_format=q.QuantFormat.QDQ,
-                per_channel=True,
-                activation_type=q.QuantType.QUInt8,
-                weight_type=q.QuantType.QInt8,
-                nodes_to_exclude=[x for x in convs if x != c],
-                op_types_to_quantize=["Conv"],
-                calibration_cache_path=work / f"calib{ncal}-MinMax.json",
-            )
+            quantise([x for x in convs if x != c], ["Conv"], calibration_cache_path=work / f"calib{ncal}-MinMax.json")
             s = ort.InferenceSession(str(work / "int8.onnx"), session_options(2, ort), ["CPUExecutionProvider"])
             outs = [s.run(None, {"input": f[0]})[0] for f in feeds]
             lab = [m.finish(o, x, i.cloud) for o, x, i in zip(outs, inputs, val)]
@@ -173,17 +168,10 @@ def main() -> None:
     for ops in os.environ.get("OPS", "all").split(","):
         for g in sys.argv[1:] or list(groups):
             t = time.time()
-            q.quantize_static(
-                str(work / "prep.onnx"),
-                str(work / "int8.onnx"),
-                Frames(calib),
-                quant_format=q.QuantFormat.QDQ,
-                per_channel=True,
-                activation_type=q.QuantType.QUInt8,
-                weight_type=q.QuantType.QInt8,
+            quantise(
+                ends + groups[g],
+                None if ops == "all" else ops.split("+"),
                 calibrate_method=getattr(q.CalibrationMethod, cal),
-                nodes_to_exclude=ends + groups[g],
-                op_types_to_quantize=None if ops == "all" else ops.split("+"),
                 calibration_cache_path=work / f"calib{ncal}-{cal}.json",
             )
             s = ort.InferenceSession(str(work / "int8.onnx"), session_options(2, ort), ["CPUExecutionProvider"])
