@@ -36,18 +36,25 @@ class ChannelNet(torch.nn.Module):
         return self.head(torch.nn.functional.hardswish(self.mix(torch.cat([a, c], 1))))
 
 
-@pytest.fixture(scope="module")
-def net_frames():
-    torch.manual_seed(0)
-    net = ChannelNet().eval()
-    yy, xx = np.mgrid[0:24, 0:24] / 24.0
-    frames = []
-    for k in range(3):
-        base = np.sin(5 * xx + k) * np.cos(3 * yy - k)
-        frames.append((np.stack([base, xx, yy, 0.5 * base, xx * yy]).astype(np.float32)[None],))
+def with_frames(net, size: int, n: int, channels):
+    """(net, frames, eager outputs): `n` smooth 5-channel size x size frames, `channels(k, xx, yy)`
+    giving frame k's channels on the unit grid."""
+    yy, xx = np.mgrid[0:size, 0:size] / float(size)
+    frames = [(np.stack(channels(k, xx, yy)).astype(np.float32)[None],) for k in range(n)]
     with torch.inference_mode():
         ref = [net(torch.from_numpy(f[0])).numpy() for f in frames]
     return net, frames, ref
+
+
+def _channel_net_frame(k, xx, yy):
+    base = np.sin(5 * xx + k) * np.cos(3 * yy - k)
+    return [base, xx, yy, 0.5 * base, xx * yy]
+
+
+@pytest.fixture(scope="module")
+def net_frames():
+    torch.manual_seed(0)
+    return with_frames(ChannelNet().eval(), 24, 3, _channel_net_frame)
 
 
 def _graph(backend):
@@ -280,18 +287,15 @@ class SensitiveNet(torch.nn.Module):
         return self.head(torch.relu(self.robust(torch.relu(self.fragile(a)))))
 
 
+def _sensitive_net_frame(k, xx, yy):
+    base = np.sin(7 * xx + k) * np.cos(5 * yy - 2 * k)
+    return [base, xx, yy, -base, np.cos(9 * xx * yy + k)]
+
+
 @pytest.fixture(scope="module")
 def sensitive_frames():
     torch.manual_seed(1)
-    net = SensitiveNet().eval()
-    yy, xx = np.mgrid[0:32, 0:32] / 32.0
-    frames = []
-    for k in range(4):
-        base = np.sin(7 * xx + k) * np.cos(5 * yy - 2 * k)
-        frames.append((np.stack([base, xx, yy, -base, np.cos(9 * xx * yy + k)]).astype(np.float32)[None],))
-    with torch.inference_mode():
-        ref = [net(torch.from_numpy(f[0])).numpy() for f in frames]
-    return net, frames, ref
+    return with_frames(SensitiveNet().eval(), 32, 4, _sensitive_net_frame)
 
 
 def _flips(backend, frames, ref) -> float:
