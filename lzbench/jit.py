@@ -19,8 +19,8 @@ LZBENCH_JIT_THREADS=N sets N and overrides `set_threads` (for A/B timings).
 
 Kernels compile on their first call (about a second each; `cache=True` keeps the machine code under
 `__pycache__` for the next process), never at import, so `import lzbench` does not load numba.
-They run on one thread, release the GIL, and use no fast-math: IEEE arithmetic in the written order,
-which is what makes them bit-identical to numpy.
+Each call of a kernel runs on the thread that makes it and releases the GIL; they use no fast-math:
+IEEE arithmetic in the written order, which is what makes them bit-identical to numpy.
 """
 
 from __future__ import annotations
@@ -44,9 +44,14 @@ def _numba_available() -> bool:
     return importlib.util.find_spec("numba") is not None
 
 
+def env_switch(name: str) -> bool:
+    """An on/off environment switch that is on unless set to 0 / false / no / off."""
+    return os.environ.get(name, "1").strip().lower() not in ("0", "false", "no", "off")
+
+
 def jit_enabled() -> bool:
     """True when the compiled kernels run: numba is installed and LZBENCH_JIT is not 0."""
-    return os.environ.get(ENV, "1").strip().lower() not in ("0", "false", "no", "off") and _numba_available()
+    return env_switch(ENV) and _numba_available()
 
 
 class Kernel:
@@ -77,7 +82,14 @@ def kernel(func: F) -> F:
 
 
 THREADS_ENV = "LZBENCH_JIT_THREADS"
-_THREADS = int(os.environ[THREADS_ENV]) if os.environ.get(THREADS_ENV, "").strip().isdigit() else 1
+
+
+def _forced_threads() -> int | None:
+    value = os.environ.get(THREADS_ENV, "").strip()
+    return int(value) if value.isdigit() else None
+
+
+_THREADS = max(_forced_threads() or 1, 1)
 _POOL: ThreadPoolExecutor | None = None
 _POOL_PID = 0
 # below this many points per part, a thread's start-up costs more than it saves
@@ -87,8 +99,7 @@ MIN_PART = 1 << 16
 def set_threads(n: int | None) -> None:
     """Let the kernels use `n` threads (None or < 1: one); LZBENCH_JIT_THREADS, when set, wins."""
     global _THREADS, _POOL
-    forced = os.environ.get(THREADS_ENV, "").strip()
-    n = max(int(forced) if forced.isdigit() else int(n or 1), 1)
+    n = max(_forced_threads() or int(n or 1), 1)
     if n != _THREADS and _POOL is not None:
         _POOL.shutdown(wait=True)
         _POOL = None
@@ -136,4 +147,17 @@ def take(table: np.ndarray, index: np.ndarray) -> np.ndarray:
     return out
 
 
-__all__ = ["ENV", "MIN_PART", "Kernel", "jit_enabled", "kernel", "parts", "run_parts", "set_threads", "take", "threads"]
+__all__ = [
+    "ENV",
+    "MIN_PART",
+    "THREADS_ENV",
+    "Kernel",
+    "env_switch",
+    "jit_enabled",
+    "kernel",
+    "parts",
+    "run_parts",
+    "set_threads",
+    "take",
+    "threads",
+]

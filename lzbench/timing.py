@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import csv
 import io
-import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -195,7 +194,9 @@ def keep_freed_memory() -> str:
     never trimmed below 2 GiB (M_TRIM_THRESHOLD). Peak memory is unchanged (freed memory is reused,
     not added to); only its return to the system is deferred. LZBENCH_KEEP_MEMORY=0 keeps glibc's
     defaults (the A/B of docs/perf/pipeline.md)."""
-    if os.environ.get(KEEP_MEMORY_ENV, "1").strip().lower() in ("0", "false", "no", "off"):
+    from lzbench.jit import env_switch
+
+    if not env_switch(KEEP_MEMORY_ENV):
         return f"glibc defaults ({KEEP_MEMORY_ENV}=0)"
     import ctypes
     import ctypes.util
