@@ -193,6 +193,14 @@ class _Chunk:
     def keys(self) -> np.ndarray:
         return np.repeat(self.cells, np.diff(self.starts))
 
+    def row_cuts(self, bounds: np.ndarray, one_column: bool) -> np.ndarray:
+        """(rows, 4) point offsets (a, m1, m2, b) per cell row of a box: its start, the end of its
+        first cell, the start of its last cell, its end (`bounds`: the four cell keys per row)."""
+        cuts = self.starts[np.searchsorted(self.cells, bounds.ravel())].reshape(-1, 4)
+        if one_column:  # one cell column: its first and last cell are the same
+            cuts[:, 1] = cuts[:, 2] = cuts[:, 3]
+        return cuts
+
 
 class PointMap:
     """Full-resolution world map, incremental, with a 2-D grid index (module docstring)."""
@@ -365,9 +373,7 @@ class PointMap:
         sel: np.ndarray | None  # rows of a piece to copy; None: the whole slice
         total = 0
         for chunk in self._chunks:
-            cuts = chunk.starts[np.searchsorted(chunk.cells, bounds.ravel())].reshape(-1, 4)
-            if cx2 == cx1:  # one cell column: its first and last cell are the same
-                cuts[:, 1] = cuts[:, 2] = cuts[:, 3]
+            cuts = chunk.row_cuts(bounds, cx2 == cx1)
             for (a, m1, m2, b), edge in zip(cuts.tolist(), edge_row.tolist()):
                 if b <= a:
                     continue
@@ -418,9 +424,7 @@ class PointMap:
         # contiguous parts of about equal point spans when several threads run (lzbench.jit)
         units: list[tuple[_Chunk, np.ndarray, np.ndarray]] = []
         for chunk in self._chunks:
-            cuts = chunk.starts[np.searchsorted(chunk.cells, bounds.ravel())].reshape(-1, 4)
-            if one_column:  # one cell column: its first and last cell are the same
-                cuts[:, 1] = cuts[:, 2] = cuts[:, 3]
+            cuts = chunk.row_cuts(bounds, one_column)
             span = np.cumsum(np.maximum(cuts[:, 3] - cuts[:, 0], 0))
             ranges = parts(int(span[-1]) if len(span) else 0)
             rows = [0, *(int(np.searchsorted(span, b, side="left")) + 1 for _, b in ranges[:-1]), len(cuts)]
