@@ -19,6 +19,7 @@ from lzbench.dataset import Dataset
 from lzbench.errors import OutputExistsError, UnknownNameError
 from lzbench.io.semantickitti import read_label, write_frame, write_poses
 from lzbench.method import Method, check_cloud
+from lzbench.pipeline.holdout import PARTS, parse_part
 from lzbench.runner import (
     Benchmark,
     Cell,
@@ -191,9 +192,9 @@ class FakeSource:
 
     def items(self, dataset, input_kind, split, scale, seed):
         out = []
-        frames = list(dataset.frames("train" if split in ("fit", "holdout") else split))
-        if split in ("fit", "holdout"):  # the two parts of the training split: alternate scans here
-            frames = frames[split == "holdout" :: 2] if len(frames) > 1 else frames
+        frames = list(dataset.frames("train" if split in PARTS else split))
+        if split in PARTS:  # the two parts of the training split: alternate scans here
+            frames = frames[parse_part(split)[0] == "holdout" :: 2] if len(frames) > 1 else frames
         for i, f in enumerate(frames):
             if input_kind == "map-crop":
                 out.append(EvalItem(f.cloud, i, crop_ms=0.25, pose=f.pose))
@@ -635,6 +636,16 @@ def test_fit_never_receives_the_evaluation_split(toys, monkeypatch):
     ).run()
     assert set(TracingSource.seen_during_fit) == {"train", "val"}
     assert {r["selection"] for r in doc["runs"]} == {"val"}
+    # the matched band is a holdout too: its fit reads the two matched parts and never val
+    TracingSource.seen_during_fit = []
+    doc = Benchmark(
+        config(toys / "run-matched", selection="holdout-matched"),
+        source=TracingSource(),
+        site_fn=fake_sites,
+        log=lambda m: None,
+    ).run()
+    assert set(TracingSource.seen_during_fit) == {"fit-matched", "holdout-matched"}
+    assert {r["selection"] for r in doc["runs"]} == {"holdout-matched"}
 
 
 def test_selection_keys_the_checkpoint(toys):
@@ -646,6 +657,8 @@ def test_selection_keys_the_checkpoint(toys):
     a = build_method("toy-heuristic", ds, get_scale("smoke"), 0)
     b = build_method("toy-heuristic", ds, get_scale("smoke"), 0, selection="val")
     assert a.key != b.key and a.splits == ("fit", "holdout") and b.splits == ("train", "val")
+    c = build_method("toy-heuristic", ds, get_scale("smoke"), 0, selection="holdout-matched")
+    assert c.key not in (a.key, b.key) and c.splits == ("fit-matched", "holdout-matched")
     with pytest.raises(UnknownNameError):
         build_method("toy-heuristic", ds, get_scale("smoke"), 0, selection="test")
 

@@ -16,6 +16,7 @@ from lzbench.io.semantickitti import write_frame, write_poses
 from lzbench.method import Method, check_cloud
 from lzbench.metrics import ConfusionMatrix
 from lzbench.pipeline import perturb
+from lzbench.pipeline.holdout import PARTS
 from lzbench.runner.sources import EvalItem
 from lzbench.runner.sweep import (
     NOT_SCALAR,
@@ -244,7 +245,7 @@ class FakeSource:
         self.progress = progress
 
     def items(self, dataset, input_kind, split, scale, seed):
-        split = "train" if split in ("fit", "holdout") else split
+        split = "train" if split in PARTS else split
         return [EvalItem(f.cloud, i, 0.0, f.pose) for i, f in enumerate(dataset.frames(split))]
 
 

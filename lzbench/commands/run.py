@@ -72,6 +72,21 @@ def add_metric_mode_argument(p: argparse.ArgumentParser) -> None:
     )
 
 
+def add_selection_argument(p: argparse.ArgumentParser) -> None:
+    """--selection, the same on `run`, `train` and `sweep` (the names: lzbench.pipeline.holdout.SELECTIONS)."""
+    from lzbench.pipeline.holdout import SELECTIONS
+
+    p.add_argument(
+        "--selection",
+        default=None,
+        choices=list(SELECTIONS),
+        help="where learned methods select epochs, thresholds and statistics: holdout (default: the far end of "
+        "each training sequence, spatially separate from the part it fits on, lzbench.pipeline.holdout), "
+        "holdout-matched (a band of the same size placed where its class mix matches the fit side's) or val "
+        "(the paper's practice: the evaluation split); marked in every record and table",
+    )
+
+
 def add_config_arguments(p: argparse.ArgumentParser) -> None:
     """--config, --set and --dump-config: the same on `run` and `train`."""
     p.add_argument(
@@ -91,14 +106,7 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
         "(repeatable; OPTION=VALUE sets it for every method of the command). Values are YAML (0.5, true, "
         "nearest, [1, 2]); options are part of the checkpoint key",
     )
-    p.add_argument(
-        "--selection",
-        default=None,
-        choices=["holdout", "val"],
-        help="where learned methods select epochs, thresholds and statistics: holdout (default: a spatially "
-        "separate part of the training split, lzbench.pipeline.holdout) or val (the paper's practice: the "
-        "evaluation split; marked in every record and table)",
-    )
+    add_selection_argument(p)
     p.add_argument("--dump-config", action="store_true", help="print the resolved config (YAML) and exit")
 
 

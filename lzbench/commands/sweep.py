@@ -47,7 +47,7 @@ def _names(text: str) -> list[str]:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from lzbench.cliargs import positive_int
-    from lzbench.commands.run import add_metric_mode_argument, add_seed_arguments
+    from lzbench.commands.run import add_metric_mode_argument, add_seed_arguments, add_selection_argument
     from lzbench.pipeline.perturb import DEFAULT_VALUES, NAMES
 
     def shown(name: str) -> str:
@@ -98,12 +98,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="a method option, as `lzbench run --set` takes it (part of the checkpoint key); repeatable",
     )
     add_metric_mode_argument(p)
-    p.add_argument(
-        "--selection",
-        default=None,
-        choices=["holdout", "val"],
-        help="where learned methods select, as `lzbench run --selection` (default holdout): the same checkpoint",
-    )
+    add_selection_argument(p)
     p.add_argument("--out", type=Path, required=True, help="folder for sweep.json (created)")
     p.add_argument("--resume", action="store_true", help="continue the sweep in OUT, skipping its records")
     p.add_argument("--force", action="store_true", help="replace an existing OUT/sweep.json")

@@ -45,6 +45,7 @@ from lzbench.pipeline.holdout import (
     Region,
     RegionMap,
     map_region,
+    parse_part,
     scan_in_region,
     scans_region,
 )
@@ -54,7 +55,7 @@ from lzbench.types import Crop, Frame
 
 LAG = 10  # Algorithm 1's pose lag
 TRAIN = "train"
-RANDOM_SPLITS = (TRAIN, FIT, HOLDOUT)  # splits of random crops, drawn by seed
+RANDOM_SPLITS = (TRAIN, *PARTS)  # splits of random crops, drawn by seed
 
 _MAPS: dict[tuple, PointMap] = {}
 _CROPS: dict[tuple, Sequence[Crop]] = {}
@@ -137,8 +138,15 @@ def crop_material(dataset: Dataset, split: str, scale: Scale, seed: int) -> dict
         "crop_size_m": scale.crop_size_m,
         "lag": LAG,
         "seed": seed if split in RANDOM_SPLITS else None,
-        **({"holdout": {"fraction": HOLDOUT_FRACTION, "guard_m": GUARD_M}} if split in PARTS else {}),
+        **({"holdout": _holdout_material(split)} if split in PARTS else {}),
     }
+
+
+def _holdout_material(split: str) -> dict[str, Any]:
+    """What keys a part's cached crops: the cut's settings (and its placement unless "end", so the
+    crops every earlier "end" run cached keep their keys)."""
+    placement = parse_part(split)[1]
+    return {"fraction": HOLDOUT_FRACTION, "guard_m": GUARD_M} | ({} if placement == "end" else {"placement": placement})
 
 
 def _cached_crops(dataset: Dataset, split: str, scale: Scale, seed: int, progress: bool) -> cropcache.CachedCrops:
@@ -146,7 +154,7 @@ def _cached_crops(dataset: Dataset, split: str, scale: Scale, seed: int, progres
 
     material = crop_material(dataset, split, scale, seed)
     folder = cropcache.split_dir(dataset.name or "dataset", scale.name, split, material)
-    total = scale.train_crops if split in ("train", FIT) else scale.val_crops
+    total = scale.train_crops if split == TRAIN or (split in PARTS and parse_part(split)[0] == FIT) else scale.val_crops
 
     def build() -> Iterator[Crop]:
         progress_write(f"cutting {total} {split} crops of {dataset.name} into the crop cache {folder}")
@@ -230,9 +238,10 @@ def _tile_crops(dataset: Dataset, split: str, scale: Scale, keep_maps: bool, pro
 
 
 def _part_crops(
-    dataset: Dataset, part: str, scale: Scale, seed: int, keep_maps: bool, progress: bool
+    dataset: Dataset, split: str, scale: Scale, seed: int, keep_maps: bool, progress: bool
 ) -> Iterator[Crop]:
     """Random crops of one region (fit or holdout) of each training sequence (module docstring)."""
+    part, placement = parse_part(split)
     seqs = dataset.sequences(TRAIN)
     size = (scale.crop_size_m, scale.crop_size_m)
     total = scale.train_crops if part == FIT else scale.val_crops
@@ -244,7 +253,7 @@ def _part_crops(
             pmap = split_map(dataset, TRAIN, seq.name)
         else:
             pmap = build_map(seq.frames(labels=True), progress=progress, sequence=seq.name)
-        view = RegionMap(pmap, map_region(pmap, part))
+        view = RegionMap(pmap, map_region(pmap, part, placement=placement))
         crop_seed = seed * 1009 + j + (0 if part == FIT else 7919)  # the two parts draw apart
         if keep_maps:
             yield from training_crops(view, n, size=size, min_points=min_points, seed=crop_seed)  # type: ignore[arg-type]
@@ -321,17 +330,21 @@ def raw_scans(dataset: Dataset, split: str, scale: Scale) -> list[Frame]:
     return frames
 
 
-def _part_scans(dataset: Dataset, part: str, scale: Scale) -> list[Frame]:
+def _part_scans(dataset: Dataset, split: str, scale: Scale) -> list[Frame]:
     """The training scans (as split "train" picks them; half as many for the holdout part), each cut
-    to the part's region of its sequence (module docstring of lzbench.pipeline.holdout)."""
-    frames = raw_scans(dataset, TRAIN, scale)
+    to the part's region of its sequence (module docstring of lzbench.pipeline.holdout).
+
+    The "end" placement finds each side's cut from that side's own scans (as every earlier run
+    did); the "matched" one chooses its band from all the training scans, so both sides get the same."""
+    part, placement = parse_part(split)
+    frames = every = raw_scans(dataset, TRAIN, scale)
     if part == HOLDOUT:
         keep = max(1, len(frames) // 2)
         frames = [frames[i] for i in np.unique(np.linspace(0, len(frames) - 1, keep).round().astype(int))]
     by_seq: dict[str, Region] = {}
     for name in dict.fromkeys(f.sequence for f in frames):
-        mine = [f for f in frames if f.sequence == name]
-        by_seq[name] = scans_region([f.cloud for f in mine], [f.pose for f in mine], part)
+        mine = [f for f in (frames if placement == "end" else every) if f.sequence == name]
+        by_seq[name] = scans_region([f.cloud for f in mine], [f.pose for f in mine], part, placement=placement)
     out = []
     for f in frames:
         cloud = scan_in_region(f.cloud, f.pose, by_seq[f.sequence])

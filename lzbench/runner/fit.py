@@ -93,14 +93,16 @@ def build_method(
 
 def fit_splits(selection: str) -> tuple[str, str]:
     """The splits a fit trains and selects on: ("fit", "holdout"), the two spatially separate parts of
-    the training split (default; lzbench.pipeline.holdout), or ("train", "val"), the paper's practice."""
-    from lzbench.pipeline.holdout import FIT, HOLDOUT, SELECTIONS
+    the training split (default; lzbench.pipeline.holdout), ("fit-matched", "holdout-matched") with
+    the holdout band placed to match the training split's class mix, or ("train", "val"), the paper's practice."""
+    from lzbench.pipeline.holdout import FIT, HOLDOUT, SELECTION_PLACEMENT, SELECTIONS, part_name
 
-    if selection == "holdout":
-        return FIT, HOLDOUT
-    if selection == "val":
+    if selection not in SELECTION_PLACEMENT:
+        raise UnknownNameError("selection", selection, list(SELECTIONS))
+    placement = SELECTION_PLACEMENT[selection]
+    if placement is None:
         return "train", "val"
-    raise UnknownNameError("selection", selection, list(SELECTIONS))
+    return part_name(FIT, placement), part_name(HOLDOUT, placement)
 
 
 def default_checkpoint_dir() -> Path:
@@ -212,9 +214,11 @@ class FitGroup:
 
     @property
     def holdout(self) -> Sequence[EvalItem] | None:
-        """The held-out part the fit selected on, under selection "holdout"; None under "val" (the
+        """The held-out part the fit selected on, under a holdout selection; None under "val" (the
         paper's practice: it selected on the evaluation split itself)."""
-        return self.select if self.built.selection == "holdout" else None
+        from lzbench.pipeline.holdout import uses_holdout
+
+        return self.select if uses_holdout(self.built.selection) else None
 
 
 def fit_group(
