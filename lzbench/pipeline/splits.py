@@ -9,7 +9,9 @@
 * `map_crops(dataset, "fit" | "holdout", scale, seed)`: the two spatially separate parts of the
   training split (`lzbench.pipeline.holdout`): `scale.train_crops` random crops of the fit region and
   `scale.val_crops` of the holdout region (at least half `scale.min_crop_points` points each: the
-  region is narrower than the map), each from its region's points alone.
+  region is narrower than the map), each from its region's points alone. "fit-matched" |
+  "holdout-matched" are the same with the holdout band placed to match the fit side's class mix
+  (`--selection holdout-matched`).
 * `raw_scans(dataset, split, scale)`: at most `scale.max_eval_frames` raw scans of the split (in the
   sensor frame, with their poses), evenly spaced over the split's frames.
 
