@@ -128,7 +128,7 @@ class CENetNetwork(nn.Module):
 # first trains or projects (tests/test_method_options.py keeps them equal to their sources).
 Activation = Literal["hardswish", "leakyrelu", "relu", "silu"]  # lzbench.nn.blocks.ACTIVATIONS
 Fallback = Literal["non-lz", "lz", "unlabeled"]  # lzbench.pipeline.spherical.FALLBACKS
-Sensor = Literal["vlp16", "avia"]  # lzbench.pipeline.spherical.SENSOR_FOV
+Sensor = Literal["vlp16", "avia", "als"]  # lzbench.pipeline.spherical.SENSOR_FOV
 
 
 @dataclass(frozen=True)
@@ -639,12 +639,13 @@ class CENetSpherical(_CENetMethod):
     input: ClassVar[str] = "raw-scan"
     description: ClassVar[str] = (
         "CENet (ResNet-34, Hardswish, 3 aux heads) on the 16x2048 spherical "
-        "range image of raw scans, KNN back-projection"
+        "range image of raw scans (the Avia's cone, the ALS nadir image), KNN back-projection"
     )
     Options: ClassVar[type[MethodOptions]] = CENetSphericalOptions
     settings: CENetSphericalOptions
-    # CPU presets narrow the image of a 360-degree sensor (W_div); a narrow-FOV sensor such as the
-    # Livox Avia keeps its full (already small) image. The defaults are the paper's (as cenet-ortho).
+    # CPU presets narrow any image of 512 or more columns (W_div: the VLP-16's 2048, the ALS scanner's
+    # 1280, so 640 at quick and 160 at smoke); the Livox Avia's 88 columns stay. The defaults are the
+    # paper's (as cenet-ortho).
     SCALES: ClassVar[dict[str, dict[str, Any]]] = {
         "smoke": {"width": 0.125, "W_div": 8, "epochs": 16, "batch_size": 2, "cycle_epochs": None}
         | {"optimizer": "adamw", "lr": 0.003},
@@ -654,10 +655,18 @@ class CENetSpherical(_CENetMethod):
 
     @classmethod
     def options_for_dataset(cls, card: dict[str, Any]) -> dict[str, Any]:
-        """The spherical image of the dataset's sensor (VLP-16 rings or the Livox Avia cone)."""
+        """The image of the dataset's sensor (VLP-16 rings, the Livox Avia cone, the ALS nadir image).
+
+        An ALS scan has x = 0 in its sensor frame (every point in the frame of its own firing), so
+        CENet's z-rotation and x shift, symmetries of a spinning scanner, are not symmetries of it:
+        they put the constant x channel up to 1e5 standard deviations out. On ALS they are off
+        (measured at quick on als-survey-sim, one seed: mIoU 0.339 with them, 0.756 without)."""
         from lzbench.pipeline.spherical import sensor_option
 
-        return sensor_option(card)
+        option = sensor_option(card)
+        if option.get("sensor") == "als":
+            option["augment"] = {"p_rotate": 0.0, "translate_x": [0.0, 0.0]}
+        return option
 
     def _projection_kwargs(self) -> dict[str, Any]:
         from lzbench.pipeline.spherical import sensor_settings

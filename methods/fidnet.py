@@ -1,5 +1,9 @@
 """FiDNet on the 16 x 2048 spherical image of raw scans (docs/reference.md §3), our own code.
 
+The image is the dataset sensor's (`lzbench.pipeline.spherical.sensor_settings`): the VLP-16's
+16 x 2048, the Livox Avia's 96 x 88 cone, or the ALS scanner's 8 x 1280 nadir image (one row per
+scan line); its size is fixed at every scale.
+
 Which FiDNet. Two exist (docs/reference.md §3): the original IROS'21 repository (8 input channels with
 surface normals, 1x1 stem/head convs with bias, logits) and CENet's ``pipeline: "fid"`` port
 (5 channels range, x, y, z, intensity, normalised as CENet's; 1x1 ``BasicConv2d`` stem and head
@@ -29,7 +33,11 @@ Departures, each documented where it happens:
   The FiD recipe's range-weighted top-15 % pixel CE is not part of the shared trainer's loss; plain
   weighted CE is used (noted as a departure).
 * Normalisation statistics: ``norm="kitti"`` (default) uses CENet's SemanticKITTI means/stds, as the
-  reference configs do; ``norm="train"`` computes them from the training split.
+  reference configs do; ``norm="train"`` computes them from the training split. On an ALS dataset
+  the runner's options (`FiDNet.options_for_dataset`) take ``norm="train"`` at every scale: KITTI's
+  statistics (range 12 +- 12 m, z -1 +- 0.9 m) put an airborne scan at 400-600 m some 30 standard
+  deviations out in range and hundreds in z (measured at smoke: the network then predicts LZ
+  everywhere, mIoU 0.15); an option given explicitly still wins.
 * Back-projection: FiDNet's nearest label assignment (``backproject="nla"``, its default
   ``if_KNN=2``); ``"knn"`` is the RangeNet++ KNN (FiD's ``if_KNN=1``: knn 5, search 5, cutoff 1).
 """
@@ -68,7 +76,7 @@ class FiDNetOptions(LearnedOptions):
     recipe: Literal["fid", "cenet"] = "fid"
     lr: float | None = None  # None: the recipe's (FiD: the manual table's peak 0.002; CENet: max lr 0.01)
     weight_decay: float | None = None  # None: FiD 0.005, CENet 1e-4
-    sensor: Literal["vlp16", "avia"] = "vlp16"  # lzbench.pipeline.spherical.SENSOR_FOV
+    sensor: Literal["vlp16", "avia", "als"] = "vlp16"  # lzbench.pipeline.spherical.SENSOR_FOV
     norm: Literal["kitti", "train"] = "kitti"
     activation: Literal["hardswish", "leakyrelu", "relu", "silu"] = "leakyrelu"  # lzbench.nn.blocks.ACTIVATIONS
     aux: bool = False
@@ -91,8 +99,9 @@ class FiDNetOptions(LearnedOptions):
     def complete(self, method: str) -> FiDNetOptions:
         super().complete(method)
         # the projection is fixed at construction, so the sensor's geometry is part of config()
+        # (its image kind follows from `sensor` alone: see FiDNet._project)
         geometry = sensor_settings(self.sensor)
-        return replace(self, **{k: v for k, v in geometry.items() if getattr(self, k) is None})
+        return replace(self, **{k: v for k, v in geometry.items() if k != "image" and getattr(self, k) is None})
 
 
 class FiDNetwork(nn.Module):
@@ -197,7 +206,7 @@ class FiDNet(Method):
     distributed: ClassVar[bool] = True  # trains with lzbench.nn.Trainer
     description: ClassVar[str] = (
         "FiDNet: ResNet-34 point encoder + fully-interpolation decoding on the "
-        "16 x 2048 spherical image, nearest label assignment back to points"
+        "16 x 2048 spherical image (the Avia's cone, the ALS nadir image), nearest label assignment back to points"
     )
 
     Options: ClassVar[type[MethodOptions]] = FiDNetOptions
@@ -231,10 +240,14 @@ class FiDNet(Method):
 
     @classmethod
     def options_for_dataset(cls, card: dict[str, Any]) -> dict[str, Any]:
-        """The spherical image of the dataset's sensor (VLP-16 rings or the Livox Avia cone)."""
+        """The image of the dataset's sensor (VLP-16 rings, the Livox Avia cone, the ALS nadir image);
+        for the ALS scanner also the training split's statistics (module docstring)."""
         from lzbench.pipeline.spherical import sensor_option
 
-        return sensor_option(card)
+        option = sensor_option(card)
+        if option.get("sensor") == "als":
+            option["norm"] = "train"
+        return option
 
     def __init__(self, scale: str = "quick", seed: int = 0, device: str = "cpu", **config: Any):
         super().__init__(scale=scale, seed=seed, device=device, **config)
@@ -270,6 +283,7 @@ class FiDNet(Method):
             fov_up=float(o.fov_up),
             fov_down=float(o.fov_down),
             fov_h=float(o.fov_h),
+            image=sensor_settings(o.sensor)["image"],
         )
 
     def prepare(self, cloud: PointCloud) -> dict[str, Any]:
@@ -373,13 +387,15 @@ class FiDNet(Method):
         roll = 0
         if self.settings.augment:
             # FiD: random sign flips of y and x (p 0.5 each), then a roll of the image columns at a
-            # random split in [100, W - 100] (a yaw rotation in image space).
+            # random split in [100, W - 100] (a yaw rotation in image space). Only a 360-degree
+            # image can roll: the columns of a cone or a swath have edges (the ALS image's 1280
+            # columns would otherwise wrap the swath's edges into its middle).
             if rng.random() < 0.5:
                 xyz[:, 1] *= -1
             if rng.random() < 0.5:
                 xyz[:, 0] *= -1
             w = self.image_size[1]
-            if w > 200 and rng.random() < 0.5:
+            if w > 200 and float(self.settings.fov_h) >= 360 and rng.random() < 0.5:
                 roll = int(rng.integers(100, w - 100))
         proj = self._project(xyz, cloud.intensity)
         image = normalise(proj.image, proj.mask, self.mean, self.std).astype(np.float32)

@@ -13,8 +13,11 @@ from lzbench.pipeline.spherical import (
     knn_backproject,
     nla_backproject,
     project_spherical,
+    scan_lines,
+    sensor_option,
     sensor_settings,
 )
+from lzbench.sim.sensors import ALSScanner
 from lzbench.types import LZ, NON_LZ
 
 
@@ -69,6 +72,105 @@ def test_avia_forward_cone():
     np.testing.assert_array_equal(proj.px, [43, 6, 81])
     np.testing.assert_array_equal(proj.py, [10, 47, 85])
     assert proj.image.shape == (5, 96, 88)
+
+
+def test_vlp16_and_avia_settings_are_unchanged_by_the_als_image():
+    assert sensor_settings("vlp16") == {
+        "H": 16, "W": 2048, "fov_up": 15.0, "fov_down": -15.0, "fov_h": 360.0, "image": "spherical"
+    }  # fmt: skip
+    assert sensor_settings("avia") == {
+        "H": 96, "W": 88, "fov_up": 38.6, "fov_down": -38.6, "fov_h": 70.4, "image": "spherical"
+    }  # fmt: skip
+    # the image kind is the default of project_spherical, so both images are the ones they were
+    rng = np.random.default_rng(3)
+    xyz = at_angles(rng.uniform(-180, 180, 2000), rng.uniform(-40, 40, 2000), rng.uniform(2, 60, 2000))
+    for sensor in ("vlp16", "avia"):
+        kw = sensor_settings(sensor)
+        a, b = (
+            project_spherical(xyz, None, **kw),
+            project_spherical(xyz, None, **{k: kw[k] for k in kw if k != "image"}),
+        )
+        np.testing.assert_array_equal(a.image, b.image)
+        np.testing.assert_array_equal(a.idx, b.idx)
+
+
+def als_beams(angle_deg, rng_m) -> np.ndarray:
+    """Points of the ALS beam (0, sin a, -cos a) at mirror angles a (lzbench.sim.sensors.ALSScanner)."""
+    a = np.radians(np.asarray(angle_deg, float))
+    r = np.asarray(rng_m, float)
+    return np.column_stack([np.zeros_like(a), r * np.sin(a), -r * np.cos(a)]).astype(np.float32)
+
+
+def test_als_nadir_pixels_of_known_directions():
+    s = sensor_settings("als")
+    assert s == {"H": 8, "W": 1280, "fov_up": 0.0, "fov_down": 0.0, "fov_h": 40.0, "image": "nadir"}
+    assert s["fov_h"] == ALSScanner().fov_deg
+    # one sweep from +20 (left, +y) to -20 deg: straight down is the centre column, the edges are the
+    # edge columns, 10 deg left a quarter of the way; a point beyond the FOV is clamped to the edge
+    angles = [20.0, 9.99, 0.01, 0.0, -0.01, -10.01, -19.99, -25.0]
+    ranges = [400.0, 400.0, 400.0, 399.0, 400.0, 400.0, 400.0, 400.0]
+    proj = project_spherical(als_beams(angles, ranges), None, **s)
+    np.testing.assert_array_equal(proj.px, [0, 320, 639, 640, 640, 960, 1279, 1279])
+    np.testing.assert_array_equal(proj.py, 0)  # the angle never reverses: one scan line
+    np.testing.assert_allclose(proj.range, ranges, rtol=1e-6)
+    assert proj.image.shape == (5, 8, 1280) and proj.mask.sum() == 6  # 3 and 4, 6 and 7 share pixels
+    assert proj.idx[0, 640] == 3  # the nearer of the two
+    np.testing.assert_allclose(proj.image[:4, 0, 640], [399.0, 0.0, 0.0, -399.0], atol=1e-4)
+    # a nadir image has no elevation band
+    with pytest.raises(ValueError, match="no elevation band"):
+        project_spherical(als_beams([0.0], [400.0]), None, **(s | {"fov_up": 8.0}))
+    with pytest.raises(ValueError, match="image must be one of"):
+        project_spherical(als_beams([0.0], [400.0]), None, **(s | {"image": "cylinder"}))
+
+
+def test_als_rows_are_scan_lines_of_the_mirror():
+    """Rows come from the mirror's reversals in acquisition order; returns of one pulse share a pixel."""
+    als = ALSScanner()
+    f = als.firings(0.0)
+    angle = np.degrees(np.arctan2(f.direction[:, 1], -f.direction[:, 2]))
+    line = np.floor(f.time * 2 * als.mirror_hz + 1e-9).astype(np.int64)  # the line of each pulse's time
+    assert line.max() == 7  # 8 lines of 1,250 pulses per 0.1 s frame
+    keep = np.random.default_rng(0).random(len(angle)) > 0.3  # pulses without a return
+    keep[(angle < -15) & (line == 3)] = False  # a canal at the swath edge: no return near one turn
+    returns = np.where(np.arange(keep.sum()) % 4 == 0, 3, 1)  # every 4th pulse has 3 returns
+    pulses = np.repeat(np.flatnonzero(keep), returns)
+    number = np.arange(len(pulses)) - np.repeat(np.cumsum(returns) - returns, returns)  # 0 = first return
+    rng_m = 400.0 + 2.0 * number  # later returns are farther
+    proj = project_spherical(als_beams(angle[pulses], rng_m), None, **sensor_settings("als"))
+    np.testing.assert_array_equal(scan_lines(np.radians(angle[pulses])), proj.py)
+    # the turning pulse ends its line (time puts it at the start of the next one): all others agree
+    agree = proj.py == line[pulses]
+    turning = np.abs(angle[pulses]) > 20 - 0.1  # within 3 pulses of a turn
+    assert agree[~turning].all() and not agree.all()
+    # every pulse has its own pixel, taken by its nearest return
+    assert len(np.unique(proj.idx[proj.mask])) == len(np.unique(pulses))
+    won = np.zeros(len(pulses), bool)
+    won[proj.idx[proj.mask]] = True
+    assert np.all(rng_m[won] == 400.0)
+    assert scan_lines(np.zeros(0)).shape == (0,) and scan_lines(np.zeros(2)).tolist() == [0, 0]
+
+
+def test_als_back_projections_match_the_reference_loops():
+    als = ALSScanner()
+    f = als.firings(0.0)
+    angle = np.degrees(np.arctan2(f.direction[:, 1], -f.direction[:, 2]))
+    rng = np.random.default_rng(4)
+    pulses = np.sort(rng.choice(len(angle), 4000, replace=False))
+    xyz = als_beams(angle[pulses], rng.uniform(380, 420, len(pulses)))
+    kw = sensor_settings("als") | {"W": 160}  # cenet-spherical's smoke W_div of 8: pixels shared
+    proj = project_spherical(xyz, None, **kw)
+    pred = rng.integers(0, 3, size=(8, 160)).astype(np.uint8)
+    knn_ref = knn_reference(pred, proj.range_image, proj.px, proj.py, proj.range, cutoff=20.0)
+    np.testing.assert_array_equal(knn_backproject(pred, proj, fallback="lz", cutoff=20.0), knn_ref)
+    nla = nla_backproject(pred, proj)
+    np.testing.assert_array_equal(nla, nla_reference(pred, proj.range_image, proj.px, proj.py, proj.range))
+    assert len(np.unique(proj.px)) == 160 and len(np.unique(proj.py)) == 8
+
+
+def test_sensor_option_names_the_als_image():
+    assert sensor_option({"sensor": {"name": "als", "fov_deg": 40.0}}) == {"sensor": "als"}
+    assert sensor_option({"sensor": {"name": "avia"}}) == {"sensor": "avia"}
+    assert sensor_option({"sensor": {"name": "ouster"}}) == {} and sensor_option({}) == {}
 
 
 def test_zero_range_point_and_bad_input():

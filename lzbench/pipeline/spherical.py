@@ -6,10 +6,31 @@ Projection (RangeNet/CENet, docs/reference.md §2): ``yaw = -atan2(y, x)``, ``pi
 pixel (the code sorts by descending range and the last write wins; exact ties go to the larger index
 here). Five channels: range, x, y, z, intensity; empty pixels -1.
 
-Sensor settings (`SENSOR_FOV`, `sensor_settings`): the VLP-16 is 16 x 2048 with its nominal +-15 deg
-vertical FOV. The Livox Avia is forward-looking (+x) with a 70.4 x 77.2 deg (horizontal x vertical) FOV
-in its non-repetitive mode, so its image spans only that cone: 96 x 88 pixels of about 0.8 deg, both
-divisible by 8 for CENet's encoder.
+Sensor settings (`SENSOR_FOV`, `SENSOR_FOV_H`, `SENSOR_IMAGE`, `sensor_settings`): the VLP-16 is
+16 x 2048 with its nominal +-15 deg vertical FOV. The Livox Avia is forward-looking (+x) with a
+70.4 x 77.2 deg (horizontal x vertical) FOV in its non-repetitive mode, so its image spans only that
+cone: 96 x 88 pixels of about 0.8 deg, both divisible by 8 for CENet's encoder.
+
+The airborne laser scanner ("als", `lzbench.sim.sensors.ALSScanner`) looks down: its beam at mirror
+angle a is (0, sin a, -cos a), a within +-fov/2 = +-20 deg across track. Its raw scan is in the sensor
+frame at each pulse's firing time (not deskewed to the scan start), so every point has x = 0 and the
+along-track angle atan2(x, -z) is 0 throughout: the along-track dimension lives only in the order of
+the pulses (and their times). Its image is therefore a *nadir* image (``image="nadir"``, points in
+acquisition order, as the simulator writes them and dropping points keeps them): columns from the
+across-track angle, ``u = (fov_h/2 - atan2(y, -z)) / fov_h * W`` (+y, the left, at column 0 as for the other
+sensors; straight down at the centre column W/2), and one row per scan line (`scan_lines`: a new line
+starts wherever the across-track angle, in the points' acquisition order, reverses direction; rows
+beyond H - 1 are clamped to the last). The nearest return wins a pixel and the five channels are the
+same. fov_up / fov_down have no meaning there and must be 0. Sizes, measured on `als-survey-sim`
+smoke scans (100 kHz, mirror 40 Hz, 0.1 s frames: 8 scan lines of 1,250 pulses, 0.032 deg apart):
+H = 8 (the lines of a frame; `scan_lines` puts 99.9 % of the points on the line of their pulse's
+time, the rest are turning pulses, which it keeps with the line they end) and W = 1280 (0.03125 deg
+columns, finer than the pulse spacing, so each pulse keeps a pixel of its own and only the other
+returns of multi-return pulses lose theirs: 91 % of the points win their pixel on average, 96-97 %
+on the town, 82-90 % on the wooded farmland, and every pulse but 1 in 155,000; W = 1248 loses 0.17 %
+of the pulses, W = 1216 2.7 %). The price: pulses are 1.024 columns apart, so every 42nd column of a
+row stays empty (30 of 1280, beside the ~100 that dropouts and water leave empty). Both divide by 8,
+and so do W / 2 and W / 8 (cenet-spherical's CPU W_div).
 
 Back-projections:
 
@@ -37,28 +58,43 @@ from lzbench.errors import DataError
 from lzbench.pipeline.ortho import pixel_winners, point_range
 from lzbench.types import LZ, NON_LZ, UNLABELED
 
-# H, W, fov_up, fov_down (degrees), as the contract fixes; horizontal FOVs in SENSOR_FOV_H.
+# H, W, fov_up, fov_down (degrees), as the contract fixes; horizontal (for "nadir": across-track)
+# FOVs in SENSOR_FOV_H, the image geometry in SENSOR_IMAGE (module docstring). A sensor is added by
+# an entry in each of the three.
 SENSOR_FOV: dict[str, tuple[int, int, float, float]] = {
     "vlp16": (16, 2048, 15.0, -15.0),
     "avia": (96, 88, 38.6, -38.6),
+    "als": (8, 1280, 0.0, 0.0),  # rows are scan lines: no elevation band
 }
-SENSOR_FOV_H: dict[str, float] = {"vlp16": 360.0, "avia": 70.4}
+SENSOR_FOV_H: dict[str, float] = {"vlp16": 360.0, "avia": 70.4, "als": 40.0}
+SENSOR_IMAGE: dict[str, str] = {"vlp16": "spherical", "avia": "spherical", "als": "nadir"}
+IMAGES = ("spherical", "nadir")
 FALLBACKS = {"non-lz": NON_LZ, "lz": LZ, "unlabeled": UNLABELED}
+# Steps of the across-track angle smaller than this (radians) are the returns of one pulse (float32
+# rounding of one direction: < 1e-7 on the ALS smoke scans), not mirror motion (5.6e-4 per pulse).
+LINE_EPS = 1e-6
 
 
 def sensor_settings(sensor: str) -> dict:
-    """Keyword arguments of `project_spherical` for a named sensor ("vlp16", "avia")."""
+    """Keyword arguments of `project_spherical` for a named sensor ("vlp16", "avia", "als")."""
     if sensor not in SENSOR_FOV:
         raise ValueError(f"unknown sensor {sensor!r}; known: {', '.join(SENSOR_FOV)}")
     h, w, up, down = SENSOR_FOV[sensor]
-    return {"H": h, "W": w, "fov_up": up, "fov_down": down, "fov_h": SENSOR_FOV_H[sensor]}
+    return {
+        "H": h,
+        "W": w,
+        "fov_up": up,
+        "fov_down": down,
+        "fov_h": SENSOR_FOV_H[sensor],
+        "image": SENSOR_IMAGE[sensor],
+    }
 
 
 def sensor_option(card: dict) -> dict:
     """`{"sensor": name}` for a dataset card whose sensor has spherical settings, else `{}`.
 
     Raw-scan methods return this from `Method.options_for_dataset`, so a Livox Avia dataset gets
-    the Avia's image rather than the VLP-16 default.
+    the Avia's image and an ALS dataset the nadir image, rather than the VLP-16 default.
     """
     name = (card.get("sensor") or {}).get("name")
     return {"sensor": name} if name in SENSOR_FOV else {}
@@ -86,6 +122,26 @@ class SphericalProjection:
         return self.mask.shape
 
 
+def scan_lines(across: np.ndarray, eps: float = LINE_EPS) -> np.ndarray:
+    """(N,) int64 scan line of each point of an oscillating-mirror scan, from its across-track angles
+    (radians) in acquisition order: line 0 first, a new line wherever the angle reverses direction.
+
+    Steps below `eps` (the several returns of one pulse) carry no direction; the turning pulse stays
+    with the line it ends. Vectorised: one diff, one sign comparison and one cumulative sum.
+    """
+    a = np.asarray(across, np.float64).reshape(-1)
+    n = len(a)
+    lines = np.zeros(n, np.int64)
+    if n < 3:
+        return lines
+    d = np.diff(a)
+    moving = np.flatnonzero(np.abs(d) > eps)  # step i goes from point i to point i + 1
+    rising = d[moving] > 0
+    turns = moving[1:][rising[1:] != rising[:-1]]  # steps that reverse the previous one's direction
+    lines[turns + 1] = 1
+    return np.cumsum(lines, out=lines)
+
+
 def project_spherical(
     xyz: np.ndarray,
     intensity: np.ndarray | None,
@@ -94,8 +150,10 @@ def project_spherical(
     fov_up: float = 15.0,
     fov_down: float = -15.0,
     fov_h: float = 360.0,
+    image: str = "spherical",
 ) -> SphericalProjection:
-    """Range image of a scan in its sensor frame (module docstring); `fov_h` is centred on +x."""
+    """Range image of a scan in its sensor frame (module docstring); `fov_h` is centred on +x, or
+    for ``image="nadir"`` (a downward-looking scanner, points in acquisition order) on -z."""
     xyz = np.asarray(xyz)
     if xyz.ndim != 2 or xyz.shape[1] != 3:
         raise DataError(None, f"xyz must have shape (N, 3), got {xyz.shape}")
@@ -105,30 +163,41 @@ def project_spherical(
         raise DataError(None, f"intensity has {len(intensity)} entries for {n} points")
     if H < 1 or W < 1:
         raise ValueError(f"image size must be positive, got {H} x {W}")
+    if image not in IMAGES:
+        raise ValueError(f"image must be one of {IMAGES}, got {image!r}")
     up, down = np.radians(fov_up), np.radians(abs(fov_down))
     fov = up + down
-    if not fov > 0 or not 0 < fov_h <= 360:
+    if image == "nadir" and fov != 0:
+        raise ValueError(
+            f"a nadir image has one row per scan line, no elevation band: fov_up {fov_up}, fov_down {fov_down}"
+        )
+    if (image == "spherical" and not fov > 0) or not 0 < fov_h <= 360:
         raise ValueError(f"bad field of view: up {fov_up}, down {fov_down}, horizontal {fov_h}")
     x, y, z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
     rng = point_range(xyz)
-    yaw = -np.arctan2(y, x)
-    # A point at the sensor itself has no direction; give it pitch 0 rather than NaN.
-    pitch = np.arcsin(np.clip(z / np.where(rng > 0, rng, np.float32(1)), -1, 1))
     half_h = np.float32(np.radians(fov_h) / 2)
-    u = np.floor((yaw + half_h) * np.float32(W / np.radians(fov_h)))
-    v = np.floor((np.float32(1) - (pitch + np.float32(down)) / np.float32(fov)) * np.float32(H))
+    if image == "nadir":
+        across = np.arctan2(y, -z)
+        u = np.floor((half_h - across) * np.float32(W / np.radians(fov_h)))
+        v = scan_lines(across)
+    else:
+        yaw = -np.arctan2(y, x)
+        # A point at the sensor itself has no direction; give it pitch 0 rather than NaN.
+        pitch = np.arcsin(np.clip(z / np.where(rng > 0, rng, np.float32(1)), -1, 1))
+        u = np.floor((yaw + half_h) * np.float32(W / np.radians(fov_h)))
+        v = np.floor((np.float32(1) - (pitch + np.float32(down)) / np.float32(fov)) * np.float32(H))
     px = np.clip(u, 0, W - 1, out=u).astype(np.int64)
     py = np.clip(v, 0, H - 1, out=v).astype(np.int64)
     slot = py * W
     slot += px
     idx = pixel_winners(slot, rng, H * W, largest=False).reshape(H, W)
     mask = idx >= 0
-    image = np.full((5, H, W), -1.0, np.float32)
+    channels = np.full((5, H, W), -1.0, np.float32)
     won = idx[mask]
-    image[0][mask] = rng[won]
-    image[1][mask], image[2][mask], image[3][mask] = x[won], y[won], z[won]
-    image[4][mask] = 0.0 if intensity is None else np.asarray(intensity)[won]
-    return SphericalProjection(image=image, mask=mask, idx=idx, px=px, py=py, range=rng)
+    channels[0][mask] = rng[won]
+    channels[1][mask], channels[2][mask], channels[3][mask] = x[won], y[won], z[won]
+    channels[4][mask] = 0.0 if intensity is None else np.asarray(intensity)[won]
+    return SphericalProjection(image=channels, mask=mask, idx=idx, px=px, py=py, range=rng)
 
 
 def gaussian_window(size: int, sigma: float) -> np.ndarray:
