@@ -13,9 +13,10 @@ output point counts 2048/1024/256/64/16/8 and 6 decoder convs back to the input 
 followed by BatchNorm and ReLU, skip concatenations, dropout 0.5 and a per-point linear layer. With
 one constant input feature and 2 outputs it has exactly 2,328,754 parameters (``width=1``).
 
-Neighbourhoods and sampling: torch (chunked ``torch.cdist`` + ``topk``) or scipy's cKDTree
-(``knn_backend="kdtree"``: one tree, one multi-threaded query per batch), no compiled extension; the
-input points' 16-neighbourhoods are computed once per forward. The reference's reduction sampler
+Neighbourhoods and sampling: torch (chunked ``torch.cdist`` + ``topk``), scipy's cKDTree
+(``knn_backend="kdtree"``: one tree, one multi-threaded query per batch) or a compiled grid search
+(``"grid"``, lzbench.jit: exact, ties to the lower index, so exactly tied neighbours may differ from
+kdtree's); the input points' 16-neighbourhoods are computed once per forward. The reference's reduction sampler
 (nanoflann ``knn_batch_distance_pick``) repeatedly picks a random point among those used least, adds 1
 to its K neighbours' counts and 100 to its own; ``sampler="least-used"`` (default) is that procedure,
 batched and resolved in vectorised phases (`lzbench.nn.ptconv.least_used_sample`: the same picks in the
@@ -97,7 +98,12 @@ class ConvPointOptions(LearnedOptions):
     accumulate: Literal["logits", "softmax"] = "logits"
     dropout: float = 0.5
     lr: float = 1e-3
-    knn_backend: Literal["auto", "torch", "kdtree"] = "auto"  # kdtree on CPU (several times faster), torch on CUDA
+    # auto: kdtree on CPU (several times faster than torch), torch on CUDA; grid: compiled grid search,
+    # ties to the lower index (a different tie order from kdtree: docs/perf/convpoint.md)
+    knn_backend: Literal["auto", "torch", "kdtree", "grid"] = "auto"
+    # "layer" (default: whole-layer tensors, the code the committed baselines were measured with) or
+    # "chunked" (lzbench.nn.ptconv_fused; the same function within rounding, docs/perf/convpoint.md)
+    ptconv: Literal["layer", "chunked"] = "layer"
     # reference width, the paper's 3,000 points / batch 24, 100 epochs of 100 iterations (LZ code)
     width: float = 1.0
     npoints: int = 3000
@@ -171,6 +177,7 @@ class SegBig(nn.Module):
         schedule: Sequence[int] = REFERENCE_SCHEDULE,
         sampler: str = "least-used",
         knn_backend: str = "auto",
+        ptconv: str = "layer",
     ):
         super().__init__()
         if sampler not in SAMPLERS:
@@ -187,7 +194,7 @@ class SegBig(nn.Module):
         self.norms = nn.ModuleDict()
         for name, cin, cout, _, _ in self.ENCODER + self.DECODER:
             c_in = in_channels if cin is None else cin * pl
-            self.convs[name] = PtConv(c_in, cout * pl)
+            self.convs[name] = PtConv(c_in, cout * pl, impl=ptconv)
             self.norms[name] = nn.BatchNorm1d(cout * pl)
         self.drop = nn.Dropout(dropout)
         self.fcout = nn.Linear(2 * pl, n_classes)
@@ -390,9 +397,9 @@ class ConvPoint(Method):
         self.options = self.settings.as_dict()
         o = self.settings
         torch.manual_seed(self.seed)  # deterministic kernel centres and weights
-        self.model = SegBig(1, N_CLASSES, float(o.width), float(o.dropout), o.schedule, o.sampler, o.knn_backend).to(
-            device
-        )
+        self.model = SegBig(
+            1, N_CLASSES, float(o.width), float(o.dropout), o.schedule, o.sampler, o.knn_backend, o.ptconv
+        ).to(device)
         self.model.eval()
 
     # ---- description -------------------------------------------------------------------------

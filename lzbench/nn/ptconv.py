@@ -13,8 +13,15 @@ import torch
 from scipy.spatial import cKDTree
 from torch import nn
 
+from lzbench.jit import jit_enabled
+from lzbench.nn.ptconv_fused import PtConvFunction, chunked_forward, offsets
+
 SAMPLERS = ("least-used", "fps", "random")
-KNN_BACKENDS = ("auto", "torch", "kdtree")
+# PtConv's forward: "layer" (whole-layer tensors through autograd, the code every earlier run used) or
+# "chunked" (lzbench.nn.ptconv_fused: chunks of neighbour rows, a hand-written backward; the same
+# function within float32 rounding, faster at one thread, docs/perf/convpoint.md)
+PTCONV_IMPLS = ("layer", "chunked")
+KNN_BACKENDS = ("auto", "torch", "kdtree", "grid")
 
 
 # ---- neighbours ------------------------------------------------------------------------------------
@@ -25,8 +32,10 @@ def knn(
 
     Nearest first. ``backend="torch"`` computes exact squared distances in query chunks of at most
     `max_elements` distances (so memory stays bounded for large N), ``"kdtree"`` uses scipy's
-    cKDTree, one tree and one multi-threaded query per batch (`kdtree_knn`); ``"auto"`` picks
-    kdtree for CPU tensors, torch on CUDA.
+    cKDTree, one tree and one multi-threaded query per batch (`kdtree_knn`); ``"grid"`` a compiled
+    x-y grid search, ties to the lower index (`lzbench.nn.ptconv_kernels.grid_knn`; its numpy
+    reference `brute_knn` where the compiled kernels are off); ``"auto"`` picks kdtree for CPU
+    tensors, torch on CUDA.
     Raises ValueError if k exceeds the number of reference points.
     """
     if query.ndim != 3 or ref.ndim != 3 or query.shape[0] != ref.shape[0] or query.shape[2] != ref.shape[2]:
@@ -41,6 +50,11 @@ def knn(
         return torch.from_numpy(kdtree_knn(query.detach().cpu().numpy(), ref.detach().cpu().numpy(), k)).to(
             query.device
         )
+    if backend == "grid":
+        from lzbench.nn import ptconv_kernels
+
+        find = ptconv_kernels.grid_knn if jit_enabled() else ptconv_kernels.brute_knn
+        return torch.from_numpy(find(query.detach().cpu().numpy(), ref.detach().cpu().numpy(), k)).to(query.device)
     if backend != "torch":
         raise ValueError(f"knn backend must be one of {KNN_BACKENDS}, got {backend!r}")
     with torch.no_grad():
@@ -107,12 +121,19 @@ def least_used_sample(neighbours: torch.Tensor, m: int, generator: torch.Generat
     dropped as soon as one was picked. The last phase is cut to the picks still missing, in key
     order. Exact while no unpicked point is listed by 100 picks (the loop could then pick a point
     twice, this version never does); the tests include a block of 5 distinct positions sampled to
-    3,000 points, where they still agree.
+    3,000 points, where they still agree. Where the compiled kernels are on (lzbench.jit), the
+    loop's picks come from `lzbench.nn.ptconv_kernels.least_used_picks` instead (the loop itself,
+    with a heap for its argmin: exact in every case, 2-3x faster than the phases).
     """
     b, n, k = neighbours.shape
     if m > n:
         raise ValueError(f"cannot pick {m} points among {n}")
-    tie = torch.rand((b, n), generator=generator).numpy().reshape(-1)  # the loop's draw: < 1, never beats a count
+    tie = torch.rand((b, n), generator=generator).numpy()  # the loop's draw: < 1, never beats a count
+    if jit_enabled():
+        from lzbench.nn.ptconv_kernels import least_used_picks
+
+        return torch.from_numpy(least_used_picks(neighbours.cpu().numpy(), tie, m)).to(neighbours.device)
+    tie = tie.reshape(-1)
     # numpy: its boolean compaction and bincount are several times faster on CPU than torch's
     # (B * N, K): flat index of every point each point lists
     dst = (neighbours.cpu().numpy().astype(np.int64) + (np.arange(b, dtype=np.int64) * n)[:, None, None]).reshape(-1, k)
@@ -224,8 +245,11 @@ def _unit_ball(n: int) -> torch.Tensor:
 class PtConv(nn.Module):
     """ConvPoint's continuous convolution (module docstring): 16 centres, MLP 48-32-16-16, no bias."""
 
-    def __init__(self, in_channels: int, out_channels: int, n_centers: int = 16, dim: int = 3):
+    def __init__(self, in_channels: int, out_channels: int, n_centers: int = 16, dim: int = 3, impl: str = "layer"):
         super().__init__()
+        if impl not in PTCONV_IMPLS:
+            raise ValueError(f"PtConv impl must be one of {PTCONV_IMPLS}, got {impl!r}")
+        self.impl = impl
         self.in_channels, self.out_channels, self.n_centers = in_channels, out_channels, n_centers
         bound = float(np.sqrt(3.0) * np.sqrt(2.0 / (in_channels + out_channels)))
         self.weight = nn.Parameter(torch.empty(in_channels, n_centers, out_channels).uniform_(-bound, bound))
@@ -243,7 +267,38 @@ class PtConv(nn.Module):
         self, x: torch.Tensor, pts: torch.Tensor, neighbours: torch.Tensor, next_pts: torch.Tensor
     ) -> torch.Tensor:
         """x (B, N, Cin) features at pts (B, N, 3); neighbours (B, M, K) indices into pts of each of
-        the M output points next_pts (B, M, 3). Returns (B, M, Cout)."""
+        the M output points next_pts (B, M, 3). Returns (B, M, Cout).
+
+        ``impl="layer"``: `reference_forward`. ``impl="chunked"``: in chunks of output points
+        (`lzbench.nn.ptconv_fused`), the function of `reference_forward` within float32 rounding, with
+        the same gradients (hand-written backward) for x and the parameters; the points carry none."""
+        if self.impl == "layer":
+            return self.reference_forward(x, pts, neighbours, next_pts)
+        b, m, k = neighbours.shape
+        flat, rel = offsets(pts, neighbours, next_pts)
+        params = self.kernel_params(k)
+        xf = x.reshape(-1, x.shape[-1]).contiguous()
+        if torch.is_grad_enabled() and (xf.requires_grad or any(p.requires_grad for p in params)):
+            out = PtConvFunction.apply(xf, flat, rel, *params)
+        else:
+            with torch.no_grad():
+                out = chunked_forward(xf, flat, rel, params[:6], params[6])
+        return out.view(b, m, self.out_channels)
+
+    def kernel_params(self, k: int) -> tuple[torch.Tensor, ...]:
+        """(A (32, 3), a (32), W2, b2, W3, b3, Wf (Cin * 16, Cout)): the MLP with its first layer folded
+        (`_first_layer`) and the weight flattened and divided by the K neighbours."""
+        a, bias = self._folded_first_layer()
+        second: nn.Linear = self.mlp[2]  # type: ignore[assignment]
+        third: nn.Linear = self.mlp[4]  # type: ignore[assignment]
+        wf = self.weight.reshape(-1, self.out_channels) / k  # (Cin * 16, Cout)
+        return a, bias, second.weight, second.bias, third.weight, third.bias, wf
+
+    def reference_forward(
+        self, x: torch.Tensor, pts: torch.Tensor, neighbours: torch.Tensor, next_pts: torch.Tensor
+    ) -> torch.Tensor:
+        """`forward` as whole-layer tensor operations through autograd (the specification that tests
+        compare the chunked forward and its hand-written backward with)."""
         b, m, k = neighbours.shape
         rel = gather_points(pts, neighbours) - next_pts[:, :, None, :]  # (B, M, K, 3)
         scale = rel.detach().norm(dim=-1).amax(dim=2, keepdim=True)  # (B, M, 1)
@@ -262,12 +317,15 @@ class PtConv(nn.Module):
         so it is one (3 -> 32) product per neighbour, the same function with the same gradients
         for W1, b1 and the centres, at a sixteenth of the cost and memory. rel (..., 3).
         """
+        a, bias = self._folded_first_layer()
+        flat = rel.reshape(-1, rel.shape[-1])
+        return torch.addmm(bias, flat, a.T).view(*rel.shape[:-1], a.shape[0])
+
+    def _folded_first_layer(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(sum_j W1_j (32, 3), b1 - sum_j W1_j . c_j (32)): the first Linear as one 3 -> 32 layer."""
         lin: nn.Linear = self.mlp[0]  # type: ignore[assignment]
         w1 = lin.weight.view(lin.out_features, self.n_centers, -1)  # (32, 16, 3), flatten order j, a
-        a = w1.sum(dim=1)  # (32, 3)
-        bias = lin.bias - torch.einsum("oja,aj->o", w1, self.centers)
-        flat = rel.reshape(-1, rel.shape[-1])
-        return torch.addmm(bias, flat, a.T).view(*rel.shape[:-1], lin.out_features)
+        return w1.sum(dim=1), lin.bias - torch.einsum("oja,aj->o", w1, self.centers)
 
     def reference_first_layer(self, rel: torch.Tensor) -> torch.Tensor:
         """The first Linear applied to the explicit 48 differences (for tests of `_first_layer`)."""
