@@ -152,7 +152,8 @@ def test_unavailable_reason_is_callable_on_every_class():
         assert reason is None or (isinstance(reason, str) and reason)
     assert get_backend_class("torch").unavailable_reason() is None
     assert get_backend_class("ort-int8").calibration_frames == 16
-    assert all(get_backend_class(n).calibration_frames == 0 for n in BUILTIN_ORDER if n != "ort-int8")
+    assert get_backend_class("cpu-bf16").calibration_frames == 8  # the frames of its sensitivity check
+    assert all(get_backend_class(n).calibration_frames == 0 for n in BUILTIN_ORDER if n not in ("ort-int8", "cpu-bf16"))
 
 
 def test_backends_command_lists_availability_in_run_order(capsys):
@@ -367,3 +368,81 @@ def test_cpu_bf16_onednn_graph_fuses_and_restores_the_global_switch(net_and_fram
         a, b = fused.predict(f), plain.predict(f)
         np.testing.assert_allclose(a, r, atol=0.05 * scale)
         np.testing.assert_allclose(a, b, atol=0.02 * scale)
+
+
+class OffsetNet(torch.nn.Module):
+    """A middle layer that reads a large offset: `lift` adds 1000 to channel 0, `decide` subtracts it
+    again and scales the small rest into two logits. In bf16 the lifted values (1000 + x, x in
+    [0, 1]) all round to 1000, so the labels `decide` writes flip wherever x decides them."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.lift = torch.nn.Conv2d(2, 2, 1)
+        self.decide = torch.nn.Conv2d(2, 2, 1)
+        self.head = torch.nn.Conv2d(2, 2, 1)
+        with torch.no_grad():
+            self.lift.weight.copy_(torch.eye(2).reshape(2, 2, 1, 1))
+            self.lift.bias.copy_(torch.tensor([1000.0, 0.0]))
+            self.decide.weight.copy_(torch.tensor([[10.0, 0.0], [-10.0, 0.0]]).reshape(2, 2, 1, 1))
+            self.decide.bias.copy_(torch.tensor([-10005.0, 10005.0]))
+            self.head.weight.copy_(torch.eye(2).reshape(2, 2, 1, 1))
+            self.head.bias.zero_()
+
+    def forward(self, x):
+        return self.head(self.decide(self.lift(x)))
+
+
+def test_cpu_bf16_keeps_a_range_sensitive_layer_in_fp32():
+    torch.manual_seed(0)
+    net = OffsetNet().eval()
+    rng = np.random.default_rng(0)
+    frames = [(rng.uniform(0, 1, (1, 2, 24, 24)).astype(np.float32),) for _ in range(4)]
+    with torch.inference_mode():
+        ref = [net(torch.from_numpy(f[0])).numpy() for f in frames]
+    assert 0.3 < np.mean([r.argmax(1).mean() for r in ref]) < 0.7  # both labels occur
+    # the rule alone: `head` (writes the logits) stays fp32, and `decide` runs in bf16 on 1000 + x,
+    # which bf16 cannot tell apart: about half the labels flip
+    rules = create_backend("cpu-bf16", threads=1, flip_budget=None)
+    rules.load(net, frames[0], calibration=frames)
+    assert rules.describe()["fp32_layers"] == ["head"]
+    assert _agreement([rules.predict(f) for f in frames], ref) < 0.8
+    # the sensitivity check measures those flips on the calibration frames and keeps what it takes
+    # in fp32: `lift` (its output), `decide` (its input) and the input's cast
+    b = create_backend("cpu-bf16", threads=1)
+    b.load(net, frames[0], calibration=frames)
+    d = b.describe()
+    assert {"lift", "decide"} <= set(d["sensitivity"]["kept_fp32"]) and "head" in d["fp32_layers"]
+    assert d["sensitivity"]["flips_all_candidates"] > 0.2
+    assert d["sensitivity"]["flips"] <= d["sensitivity"]["flip_budget"]
+    assert b.scripted  # the mixed network still traces and freezes
+    assert _agreement([b.predict(f) for f in frames], ref) >= 0.999
+    # a network in bf16 throughout, for contrast: the input cast alone rounds x away
+    plain = create_backend("cpu-bf16", threads=1, fp32_logits=False, flip_budget=None)
+    plain.load(net, frames[0], calibration=frames)
+    assert plain.describe()["fp32_layers"] == []
+    assert _agreement([plain.predict(f) for f in frames], ref) < 0.8
+
+
+def test_cpu_bf16_mixed_layers_cast_at_the_precision_boundaries(net_and_frames):
+    from lzbench.backends.torch_backend import INPUT, mixed_precision, network_layers
+
+    net, frames, ref = net_and_frames
+    x = torch.from_numpy(frames[0][0])
+    layers, readers, writers = network_layers(net, [x])
+    assert layers == ["stem.0", "down.0", "head"] and readers == ["stem.0"] and writers == ["head"]
+    mixed = mixed_precision(net, ["stem.0", "head"], [x], torch.bfloat16)
+    with torch.inference_mode():
+        out = mixed(x.bfloat16())
+    assert out.dtype == torch.float32  # the kept head writes fp32 logits
+    # stem.0 keeps fp32 weights and writes fp32, so the BatchNorm after it (bf16) casts on entry;
+    # down.0 is handed bf16 and runs unwrapped
+    assert type(mixed.stem[0]).__name__ == "PrecisionCast" and mixed.stem[0].module.weight.dtype == torch.float32
+    assert type(mixed.stem[1]).__name__ == "PrecisionCast" and mixed.stem[1].dtype == torch.bfloat16
+    assert isinstance(mixed.down[0], torch.nn.Conv2d) and mixed.down[0].weight.dtype == torch.bfloat16
+    np.testing.assert_allclose(out.numpy(), ref[0], atol=0.05 * np.abs(ref[0]).max())
+    # fp32 input with a bf16 first layer: that layer casts it on entry
+    only_input = mixed_precision(net, [INPUT], [x], torch.bfloat16)
+    assert type(only_input.stem[0]).__name__ == "PrecisionCast" and only_input.stem[0].dtype == torch.bfloat16
+    with torch.inference_mode():
+        assert only_input(x).dtype == torch.bfloat16
+    assert next(net.parameters()).dtype == torch.float32  # the network itself is untouched

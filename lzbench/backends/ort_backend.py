@@ -449,18 +449,11 @@ class OrtInt8Backend(OrtBackend):
             self.kept_fp32 += kept
             quantise(self.kept_fp32, out)
             onnx.checker.check_model(str(out))
-        self.sensitivity = {
-            "flip_budget": budget,
-            "frames": len(frames),
-            "candidates": len(candidates),
-            "flips_all_candidates": round(flips_of(candidates), 8),
-            "flips": round(flips_of(chosen), 8),
-            "kept_fp32": kept,
-            "single_layer_flips": {c: round(v, 8) for c, v in single.items()},
-            "probe_frames": probes,
-            "evaluations": len(flips),
-            "seconds": round(time.perf_counter() - t0, 2),
-        }
+        self.sensitivity = sensitivity_record(
+            budget, len(frames), candidates, chosen, kept, flips_of, probes, lambda: len(flips)
+        )
+        self.sensitivity["single_layer_flips"] = {c: round(v, 8) for c, v in single.items()}
+        self.sensitivity["seconds"] = round(time.perf_counter() - t0, 2)
 
     def describe(self) -> dict[str, Any]:
         d = super().describe()
@@ -522,6 +515,31 @@ def select_int8(
             hi = mid - 1
     chosen = set(order[:lo])
     return [c for c in cands if c in chosen], single
+
+
+def sensitivity_record(
+    budget: float,
+    frames: int,
+    candidates: Sequence[str],
+    chosen: Sequence[str],
+    kept: Sequence[str],
+    flips_of: Callable[[Sequence[str]], float],
+    probes: int,
+    evaluations: Callable[[], int],
+) -> dict[str, Any]:
+    """What a backend's sensitivity check records (ort-int8's and cpu-bf16's: the same search);
+    `evaluations()` is read after the two flips below are measured (they may add evaluations)."""
+    flips_all, flips_chosen = flips_of(candidates), flips_of(chosen)
+    return {
+        "flip_budget": budget,
+        "frames": frames,
+        "candidates": len(candidates),
+        "flips_all_candidates": round(flips_all, 8),
+        "flips": round(flips_chosen, 8),
+        "kept_fp32": list(kept),
+        "probe_frames": probes,
+        "evaluations": evaluations(),
+    }
 
 
 def int8_convolutions(path: Path) -> dict[str, Any]:
