@@ -98,11 +98,13 @@ SIM2REAL_OUT   ?= reports/sim2real
 SIM2REAL_DATA  ?= .cache/sim2real
 SIM2REAL_TRAIN ?= holyrood-paradise-sim,lighthouse-bell412-sim,hkairport-amtown-sim
 SIM2REAL_METHODS ?= scherer,convpoint,cenet-ortho
+# more method options for the fits, e.g. SIM2REAL_SET="--set cenet-ortho.height_ref=ground" (docs/sim2real.md)
+SIM2REAL_SET ?=
 SIM2REAL_TILES := $(basename $(notdir $(wildcard tests/data/*.laz)))
 sim2real: $(STAMP)
 	@for t in $(SIM2REAL_TILES); do test -f $(SIM2REAL_DATA)/$$t/dataset.json || \
 	  $(BIN)/lzbench import las tests/data/$$t.laz --out $(SIM2REAL_DATA)/$$t --splits val=00 --no-progress || exit 1; done
 	$(BIN)/lzbench run --methods $(SIM2REAL_METHODS) --train-on $(SIM2REAL_TRAIN) --scale $(SCALE) --resume \
 	  --datasets $$(for t in $(SIM2REAL_TILES); do printf 'semantickitti:%s,' $(SIM2REAL_DATA)/$$t; done | sed 's/,$$//') \
-	  --set scherer.tune=false --out $(SIM2REAL_OUT)
+	  --set scherer.tune=false $(SIM2REAL_SET) --out $(SIM2REAL_OUT)
 	$(BIN)/lzbench report $(SIM2REAL_OUT) --format md,csv
