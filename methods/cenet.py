@@ -643,9 +643,8 @@ class CENetSpherical(_CENetMethod):
     )
     Options: ClassVar[type[MethodOptions]] = CENetSphericalOptions
     settings: CENetSphericalOptions
-    # CPU presets narrow any image of 512 or more columns (W_div: the VLP-16's 2048, the ALS scanner's
-    # 1280, so 640 at quick and 160 at smoke); the Livox Avia's 88 columns stay. The defaults are the
-    # paper's (as cenet-ortho).
+    # CPU presets narrow images of 512+ columns (W_div: VLP-16 2048, ALS 1280 -> 640 quick, 160 smoke);
+    # the Livox Avia's 88 columns stay. The defaults are the paper's (as cenet-ortho).
     SCALES: ClassVar[dict[str, dict[str, Any]]] = {
         "smoke": {"width": 0.125, "W_div": 8, "epochs": 16, "batch_size": 2, "cycle_epochs": None}
         | {"optimizer": "adamw", "lr": 0.003},
@@ -655,16 +654,11 @@ class CENetSpherical(_CENetMethod):
 
     @classmethod
     def options_for_dataset(cls, card: dict[str, Any]) -> dict[str, Any]:
-        """The image of the dataset's sensor (VLP-16 rings, the Livox Avia cone, the ALS nadir image).
-
-        An ALS scan has x = 0 in its sensor frame (every point in the frame of its own firing), so
-        CENet's z-rotation and x shift, symmetries of a spinning scanner, are not symmetries of it:
-        they put the constant x channel up to 1e5 standard deviations out. On ALS they are off
-        (measured at quick on als-survey-sim, one seed: mIoU 0.339 with them, 0.756 without)."""
+        """The image of the dataset's sensor (VLP-16 rings, the Livox Avia cone, the ALS nadir image)."""
         from lzbench.pipeline.spherical import sensor_option
 
         option = sensor_option(card)
-        if option.get("sensor") == "als":
+        if option.get("sensor") == "als":  # x = 0 in a nadir scan: no z-rotation or x shift (docs/reference.md)
             option["augment"] = {"p_rotate": 0.0, "translate_x": [0.0, 0.0]}
         return option
 

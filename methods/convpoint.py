@@ -13,10 +13,13 @@ output point counts 2048/1024/256/64/16/8 and 6 decoder convs back to the input 
 followed by BatchNorm and ReLU, skip concatenations, dropout 0.5 and a per-point linear layer. With
 one constant input feature and 2 outputs it has exactly 2,328,754 parameters (``width=1``).
 
-Neighbourhoods and sampling: torch (chunked ``torch.cdist`` + ``topk``), scipy's cKDTree
-(``knn_backend="kdtree"``: one tree, one multi-threaded query per batch) or a compiled grid search
-(``"grid"``, lzbench.jit: exact, ties to the lower index, so exactly tied neighbours may differ from
-kdtree's); the input points' 16-neighbourhoods are computed once per forward. The reference's reduction sampler
+Neighbourhoods and sampling: torch (chunked ``torch.cdist`` + ``topk``; ``knn_backend="auto"`` on
+CUDA), scipy's cKDTree (``"kdtree"``, "auto" on CPU: one tree, one multi-threaded query per batch) or a
+compiled grid search (``"grid"``, lzbench.jit: exact, ties to the lower index, so exactly tied
+neighbours may differ from kdtree's); the input points' 16-neighbourhoods are computed once per
+forward. PtConv runs as whole-layer tensors (``ptconv="layer"``, default: the code the committed
+baselines were measured with) or in chunks (``"chunked"``, lzbench.nn.ptconv_fused: the same function
+within rounding; docs/perf/convpoint.md). The reference's reduction sampler
 (nanoflann ``knn_batch_distance_pick``) repeatedly picks a random point among those used least, adds 1
 to its K neighbours' counts and 100 to its own; ``sampler="least-used"`` (default) is that procedure,
 batched and resolved in vectorised phases (`lzbench.nn.ptconv.least_used_sample`: the same picks in the
@@ -30,7 +33,6 @@ paper (Section IV-A) states sampling size 3,000 and batch 24: those are the defa
 used 8,192 / 16 (``npoints=8192, batch_size=16``). The LZ code fine-tuned a Semantic3D-pretrained
 SegBig with Adam lr 1e-4; no pretrained weights are available offline, so we train from scratch
 with ConvPoint's own lr 1e-3 (``lr`` option).
-
 Inference by sliding blocks: centres on a grid of ``test_step`` (``grid="reference"``: ``trunc(xy / step)
 * step`` of every point, as the code; ``"centred"``: the cells' centres; ``"fit"``: per axis the fewest
 blocks at most a step apart spanning the crop, the quick default, ~20 % fewer: docs/perf/convpoint.md), each
@@ -38,15 +40,11 @@ block's points sampled with replacement to ``npoints``, raw logits summed per po
 (``accumulate="logits"``, the reference; ``"softmax"`` sums probabilities). Unlike the reference's
 ``scores[idx] += logits`` (numpy drops repeated indices in one assignment) every sample counts. Points
 never sampled take their nearest sampled point's. Step: 8 m as the LZ test script; 0.8 m in ConvPoint.
-
 BatchNorm warm start (``bn_warm_start``, default on): the first training batch sets the running statistics
 instead of PyTorch's initial 0 / 1, which short runs would carry into eval mode (`ConvPoint.fit`).
-
 Budget and learning curve (lzbench.nn.budget, as the shared trainer): ``max_samples`` sets the epochs;
 each validation adds a learning-curve point; ``stop_at_plateau`` stops past half the budget on a plateau.
-
 Output classes: network class 0 is LZ (internal 1), class 1 non-LZ (internal 2); label 0 is ignored.
-
 Export: the reduction sampler is a data-dependent loop, so SegBig has no fixed ONNX graph; `network()`
 returns None and the method runs on the torch backend only.
 """
@@ -98,12 +96,8 @@ class ConvPointOptions(LearnedOptions):
     accumulate: Literal["logits", "softmax"] = "logits"
     dropout: float = 0.5
     lr: float = 1e-3
-    # auto: kdtree on CPU (several times faster than torch), torch on CUDA; grid: compiled grid search,
-    # ties to the lower index (a different tie order from kdtree: docs/perf/convpoint.md)
-    knn_backend: Literal["auto", "torch", "kdtree", "grid"] = "auto"
-    # "layer" (default: whole-layer tensors, the code the committed baselines were measured with) or
-    # "chunked" (lzbench.nn.ptconv_fused; the same function within rounding, docs/perf/convpoint.md)
-    ptconv: Literal["layer", "chunked"] = "layer"
+    knn_backend: Literal["auto", "torch", "kdtree", "grid"] = "auto"  # module docstring
+    ptconv: Literal["layer", "chunked"] = "layer"  # module docstring
     # reference width, the paper's 3,000 points / batch 24, 100 epochs of 100 iterations (LZ code)
     width: float = 1.0
     npoints: int = 3000
@@ -397,9 +391,8 @@ class ConvPoint(Method):
         self.options = self.settings.as_dict()
         o = self.settings
         torch.manual_seed(self.seed)  # deterministic kernel centres and weights
-        self.model = SegBig(
-            1, N_CLASSES, float(o.width), float(o.dropout), o.schedule, o.sampler, o.knn_backend, o.ptconv
-        ).to(device)
+        net = SegBig(1, N_CLASSES, float(o.width), float(o.dropout), o.schedule, o.sampler, o.knn_backend, o.ptconv)
+        self.model = net.to(device)
         self.model.eval()
 
     # ---- description -------------------------------------------------------------------------
