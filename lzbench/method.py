@@ -78,6 +78,9 @@ def option(default: Any, *, normalise: Callable[[Any], Any] | None = None, omit_
     return dataclasses.field(default=default, metadata={"normalise": normalise, "omit_none": omit_none})
 
 
+KEEP = ("best", "last")  # LearnedOptions.keep
+
+
 @dataclasses.dataclass(frozen=True)
 class LearnedOptions(MethodOptions):
     """Options every learned method takes, beside its own (subclass this instead of MethodOptions).
@@ -100,8 +103,13 @@ class LearnedOptions(MethodOptions):
     max_steps: int | None = option(None, omit_none=True)
     micro_batch: int | None = option(None, omit_none=True)
     max_samples: int | None = option(None, omit_none=True)
+    # which weights the fit keeps: "best" (None: the epoch best on the selection split) or "last"
+    # (the final epoch, no selection; the learning curve is still recorded): docs/perf/training-budget.md
+    keep: str | None = option(None, omit_none=True)
 
     def complete(self, method: str) -> Self:
+        if self.keep not in (None, *KEEP):
+            raise OptionError(method, "keep", f"must be one of {', '.join(KEEP)}, got {self.keep!r}")
         if self.max_steps is not None and self.max_steps < 1:
             raise OptionError(method, "max_steps", f"must be at least 1 (or None), got {self.max_steps}")
         if self.micro_batch is not None and self.micro_batch < 1:

@@ -426,6 +426,7 @@ class _CENetMethod(Method):
             max_steps=s.max_steps,
             micro_batch=s.micro_batch,
             max_samples=s.max_samples,
+            keep=s.keep or "best",
         )
         trainer = Trainer(self.model, cfg, weights, ignore_index=UNLABELED)
         checkpoint, temporary = None, False

@@ -97,7 +97,7 @@ class ConvPointOptions(LearnedOptions):
     dropout: float = 0.5
     lr: float = 1e-3
     knn_backend: Literal["auto", "torch", "kdtree", "grid"] = "auto"  # module docstring
-    ptconv: Literal["layer", "chunked"] = "layer"  # module docstring
+    ptconv: Literal["layer", "chunked"] | None = option(None, omit_none=True)  # module docstring; None: layer
     # reference width, the paper's 3,000 points / batch 24, 100 epochs of 100 iterations (LZ code)
     width: float = 1.0
     npoints: int = 3000
@@ -391,7 +391,9 @@ class ConvPoint(Method):
         self.options = self.settings.as_dict()
         o = self.settings
         torch.manual_seed(self.seed)  # deterministic kernel centres and weights
-        net = SegBig(1, N_CLASSES, float(o.width), float(o.dropout), o.schedule, o.sampler, o.knn_backend, o.ptconv)
+        net = SegBig(
+            1, N_CLASSES, float(o.width), float(o.dropout), o.schedule, o.sampler, o.knn_backend, o.ptconv or "layer"
+        )
         self.model = net.to(device)
         self.model.eval()
 
@@ -617,7 +619,7 @@ class ConvPoint(Method):
                 bar.update(1)
         if bar is not None:
             bar.close()
-        if best_state is not None:
+        if best_state is not None and (self.settings.keep or "best") == "best":
             model.load_state_dict(best_state)
         model.eval()
         self.history = history

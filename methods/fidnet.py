@@ -453,6 +453,7 @@ class FiDNet(Method):
         config = self._train_config(n_batches)
         config.steps_per_epoch = n_batches
         config.max_samples = self.settings.max_samples
+        config.keep = self.settings.keep or "best"
         config.max_steps = self.settings.max_steps  # the report then says cut_short and the steps
         config.micro_batch = self.settings.micro_batch  # gradient accumulation (LearnedOptions)
         torch.manual_seed(self.seed)

@@ -321,6 +321,24 @@ def test_trainer_selects_on_point_or_pixel():
             assert torch.equal(v, snapshots[best][k])
 
 
+def test_trainer_keeps_the_last_epoch_when_asked():
+    x, labels = _problem()
+    for keep, kept in (("best", 1), ("last", 2)):
+        trainer = _new_trainer(epochs=3, keep=keep)
+        snapshots: list[dict] = []
+
+        def validate(model, snapshots=snapshots):
+            snapshots.append({k: v.clone() for k, v in model.state_dict().items()})
+            return {"miou": [0.5, 0.9, 0.7][len(snapshots) - 1], "pixel_miou": 0.0}
+
+        report = trainer.fit(_make_batches(x, labels), validate, progress=False)
+        assert report["best_epoch"] == 1 and report["keep"] == keep  # the curve is the same either way
+        for k, v in trainer.model.state_dict().items():
+            assert torch.equal(v, snapshots[kept][k])
+    with pytest.raises(ValueError, match="keep"):
+        TrainConfig(epochs=1, batch_size=1, lr=0.1, keep="first")
+
+
 def test_trainer_resume_reproduces_an_uninterrupted_run(tmp_path):
     x, labels = _problem()
     full = _new_trainer()

@@ -108,8 +108,11 @@ class TrainConfig:
     micro_batch: int | None = None  # gradient accumulation over slices of this size (module docstring)
     max_samples: int | None = None  # training budget in samples, rounded to whole epochs (module docstring)
     stop_at_plateau: bool = False  # with max_samples: stop once past half the budget on a plateau (opt-in)
+    keep: str = "best"  # "best": the best-scoring epoch's state; "last": the final state (no selection)
 
     def __post_init__(self) -> None:
+        if self.keep not in ("best", "last"):
+            raise ValueError(f"unknown keep {self.keep!r}; known: best, last")
         if self.optimizer not in OPTIMIZERS:
             raise ValueError(f"unknown optimizer {self.optimizer!r}; known: {', '.join(OPTIMIZERS)}")
         if self.schedule not in SCHEDULES:
@@ -527,7 +530,7 @@ class Trainer:
         finally:
             bar.close()
 
-        if best_state is not None:
+        if best_state is not None and cfg.keep == "best":
             self.model.load_state_dict(best_state)
         self.model.eval()
         best = next((h for h in self.history if h["epoch"] == best_epoch), {})
@@ -541,6 +544,7 @@ class Trainer:
             "steps_per_epoch": steps_per_epoch,
             "seconds": seconds,
             "best_epoch": best_epoch,
+            "keep": cfg.keep,
             "select_on": cfg.select_on,
             "best_score": best_score,
             "best_val_miou": best.get("val_miou"),
