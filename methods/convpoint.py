@@ -25,7 +25,6 @@ to its K neighbours' counts and 100 to its own; ``sampler="least-used"`` (defaul
 batched and resolved in vectorised phases (`lzbench.nn.ptconv.least_used_sample`: the same picks in the
 same order as one pick per step) with fixed random per-point tie breaks (the reference draws afresh
 each pick, time-seeded); ``"fps"`` (farthest point sampling) and ``"random"`` are faster approximations.
-
 Training (docs/reference.md §4.3): a random cloud, a random point, the points within a 16 m x 16 m box
 around it (z unbounded), ``npoints`` of them drawn with replacement, a random rotation about z,
 one constant feature (geometry only, ``--nocolor``), plain unweighted cross-entropy, Adam. The
@@ -391,10 +390,9 @@ class ConvPoint(Method):
         self.options = self.settings.as_dict()
         o = self.settings
         torch.manual_seed(self.seed)  # deterministic kernel centres and weights
-        net = SegBig(
-            1, N_CLASSES, float(o.width), float(o.dropout), o.schedule, o.sampler, o.knn_backend, o.ptconv or "layer"
-        )
-        self.model = net.to(device)
+        impl = o.ptconv or "layer"
+        self.model = SegBig(1, N_CLASSES, float(o.width), float(o.dropout), o.schedule, o.sampler, o.knn_backend, impl)
+        self.model = self.model.to(device)
         self.model.eval()
 
     # ---- description -------------------------------------------------------------------------
