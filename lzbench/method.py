@@ -344,13 +344,20 @@ class Method(ABC):
         inputs = self.prepare(cloud)
         outputs = self.forward(inputs)
         labels = self.finish(outputs, inputs, cloud)
+        return labels, self.lz_scores(outputs, inputs, cloud, labels)
+
+    def lz_scores(self, outputs: Any, inputs: dict[str, Any], cloud: PointCloud, labels: np.ndarray) -> np.ndarray:
+        """(N,) float32 P(LZ) from one pass's outputs and labels: `scores`, else 1.0 LZ / 0.0 otherwise.
+
+        The runner calls it on the timed pass's outputs (after the timer), `predict_scores` on its own.
+        """
         scores = self.scores(outputs, inputs, cloud)
         if scores is None:
-            return labels, (labels == LZ).astype(np.float32)
+            return (np.asarray(labels) == LZ).astype(np.float32)
         scores = np.asarray(scores, np.float32)
-        if scores.shape != labels.shape:
-            raise DataError(None, f"{self.name} scores have shape {scores.shape}, its labels {labels.shape}")
-        return labels, scores
+        if scores.shape != np.shape(labels):
+            raise DataError(None, f"{self.name} scores have shape {scores.shape}, its labels {np.shape(labels)}")
+        return scores
 
     # ---- deployment --------------------------------------------------------------------------
     def network(self):

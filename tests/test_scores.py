@@ -166,3 +166,28 @@ def test_predict_writes_probability_scores_for_a_network(tmp_path):
     np.testing.assert_array_equal(score[scored] > 0.5, label[scored] == LZ)
     meta = json.loads(next((tmp_path / "P").glob("*.predict.json")).read_text())
     assert meta["score_source"] == "method"
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n for n in list_methods()])
+def test_the_runners_timed_pass_gives_predict_scores_scores(name: str):
+    """The operating point takes its evaluation scores from the timed pass (no second pass): they must
+    be exactly `predict_scores`' under the stages the runner deploys for the reference backend."""
+    from lzbench.backends import REFERENCE_BACKEND
+    from lzbench.results import NO_NETWORK
+    from lzbench.runner.evaluate import EvalRunner, deploy
+    from lzbench.runner.sources import EvalItem
+
+    method = create_method(name, scale="smoke", seed=0)
+    clouds = [_cloud(name), _cloud(name)]
+    for cloud in clouds:
+        cloud.labels = np.where(np.arange(len(cloud)) % 3 == 0, LZ, NON_LZ).astype(np.uint8)
+    items = [EvalItem(c, i, crop_ms=0.0) for i, c in enumerate(clouds)]
+    backend = REFERENCE_BACKEND if get_method_class(name).learned else NO_NETWORK
+    stages, _ = deploy(method, backend, items, items, 1, "cpu")
+    result = EvalRunner(warmup=1, progress=False).run(name, stages, items, with_sites=False, with_scores=True)
+    assert result.scores is not None and len(result.scores) == len(items)
+    for cloud, labels, scores in zip(clouds, result.predictions, result.scores):
+        want_labels, want_scores = method.predict_scores(cloud)
+        np.testing.assert_array_equal(labels, want_labels)
+        np.testing.assert_array_equal(scores, want_scores)
+    assert EvalRunner(warmup=0, progress=False).run(name, stages, items, with_sites=False).scores is None

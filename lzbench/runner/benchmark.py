@@ -329,7 +329,7 @@ class Benchmark:
             record = self._record(cell, common, result, info, par)
             record.update(trust.uncertainty(result, val, c.metric_mode, seed))
             if cell.backend in (REFERENCE_BACKEND, NO_NETWORK):
-                record.update(trust.operating(val))
+                record.update(trust.operating(val, result.scores))
             self.store.put(record)
             bar.update(1)
             self._announce(cell, record)
@@ -344,7 +344,9 @@ class Benchmark:
     ) -> tuple[EvalResult, dict[str, Any]]:
         stages, info = deploy(method, cell.backend, val, train, self.threads, self.config.device)
         self.evaluations += 1
-        result = runner.run(method.name, stages, val, desc=f"{cell.method}/{cell.backend}")
+        # the cells that get an operating point take their scores from this pass (trust.operating)
+        with_scores = cell.backend in (REFERENCE_BACKEND, NO_NETWORK)
+        result = runner.run(method.name, stages, val, desc=f"{cell.method}/{cell.backend}", with_scores=with_scores)
         self._write_cell_files(cell, result)
         return result, info
 

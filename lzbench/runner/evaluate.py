@@ -46,6 +46,9 @@ class Stages:
     network: Callable[[Any], Any]
     finish: Callable[[Any, dict[str, Any], PointCloud], np.ndarray]
     sync: Callable[[], None] | None = None
+    # per-point P(LZ) from the network stage's outputs (Method.scores), computed after the timed
+    # steps of a frame, so the operating point needs no second pass over the evaluation frames
+    scores: Callable[[Any, dict[str, Any], PointCloud, np.ndarray], np.ndarray] | None = None
 
 
 def method_stages(method: Method) -> Stages:
@@ -55,7 +58,7 @@ def method_stages(method: Method) -> Stages:
         inputs = method.prepare(cloud)
         return inputs, inputs
 
-    return Stages(prepare=prepare, network=method.forward, finish=method.finish)
+    return Stages(prepare=prepare, network=method.forward, finish=method.finish, scores=method.lz_scores)
 
 
 def whole_method_stages(method: Method) -> Stages:
@@ -77,7 +80,11 @@ def whole_method_stages(method: Method) -> Stages:
         inputs, raw = outputs
         return method.finish(raw, inputs, cloud)
 
-    return Stages(prepare=prepare, network=network, finish=finish)
+    def scores(outputs: tuple[dict[str, Any], Any], _: dict[str, Any], cloud: PointCloud, labels: np.ndarray):
+        inputs, raw = outputs
+        return method.lz_scores(raw, inputs, cloud, labels)
+
+    return Stages(prepare=prepare, network=network, finish=finish, scores=scores)
 
 
 def backend_stages(method: Method, backend: Any) -> Stages:
@@ -87,7 +94,13 @@ def backend_stages(method: Method, backend: Any) -> Stages:
         inputs = method.prepare(cloud)
         return inputs, method.network_inputs(inputs)
 
-    return Stages(prepare=prepare, network=backend.predict, finish=method.finish, sync=backend.synchronize)
+    return Stages(
+        prepare=prepare,
+        network=backend.predict,
+        finish=method.finish,
+        sync=backend.synchronize,
+        scores=method.lz_scores,
+    )
 
 
 def deploy(
@@ -132,6 +145,7 @@ class EvalResult:
     metrics: dict[str, Any]
     confusion: ConfusionMatrix
     sites: dict[str, dict[str, Any]] = field(default_factory=dict)
+    scores: list[np.ndarray] | None = None  # per frame P(LZ), when the run was asked for them
 
 
 def score(predictions: Sequence[np.ndarray], items: Sequence[EvalItem], metric_mode: str) -> EvalResult:
@@ -162,8 +176,8 @@ class EvalRunner:
         self.progress = progress
 
     def _frame(
-        self, stages: Stages, timer: StepTimer, item: EvalItem, warmup: bool, method_name: str
-    ) -> tuple[np.ndarray, FrameTiming]:
+        self, stages: Stages, timer: StepTimer, item: EvalItem, warmup: bool, method_name: str, with_scores: bool
+    ) -> tuple[np.ndarray, FrameTiming, np.ndarray | None]:
         cloud = item.cloud
         (inputs, args), projection_ms = timer(stages.prepare, cloud)
         outputs, network_ms = timer(stages.network, args)
@@ -171,9 +185,13 @@ class EvalRunner:
         labels = np.asarray(labels)
         if labels.shape != (len(cloud),):
             raise LzbenchError(f"method {method_name} returned {labels.shape} labels for {len(cloud)} points")
-        return labels, FrameTiming(
-            item.index, len(cloud), item.crop_ms, projection_ms, network_ms, reprojection_ms, warmup
-        )
+        timing = FrameTiming(item.index, len(cloud), item.crop_ms, projection_ms, network_ms, reprojection_ms, warmup)
+        scores = None
+        if with_scores:  # after the timer: the operating point's scores are not inference
+            if stages.scores is None:
+                raise LzbenchError(f"{method_name}: these stages give no per-point scores")
+            scores = stages.scores(outputs, inputs, cloud, labels)
+        return labels, timing, scores
 
     def run(
         self,
@@ -182,7 +200,9 @@ class EvalRunner:
         items: Sequence[EvalItem],
         desc: str = "",
         with_sites: bool = True,
+        with_scores: bool = False,
     ) -> EvalResult:
+        """`with_scores`: also each frame's per-point P(LZ) (`EvalResult.scores`), untimed."""
         from lzbench.progress import progress_bar
         from lzbench.sites import aggregate_site_metrics
 
@@ -195,14 +215,15 @@ class EvalRunner:
         # Warm-up: the first frames once through the whole pipeline (caches, allocator, lazy init),
         # kept in the CSV with warmup=1 and out of every figure.
         for item in items[: self.warmup]:
-            timings.append(self._frame(stages, timer, item, True, method_name)[1])
+            timings.append(self._frame(stages, timer, item, True, method_name, False)[1])
         conf = ConfusionMatrix(self.metric_mode)
         preds: list[np.ndarray] = []
+        scores: list[np.ndarray] = []
         per_frame_sites = []
         for item in progress_bar(
             items, enabled=self.progress, total=len(items), desc=desc or "evaluate", unit="frame", leave=False
         ):
-            labels, t = self._frame(stages, timer, item, False, method_name)
+            labels, t, frame_lz = self._frame(stages, timer, item, False, method_name, with_scores)
             bad = ~np.isin(labels, (1, 2))
             if bad.any():
                 raise LzbenchError(
@@ -212,6 +233,8 @@ class EvalRunner:
             labels = labels.astype(np.uint8)
             timings.append(t)
             preds.append(labels)
+            if frame_lz is not None:
+                scores.append(frame_lz)
             conf.update(labels, item.cloud.labels, item.cloud.materials)
             if with_sites and self.site_fn is not None:
                 xyz = np.asarray(item.cloud.xyz, dtype=np.float64)
@@ -221,7 +244,8 @@ class EvalRunner:
         metrics = conf.compute(self.material_names)
         if metrics["miou"] is None:  # undefined, not 0: say so instead of recording a number
             raise DataError(None, f"{method_name}: the validation clouds hold no labelled point: nothing to score")
-        return EvalResult(preds, timings, metrics, conf, aggregate_site_metrics(per_frame_sites))
+        sites = aggregate_site_metrics(per_frame_sites)
+        return EvalResult(preds, timings, metrics, conf, sites, scores if with_scores else None)
 
 
 def parity(

@@ -37,6 +37,14 @@ def crop_confusion(predictions: Sequence[np.ndarray], items: Sequence[EvalItem])
     return out
 
 
+def _flat(scores: Sequence[np.ndarray], clouds: Sequence[PointCloud]) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame scores and the frames' labels, each as one array (float64 scores, int64 labels)."""
+    if not clouds:
+        return np.zeros(0), np.zeros(0, np.int64)
+    gts = [np.asarray(c.labels, np.int64) for c in clouds]
+    return np.concatenate([np.asarray(s, np.float64) for s in scores]), np.concatenate(gts)
+
+
 class TrustFigures:
     """What one fit needs to give its cells their intervals, operating point and drift check."""
 
@@ -56,19 +64,17 @@ class TrustFigures:
 
     # ---- operating point ------------------------------------------------------------------------
     def _scores(self, clouds: Sequence[PointCloud]) -> tuple[np.ndarray, np.ndarray]:
-        scores, gts = [], []
-        for cloud in clouds:
-            _, s = self.method.predict_scores(cloud)
-            scores.append(np.asarray(s, np.float64))
-            gts.append(np.asarray(cloud.labels, np.int64))
-        if not scores:
-            return np.zeros(0), np.zeros(0, np.int64)
-        return np.concatenate(scores), np.concatenate(gts)
+        return _flat([self.method.predict_scores(cloud)[1] for cloud in clouds], clouds)
 
-    def operating(self, items: Sequence[EvalItem]) -> dict[str, Any]:
+    def operating(self, items: Sequence[EvalItem], scores: Sequence[np.ndarray] | None = None) -> dict[str, Any]:
+        """`scores`: the evaluation frames' P(LZ) from the timed pass (EvalRunner with_scores); without
+        them the frames are predicted again."""
         from lzbench.operating import operating_point, pr_curve
 
-        ev_scores, ev_gt = self._scores([i.cloud for i in items])
+        clouds = [i.cloud for i in items]
+        if scores is not None and len(scores) != len(clouds):
+            raise ValueError(f"{len(scores)} score arrays for {len(clouds)} evaluation frames")
+        ev_scores, ev_gt = self._scores(clouds) if scores is None else _flat(scores, clouds)
         if self.holdout is not None:
             if self._holdout_scores is None:
                 self._holdout_scores = self._scores([i.cloud for i in self.holdout])
