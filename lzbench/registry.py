@@ -103,7 +103,13 @@ def get_dataset_class(name: str) -> Any:
 
 
 def create_dataset(name: str, **kwargs: Any) -> Any:
-    """Dataset names may carry an argument after a colon, e.g. `semantickitti:/data/mun-frl`."""
+    """Dataset names may carry an argument after a colon, e.g. `semantickitti:/data/mun-frl`; `A+B`
+    is a mixture to train on (lzbench.mixture), each part created with the same arguments."""
+    from lzbench.mixture import MixedDataset, is_mixture, mixture_parts
+
+    known = list_datasets()
+    if is_mixture(name, known):
+        return MixedDataset(name, [create_dataset(part, **kwargs) for part in mixture_parts(name, known)])
     cls = get_dataset_class(name)
     arg = name.partition(":")[2]
     if arg:

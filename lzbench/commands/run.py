@@ -130,7 +130,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="D[,D...]",
         help="fit each method on these datasets and evaluate it on each of --datasets (a dataset with only a "
-        "val split is a valid evaluation target); default: each dataset is fitted on itself",
+        "val split is a valid evaluation target); A+B fits one model on A and B together (a mixture, "
+        "docs/running.md); default: each dataset is fitted on itself",
     )
     p.add_argument("--scale", default=None, help="smoke | quick | paper (default: quick)")
     p.add_argument(

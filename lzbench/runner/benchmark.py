@@ -25,6 +25,7 @@ from lzbench.fsutil import folder_lock
 from lzbench.io.semantickitti import read_label, write_frame, write_label_config, write_poses, write_predictions
 from lzbench.method import Method
 from lzbench.metrics import MODES
+from lzbench.mixture import refuse_evaluation_on_mixtures
 from lzbench.progress import progress_bar, progress_write
 from lzbench.results import EVAL_SEQUENCE, FINISHED, NO_NETWORK, RunFolder, check_dataset_slugs
 from lzbench.runner.evaluate import (
@@ -91,7 +92,7 @@ class Benchmark:
         log: Callable[[str], None] | None = None,
     ):
         from lzbench.envinfo import cpu_model, environment, gpu_name
-        from lzbench.registry import get_method_class
+        from lzbench.registry import get_method_class, list_datasets
 
         self.config = config
         if config.metric_mode not in MODES:
@@ -103,6 +104,7 @@ class Benchmark:
                 raise UnknownNameError("backend", b, known_backends)
         self.method_classes = {m: get_method_class(m) for m in config.methods}
         check_dataset_slugs([*config.datasets, *(config.train_on or [])])  # again in run(), with a resumed OUT's
+        refuse_evaluation_on_mixtures(config.datasets, list_datasets())
         self.source: DataSource = source or PipelineSource(progress=config.progress)
         self.site_fn: SiteFn | None = default_site_fn() if site_fn == "auto" else site_fn
         self.log: Callable[[str], None] = log or progress_write

@@ -29,7 +29,12 @@ from lzbench.types import PointCloud
 
 
 def keyed_card(dataset: Dataset, card: dict[str, Any]) -> dict[str, Any]:
-    """The card a checkpoint is keyed by: real data without dataset.json is told apart by its folder."""
+    """The card a checkpoint is keyed by: real data without dataset.json is told apart by its folder;
+    a mixture by its parts' keyed cards, in order."""
+    from lzbench.mixture import MixedDataset
+
+    if isinstance(dataset, MixedDataset):
+        return {**card, "mixture": [keyed_card(p, c) for p, c in zip(dataset.parts, card["mixture"])]}
     return {**card, "root": str(dataset.root)} if dataset.kind == "real" else card
 
 

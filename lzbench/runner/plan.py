@@ -8,6 +8,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
 from lzbench.errors import LzbenchError, UnknownNameError
+from lzbench.mixture import is_mixture, mixture_parts
 from lzbench.results import NO_NETWORK, cell_sort_key
 
 DEFAULT_DATASETS = ("holyrood-paradise-sim", "lighthouse-bell412-sim", "hkairport-amtown-sim")
@@ -95,7 +96,12 @@ def resolve_names(kind: str, requested: Iterable[str] | None, known: list[str], 
     for item in requested or default:
         for part in [p.strip() for p in str(item).split(",") if p.strip()]:
             base = part.partition(":")[0] if kind == "dataset" else part
-            if kind == "dataset" and ":" in part:
+            if kind == "dataset" and is_mixture(part, known):  # A+B (lzbench.mixture): each part by its exact name
+                for piece in mixture_parts(part, known):
+                    if piece.partition(":")[0] not in known:
+                        raise UnknownNameError(kind, piece, known)
+                matched = [part]
+            elif kind == "dataset" and ":" in part:
                 matched = [part] if base in known else []
             else:
                 matched = [n for n in known if fnmatch.fnmatchcase(n, part)]

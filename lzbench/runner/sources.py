@@ -49,6 +49,23 @@ class CropItems(LazySequence[EvalItem]):
         return crop_item(self.crops[i], i)
 
 
+class ConcatItems(LazySequence[EvalItem]):
+    """The items of several sequences one after the other, numbered 0..n-1 (a mixture's parts); a
+    lazy part stays lazy."""
+
+    def __init__(self, parts: Sequence[Sequence[EvalItem]]):
+        self.parts = list(parts)
+        self.starts = np.cumsum([0, *(len(p) for p in self.parts)])
+
+    def __len__(self) -> int:
+        return int(self.starts[-1])
+
+    def item(self, i: int) -> EvalItem:
+        part = int(np.searchsorted(self.starts, i, side="right")) - 1
+        it = self.parts[part][i - int(self.starts[part])]
+        return EvalItem(it.cloud, i, it.crop_ms, it.pose, it.gravity)
+
+
 class DataSource(Protocol):
     def items(self, dataset: Dataset, input_kind: str, split: str, scale: Scale, seed: int) -> Sequence[EvalItem]: ...
 
@@ -60,8 +77,15 @@ class PipelineSource:
         self.progress = progress  # bars for the map and crop stages of a streamed split
 
     def items(self, dataset: Dataset, input_kind: str, split: str, scale: Scale, seed: int) -> Sequence[EvalItem]:
+        from lzbench.mixture import MixedDataset, refuse_mixed_sensors
         from lzbench.pipeline import splits
 
+        if isinstance(dataset, MixedDataset):  # its parts' items, in the order the name gives
+            if input_kind != "map-crop":
+                refuse_mixed_sensors(dataset)
+            parts = [self.items(p, input_kind, split, scale, seed) for p in dataset.parts]
+            joined = ConcatItems(parts)
+            return list(joined) if all(isinstance(p, list) for p in parts) else joined
         if input_kind == "map-crop":
             crops = splits.map_crops(dataset, split, scale, seed, progress=self.progress)
             if isinstance(crops, list):  # in memory already: the items as a list, as before

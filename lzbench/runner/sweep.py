@@ -36,6 +36,7 @@ from lzbench.errors import DataError, LzbenchError, OutputExistsError, UnknownNa
 from lzbench.fsutil import folder_lock
 from lzbench.lazyseq import LazySequence
 from lzbench.metrics import MODES
+from lzbench.mixture import refuse_evaluation_on_mixtures
 from lzbench.pipeline import perturb
 from lzbench.results import NO_NETWORK
 from lzbench.runner.evaluate import EvalResult, EvalRunner, NotDeployable, deploy
@@ -239,7 +240,7 @@ class Sweep:
         from lzbench.backends import list_backends
         from lzbench.envinfo import environment
         from lzbench.progress import progress_write
-        from lzbench.registry import get_method_class
+        from lzbench.registry import get_method_class, list_datasets
         from lzbench.timing import fix_threads
 
         self.config = config
@@ -251,6 +252,7 @@ class Sweep:
         self.perturbations = parse_perturbations(config.perturbations)
         self.values = {p: check_values(p, config.values_of(p)) for p in self.perturbations}
         self.method_classes = {m: get_method_class(m) for m in config.methods}
+        refuse_evaluation_on_mixtures(config.datasets, list_datasets())
         self.source: DataSource = source or PipelineSource(progress=config.progress)
         self.log: Callable[[str], None] = log or progress_write
         self.fitter = FitRunner(config.checkpoint_dir, config.retrain, config.progress, self.log)

@@ -1,0 +1,89 @@
+"""Training on a mixture of datasets: `lzbench run --train-on A+B` (lzbench.mixture).
+
+The mixture's items are its parts' items in order, its fit never reads any part's evaluation split,
+its checkpoint key depends on every part and on their order, and it is refused as an evaluation target.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from lzbench.cli import main
+from lzbench.errors import DataError, LzbenchError, UnknownNameError
+from lzbench.mixture import MixedDataset, is_mixture, mixture_parts
+from lzbench.registry import create_dataset, create_method, list_datasets
+from lzbench.runner.fit import build_method
+from lzbench.runner.sources import PipelineSource
+from lzbench.scales import get_scale
+
+A, B = "holyrood-paradise-sim", "lighthouse-bell412-sim"
+MIX = f"{A}+{B}"
+KNOWN = list_datasets()
+
+
+def test_mixture_names():
+    assert is_mixture(MIX, KNOWN) and not is_mixture(A, KNOWN)
+    assert not is_mixture("semantickitti:/data/a+b", KNOWN)  # a '+' inside one part's path
+    assert mixture_parts(f"semantickitti:/d/a+b+{A}", KNOWN) == ["semantickitti:/d/a+b", A]
+    assert mixture_parts(f"{A}+semantickitti:/d/x+y", KNOWN) == [A, "semantickitti:/d/x+y"]
+    assert mixture_parts(f"{A}+{B}+hkairport-amtown-sim", KNOWN) == [A, B, "hkairport-amtown-sim"]
+    for bad in (f"{A}+{A}", A):
+        with pytest.raises(LzbenchError):
+            mixture_parts(bad, KNOWN)
+    for unknown in (f"{A}+no-such-set", f"{A}+"):  # not a part: one dataset name, which is unknown
+        with pytest.raises(UnknownNameError, match="unknown dataset"):
+            create_dataset(unknown, scale="smoke")
+
+
+def test_mixture_items_are_the_parts_items_in_order():
+    scale = get_scale("smoke")
+    mix = create_dataset(MIX, scale="smoke", seed=0)
+    assert isinstance(mix, MixedDataset) and [p.name for p in mix.parts] == [A, B]
+    mix.ensure_ready(progress=False)
+    source = PipelineSource()
+    for split in ("fit", "holdout"):
+        got = source.items(mix, "map-crop", split, scale, 0)
+        want = [i for p in mix.parts for i in source.items(p, "map-crop", split, scale, 0)]
+        assert len(got) == len(want) > 0
+        assert [i.index for i in got] == list(range(len(want)))
+        for g, w in zip(got, want):
+            np.testing.assert_array_equal(g.cloud.xyz, w.cloud.xyz)
+            np.testing.assert_array_equal(g.cloud.labels, w.cloud.labels)
+    card = mix.card()
+    assert card["name"] == MIX and [c["name"] for c in card["mixture"]] == [A, B]
+
+
+def test_the_checkpoint_key_depends_on_every_part_and_their_order():
+    scale = get_scale("smoke")
+    keys = {
+        name: build_method("scherer", create_dataset(name, scale="smoke", seed=0), scale, 0).key
+        for name in (A, B, MIX, f"{B}+{A}")
+    }
+    assert len(set(keys.values())) == 4
+
+
+def test_raw_scan_methods_refuse_parts_of_different_sensors():
+    scale = get_scale("smoke")
+    mix = create_dataset(f"{A}+hkairport-amtown-sim", scale="smoke", seed=0)  # VLP-16 and Livox Avia
+    method = create_method("cenet-spherical", scale="smoke", seed=0)
+    with pytest.raises(DataError, match="different sensors"):
+        PipelineSource().items(mix, method.input, "fit", scale, 0)
+
+
+@pytest.mark.slow
+def test_run_trains_on_a_mixture_and_refuses_to_evaluate_on_one(tmp_path):
+    out = tmp_path / "run"
+    argv = ["run", "--methods", "scherer", "--train-on", MIX, "--datasets", A, "--scale", "smoke"]
+    assert main([*argv, "--out", str(out), "--no-progress"]) == 0
+    (rec,) = json.loads((out / "results.json").read_text())["runs"]
+    assert rec["train_dataset"] == MIX and rec["dataset"] == A
+    single = tmp_path / "single"
+    assert main(["run", "--methods", "scherer", "--datasets", A, "--scale", "smoke", "--out", str(single)]) == 0
+    (alone,) = json.loads((single / "results.json").read_text())["runs"]
+    assert rec["fit"]["train_crops"] > alone["fit"]["train_crops"]  # both parts' fit crops
+    assert rec["fit"]["checkpoint_key"] != alone["fit"]["checkpoint_key"]
+    refused = ["run", "--methods", "scherer", "--datasets", MIX, "--scale", "smoke", "--out", str(tmp_path / "r")]
+    assert main(refused) != 0
