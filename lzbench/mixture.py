@@ -114,13 +114,13 @@ def refuse_evaluation_on_mixtures(names: Sequence[str], known: Collection[str]) 
             )
 
 
-def refuse_mixed_sensors(dataset: MixedDataset) -> None:
-    """A raw-scan method's scans must share one sensor (one spherical image)."""
+def mixed_sensor_refusal(dataset: MixedDataset) -> str | None:
+    """Why a raw-scan method cannot fit on this mixture (its parts come from different sensors), or None."""
     sensors = dataset.sensor_names()
-    if len(set(sensors)) > 1:
-        listed = ", ".join(f"{p.name or p.root}: {s}" for p, s in zip(dataset.parts, sensors))
-        raise DataError(
-            dataset.root,
-            f"the parts of mixture {dataset.mixture_name!r} come from different sensors ({listed}); "
-            "a raw-scan method projects every scan with one sensor's image, so train it on parts of one sensor",
-        )
+    if len(set(sensors)) <= 1:
+        return None
+    listed = ", ".join(f"{p.name or p.root}: {s}" for p, s in zip(dataset.parts, sensors))
+    return (
+        f"the parts of mixture {dataset.mixture_name!r} come from different sensors ({listed}); a raw-scan "
+        "method projects every scan with one sensor's image, so it is not fitted on them"
+    )

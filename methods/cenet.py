@@ -71,8 +71,8 @@ IN_CHANNELS = 5  # range, x, y, z, intensity
 STATE_FORMAT = "lzbench-cenet/1"
 KEEP_VAL_POINTS = 20_000_000  # validation inputs are kept between epochs up to this many points
 _QUICK_RECIPE = {"optimizer": "adamw", "lr": 0.003, "ortho_scale": "metric"}  # won the quick sweeps (scale-presets.md)
-STEP_REPORT = ("cut_short", "max_steps", "step_seconds", "estimated_seconds", "stopped_at_plateau")  # from the trainer
-STEP_REPORT += ("budget", "learning_curve", "converged", "plateau_rule")  # the budget fields: lzbench.nn.budget
+STEP_REPORT = ("cut_short", "max_steps", "step_seconds", "estimated_seconds", "stopped_at_plateau", "budget")  # trainer
+STEP_REPORT += ("learning_curve", "converged", "plateau_rule", "keep", "kept_epoch", "kept_val_miou")  # nn.budget, keep
 
 
 # ---- the network ------------------------------------------------------------------------------------

@@ -363,20 +363,18 @@ class ConvPoint(Method):
     )
 
     Options: ClassVar[type[MethodOptions]] = ConvPointOptions
-    # `quick` quarters the width and uses batch 8 so training takes minutes on 2 CPU cores, and slides
-    # its blocks by 16 m (tiling) rather than the LZ script's 8 m; `smoke` is for tests (a reduced point
-    # schedule, so tiny blocks work). With a step as large as the block, the reference grid (truncation
-    # toward zero) leaves the ring around 0 uncovered (a double-width cell there), so those scales use the
-    # cells' centres.
+    # `quick` quarters the width and uses batch 8 so training takes minutes on 2 CPU cores, and slides its
+    # blocks by 16 m (tiling) rather than the LZ script's 8 m; `smoke` is for tests (a reduced point schedule,
+    # so tiny blocks work). With a step as large as the block, the reference grid (truncation toward zero)
+    # leaves the ring around 0 uncovered (a double-width cell there), so those scales use the cells' centres.
     SCALES: ClassVar[dict[str, dict[str, Any]]] = {
         # smoke: 80 steps of batch 4: both class IoUs above 0.2 on holyrood-paradise-sim (8 steps predicted
         # one class), ~30 CPU-seconds of fitting (docs/perf/convpoint.md)
         "smoke": {"width": 0.25, "npoints": 512, "batch_size": 4, "epochs": 8, "iters_per_epoch": 10}
         | {"schedule": (256, 128, 64, 32, 16, 8), "sampler": "random", "val_every": 2, "max_val_crops": 2}
         | {"val_step": 16.0, "test_step": 16.0, "grid": "centred"},
-        # quick: the training budget of about 75 CPU-seconds per preset, as every learned method
-        # (docs/perf/training-budget.md), validated after every epoch on 2 held-out crops;
-        # grid "fit": ~20 % fewer blocks than "centred" (docs/perf/convpoint.md)
+        # quick: the training budget of about 75 CPU-seconds per preset, as every learned method (docs/perf/
+        # training-budget.md), validated after every epoch on 2 held-out crops; grid "fit": ~20 % fewer blocks
         "quick": {"width": 0.25, "npoints": 3000, "batch_size": 8, "epochs": 4, "iters_per_epoch": 8}
         | {"schedule": REFERENCE_SCHEDULE, "sampler": "least-used", "val_every": 1, "max_val_crops": 2}
         | {"val_step": 16.0, "test_step": 16.0, "grid": "fit", "max_samples": 256},
@@ -555,11 +553,10 @@ class ConvPoint(Method):
         bar = _progress(epochs, progress)
         norms = [mod for mod in model.modules() if isinstance(mod, nn.modules.batchnorm._BatchNorm)]
         if self.settings.bn_warm_start:
-            # The first training batch sets the BatchNorm running statistics (momentum 1 once). The
-            # pre-BN activations of SegBig are tiny (variance ~1e-4 at cv0) while running_var starts
-            # at 1, so with momentum 0.1 eval mode is wrong for the first ~90 iterations; the
-            # reference (5,000 iterations) never notices, a minutes-long run does. Training itself is
-            # unchanged: train mode normalises with batch statistics.
+            # The first training batch sets the BatchNorm running statistics (momentum 1 once). The pre-BN
+            # activations of SegBig are tiny (variance ~1e-4 at cv0) while running_var starts at 1, so with
+            # momentum 0.1 eval mode is wrong for the first ~90 iterations; the reference (5,000 iterations)
+            # never notices, a minutes-long run does. Training itself is unchanged: train mode uses batch stats.
             for mod in norms:
                 mod.momentum = 1.0
         from lzbench.nn.trainer import ESTIMATE_AFTER, estimate_line, log_line
@@ -617,7 +614,8 @@ class ConvPoint(Method):
                 bar.update(1)
         if bar is not None:
             bar.close()
-        if best_state is not None and (self.settings.keep or "best") == "best":
+        keep = self.settings.keep or "best"
+        if best_state is not None and keep == "best":
             model.load_state_dict(best_state)
         model.eval()
         self.history = history
@@ -630,6 +628,8 @@ class ConvPoint(Method):
             "epochs": epochs,
             "seconds": float(time.perf_counter() - start),
             "best_val_miou": float(best),
+            "keep": keep,  # the weights kept: the best held-out epoch's, or the final ones ("last")
+            "kept_val_miou": float(best) if keep == "best" else history[-1].get("miou"),
             "train_samples": len(train),
             "val_samples": len(val),
             "width": float(self.settings.width),

@@ -69,7 +69,7 @@ def test_raw_scan_methods_refuse_parts_of_different_sensors():
     scale = get_scale("smoke")
     mix = create_dataset(f"{A}+hkairport-amtown-sim", scale="smoke", seed=0)  # VLP-16 and Livox Avia
     method = create_method("cenet-spherical", scale="smoke", seed=0)
-    with pytest.raises(DataError, match="different sensors"):
+    with pytest.raises(DataError, match="different sensors"):  # a direct caller; the runners skip first
         PipelineSource().items(mix, method.input, "fit", scale, 0)
 
 
@@ -87,3 +87,40 @@ def test_run_trains_on_a_mixture_and_refuses_to_evaluate_on_one(tmp_path):
     assert rec["fit"]["checkpoint_key"] != alone["fit"]["checkpoint_key"]
     refused = ["run", "--methods", "scherer", "--datasets", MIX, "--scale", "smoke", "--out", str(tmp_path / "r")]
     assert main(refused) != 0
+
+
+@pytest.mark.slow
+def test_a_mixtures_fit_reads_only_its_parts_fit_and_holdout_parts(tmp_path):
+    """The evaluation split of no part is read before the fit: tracing every split the source serves."""
+    from lzbench.runner.benchmark import Benchmark, RunConfig
+
+    reads: list[tuple[str, str]] = []
+
+    class Tracing(PipelineSource):
+        def items(self, dataset, input_kind, split, scale, seed):
+            if not isinstance(dataset, MixedDataset):
+                reads.append((dataset.name, split))
+            return super().items(dataset, input_kind, split, scale, seed)
+
+    config = RunConfig(methods=["scherer"], datasets=[A], train_on=[MIX], scale="smoke", out=tmp_path, progress=False)
+    Benchmark(config, source=Tracing(), site_fn=None, log=lambda _: None).run()
+    first_val = reads.index((A, "val"))
+    assert set(reads[:first_val]) == {(A, "fit"), (A, "holdout"), (B, "fit"), (B, "holdout")}
+
+
+@pytest.mark.slow
+def test_a_raw_scan_method_on_parts_of_two_sensors_is_skipped_not_fatal(tmp_path):
+    out = tmp_path / "run"
+    mix = f"{A}+hkairport-amtown-sim"  # VLP-16 and Livox Avia
+    argv = ["run", "--methods", "cenet-spherical,scherer", "--train-on", mix, "--datasets", A, "--scale", "smoke"]
+    assert main([*argv, "--out", str(out), "--no-progress"]) == 0
+    doc = json.loads((out / "results.json").read_text())
+    assert [r["method"] for r in doc["runs"]] == ["scherer"]
+    (skip,) = [s for s in doc["skipped"] if s["method"] == "cenet-spherical"]
+    assert "different sensors" in skip["reason"]
+
+
+def test_spaces_around_the_separator_name_the_same_mixture():
+    from lzbench.runner.plan import resolve_names
+
+    assert resolve_names("dataset", [f"{A} + {B}"], KNOWN, []) == [MIX]

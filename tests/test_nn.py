@@ -333,6 +333,8 @@ def test_trainer_keeps_the_last_epoch_when_asked():
 
         report = trainer.fit(_make_batches(x, labels), validate, progress=False)
         assert report["best_epoch"] == 1 and report["keep"] == keep  # the curve is the same either way
+        # the record says which epoch's weights it holds, and that epoch's held-out score
+        assert report["kept_epoch"] == kept and report["kept_val_miou"] == [0.5, 0.9, 0.7][kept]
         for k, v in trainer.model.state_dict().items():
             assert torch.equal(v, snapshots[kept][k])
     with pytest.raises(ValueError, match="keep"):

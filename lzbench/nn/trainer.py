@@ -28,8 +28,9 @@ What it does, after CENet's `modules/trainer.py` (docs/reference.md §1.5-1.6), 
   copied from pinned memory, asynchronously;
 - `max_samples`: the training budget in samples (steps x batch, lzbench.nn.budget), rounded down to
   whole epochs (at least one): the run's epochs become that many, so the schedule spans the budget.
-  With `stop_at_plateau` (off by default: on the noisy held-out curves of quick scale it stopped cenet-ortho
-  on lighthouse-bell412-sim at 0.43 mIoU where the full budget's annealed schedule reaches far more),
+  With `stop_at_plateau` (off by default: on the noisy held-out curves of quick scale the rule fires
+  early, e.g. cenet-ortho on lighthouse-bell412-sim after 72 of 144 steps; under keep="best" that kept
+  the same weights, and under keep="last" it would cut the fit short, docs/perf/training-budget.md),
   training stops after an epoch once half the budget is spent and the held-out
   learning curve has plateaued (lzbench.nn.budget.PLATEAU_RULE). The report carries the budget, the
   learning curve (held-out mIoU against steps, samples and training seconds, validation excluded) and
@@ -534,6 +535,8 @@ class Trainer:
             self.model.load_state_dict(best_state)
         self.model.eval()
         best = next((h for h in self.history if h["epoch"] == best_epoch), {})
+        # the epoch whose weights the model now holds: under keep="last" not the best one
+        kept = best if cfg.keep == "best" else (self.history[-1] if self.history else {})
         from lzbench.nn.budget import fit_summary
 
         return {
@@ -545,6 +548,8 @@ class Trainer:
             "seconds": seconds,
             "best_epoch": best_epoch,
             "keep": cfg.keep,
+            "kept_epoch": kept.get("epoch", best_epoch),
+            "kept_val_miou": kept.get("val_miou"),
             "select_on": cfg.select_on,
             "best_score": best_score,
             "best_val_miou": best.get("val_miou"),

@@ -43,7 +43,14 @@ from lzbench.runner.evaluate import (
 )
 from lzbench.runner.fit import BuiltMethod, FitRunner, build_method, fit_group
 from lzbench.runner.plan import Cell, plan_cells, shard_cells
-from lzbench.runner.sources import DataSource, EvalItem, PipelineSource, raw_scan_refusal, scored_share
+from lzbench.runner.sources import (
+    DataSource,
+    EvalItem,
+    PipelineSource,
+    raw_scan_refusal,
+    scored_share,
+    training_refusal,
+)
 from lzbench.runner.store import ResultsStore
 from lzbench.runner.trust import TrustFigures
 from lzbench.scales import get_scale
@@ -243,6 +250,13 @@ class Benchmark:
         dataset, built = self._build(mname, fit_dname, seed)
         method = built.method
         kind = method.input
+        refusal = training_refusal(method, dataset, fit_dname)
+        if refusal:  # nothing to fit: every cell of the group is skipped with the reason
+            for cell in group:
+                self.store.skip(cell, refusal)
+                self.log(f"SKIPPED {cell}: {refusal}")
+                bar.update(1)
+            return
         self.log(f"{mname} / {fit_dname} / seed {seed}: data {dataset.root}")
         # the fit never reads the evaluation split under selection "holdout" (lzbench.pipeline.holdout):
         # it gets the fit part and selects on the spatially separate held-out part of the training split

@@ -8,7 +8,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
 from lzbench.errors import LzbenchError, UnknownNameError
-from lzbench.mixture import is_mixture, mixture_parts
+from lzbench.mixture import SEPARATOR, is_mixture, mixture_parts
 from lzbench.results import NO_NETWORK, cell_sort_key
 
 DEFAULT_DATASETS = ("holyrood-paradise-sim", "lighthouse-bell412-sim", "hkairport-amtown-sim")
@@ -100,7 +100,7 @@ def resolve_names(kind: str, requested: Iterable[str] | None, known: list[str], 
                 for piece in mixture_parts(part, known):
                     if piece.partition(":")[0] not in known:
                         raise UnknownNameError(kind, piece, known)
-                matched = [part]
+                matched = [SEPARATOR.join(mixture_parts(part, known))]  # "A + B" is "A+B"
             elif kind == "dataset" and ":" in part:
                 matched = [part] if base in known else []
             else:

@@ -14,6 +14,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from lzbench.dataset import Dataset
+from lzbench.errors import DataError
 from lzbench.lazyseq import LazySequence
 from lzbench.scales import Scale
 from lzbench.types import Crop, PointCloud
@@ -77,12 +78,13 @@ class PipelineSource:
         self.progress = progress  # bars for the map and crop stages of a streamed split
 
     def items(self, dataset: Dataset, input_kind: str, split: str, scale: Scale, seed: int) -> Sequence[EvalItem]:
-        from lzbench.mixture import MixedDataset, refuse_mixed_sensors
+        from lzbench.mixture import MixedDataset, mixed_sensor_refusal
         from lzbench.pipeline import splits
 
         if isinstance(dataset, MixedDataset):  # its parts' items, in the order the name gives
-            if input_kind != "map-crop":
-                refuse_mixed_sensors(dataset)
+            refusal = mixed_sensor_refusal(dataset) if input_kind != "map-crop" else None
+            if refusal:  # the runners skip such a fit first (training_refusal); a direct caller gets this
+                raise DataError(dataset.root, refusal)
             parts = [self.items(p, input_kind, split, scale, seed) for p in dataset.parts]
             joined = ConcatItems(parts)
             return list(joined) if all(isinstance(p, list) for p in parts) else joined
@@ -116,6 +118,27 @@ def clouds_of(items: Sequence[EvalItem]) -> Sequence[PointCloud]:
     if isinstance(items, list):
         return [i.cloud for i in items]
     return ItemClouds(items)
+
+
+def training_refusal(method: Any, dataset: Dataset, name: str) -> str | None:
+    """Why `method` cannot be fitted on `dataset` (a skipped group, not a failed run), or None.
+
+    A raw-scan method needs raw scans in every training part (an imported map has none), and, for a
+    mixture (lzbench.mixture), scans of one sensor: it projects them all with one spherical image.
+    """
+    from lzbench.dataset import has_flight
+    from lzbench.mixture import MixedDataset, mixed_sensor_refusal
+
+    if method.input != "raw-scan":
+        return None
+    parts = dataset.parts if isinstance(dataset, MixedDataset) else [dataset]
+    for part in parts:
+        if not has_flight(part.card()):
+            return (
+                f"{method.name} reads raw sensor scans, and its training data {name} holds an imported map "
+                "(tiles, no scans): it is not fitted"
+            )
+    return mixed_sensor_refusal(dataset) if isinstance(dataset, MixedDataset) else None
 
 
 def raw_scan_refusal(method: Any, dataset: Dataset, name: str) -> str | None:

@@ -41,7 +41,14 @@ from lzbench.pipeline import perturb
 from lzbench.results import NO_NETWORK
 from lzbench.runner.evaluate import EvalResult, EvalRunner, NotDeployable, deploy
 from lzbench.runner.fit import BuiltMethod, FitRunner, build_method, fit_group
-from lzbench.runner.sources import DataSource, EvalItem, PipelineSource, raw_scan_refusal, scored_share
+from lzbench.runner.sources import (
+    DataSource,
+    EvalItem,
+    PipelineSource,
+    raw_scan_refusal,
+    scored_share,
+    training_refusal,
+)
 from lzbench.runner.trust import crop_confusion
 from lzbench.scales import get_scale
 from lzbench.sweepfile import PERTURBATIONS, SENSOR, SWEEP_FILE, new_sweep, point_key, read_sweep, write_sweep
@@ -364,6 +371,11 @@ class Sweep:
         return group.built, group.train
 
     def _run_group(self, mname: str, train_name: str, seed: int, points: list[Point]) -> None:
+        refusal = training_refusal(self.method_classes[mname], self._dataset(train_name, seed), train_name)
+        if refusal:  # nothing to fit: every point of the group is skipped with the reason
+            for p in points:
+                self._skip(p, refusal)
+            return
         built, train = self._fit(mname, train_name, seed)
         by_data: dict[tuple[str, str | None], list[Point]] = {}
         for p in points:
