@@ -124,3 +124,23 @@ def test_spaces_around_the_separator_name_the_same_mixture():
     from lzbench.runner.plan import resolve_names
 
     assert resolve_names("dataset", [f"{A} + {B}"], KNOWN, []) == [MIX]
+
+
+def test_a_raw_scan_method_is_not_fitted_on_an_imported_map():
+    """An imported map (tiles, no scans) as training data, alone or as a part: refused with the reason."""
+    from lzbench.dataset import Dataset
+    from lzbench.registry import get_method_class
+    from lzbench.runner.sources import training_refusal
+
+    class ImportedMap(Dataset):
+        name = "semantickitti"
+
+        def card(self):
+            return {"name": self.name, "format": "laz"}
+
+    scans = create_dataset(A, scale="smoke", seed=0)
+    tile = ImportedMap(root="/nonexistent/tile")
+    fidnet, scherer = get_method_class("fidnet"), get_method_class("scherer")
+    for data in (tile, MixedDataset(f"{A}+semantickitti:/nonexistent/tile", [scans, tile])):
+        assert "imported map" in (training_refusal(fidnet, data, "D") or "")
+        assert training_refusal(scherer, data, "D") is None  # a map-crop method takes it
