@@ -511,3 +511,22 @@ def _toy_main(argv: list[str]) -> int:
 
 if __name__ == "__main__":
     sys.exit(_toy_main(sys.argv[1:]))
+
+
+def test_a_failed_tree_copy_names_the_folder_and_the_first_reason(tmp_path, monkeypatch):
+    """shutil.copytree reports every failed file as one list; the merge says the first and how many more."""
+    import shutil
+
+    import lzbench.runner.merge as merge_mod
+    from lzbench.runner import merge_runs
+
+    a = _run_folder(tmp_path / "a", _record("m1"))
+
+    def full_disk(src, dst, **kw):
+        raise shutil.Error([(f"{src}/{i}", f"{dst}/{i}", "[Errno 28] No space left on device") for i in range(3)])
+
+    monkeypatch.setattr(merge_mod.shutil, "copytree", full_disk)
+    with pytest.raises(DataError, match=r"No space left on device \(and 2 more files\)") as info:
+        merge_runs([a], tmp_path / "m")
+    assert str(tmp_path / "a") in str(info.value)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a"]  # no --out, no hidden sibling

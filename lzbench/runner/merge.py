@@ -134,7 +134,13 @@ def _copy_files(src: RunFolder, dst: RunFolder, rec: dict[str, Any]) -> None:
             if key == "eval" and dst.eval_complete(rel):
                 continue  # every shard writes the same validation clouds
             _refuse_links(s, src)
-            shutil.copytree(s, d, dirs_exist_ok=True)
+            try:
+                shutil.copytree(s, d, dirs_exist_ok=True)
+            except shutil.Error as exc:  # one (src, dst, why) per file: say the first and how many
+                failures = exc.args[0] if exc.args and isinstance(exc.args[0], list) else []
+                first = failures[0][2] if failures and len(failures[0]) == 3 else str(exc)
+                more = f" (and {len(failures) - 1} more files)" if len(failures) > 1 else ""
+                raise DataError(s, f"could not be copied into the merged folder: {first}{more}") from None
         elif s.is_file():
             write_bytes(d, s.read_bytes())
 
