@@ -253,9 +253,7 @@ class Benchmark:
         refusal = training_refusal(method, dataset, fit_dname)
         if refusal:  # nothing to fit: every cell of the group is skipped with the reason
             for cell in group:
-                self.store.skip(cell, refusal)
-                self.log(f"SKIPPED {cell}: {refusal}")
-                bar.update(1)
+                self._skip(cell, refusal, bar)
             return
         self.log(f"{mname} / {fit_dname} / seed {seed}: data {dataset.root}")
         # the fit never reads the evaluation split under selection "holdout" (lzbench.pipeline.holdout):
@@ -269,9 +267,7 @@ class Benchmark:
             refusal = raw_scan_refusal(method, eval_ds, dname)
             if refusal:
                 for cell in cells:
-                    self.store.skip(cell, refusal)
-                    self.log(f"SKIPPED {cell}: {refusal}")
-                    bar.update(1)
+                    self._skip(cell, refusal, bar)
             else:
                 targets[dname] = eval_ds
         if not targets:
@@ -323,9 +319,7 @@ class Benchmark:
             try:
                 result, info = self._evaluate(method, cell, runner, train, val)
             except NotDeployable as exc:
-                self.store.skip(cell, str(exc))
-                self.log(f"SKIPPED {cell}: {exc}")
-                bar.update(1)
+                self._skip(cell, str(exc), bar)
                 continue
             except Exception as exc:  # noqa: BLE001 - a deployment backend failing must not stop the matrix
                 if cell.backend in (REFERENCE_BACKEND, NO_NETWORK):
@@ -438,6 +432,12 @@ class Benchmark:
             "timing_csv": self._timing_rel(cell),
             "predictions": self._predictions_rel(cell),
         }
+
+    def _skip(self, cell: Cell, reason: str, bar: Any) -> None:
+        """A cell that is not run, stored with its reason (results.json "skipped") and logged."""
+        self.store.skip(cell, reason)
+        self.log(f"SKIPPED {cell}: {reason}")
+        bar.update(1)
 
     def _fail(self, cell: Cell, error: str) -> None:
         self.store.fail(cell, error)
